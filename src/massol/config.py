@@ -1,0 +1,302 @@
+"""Scenario files: TOML, validated before any work (SPEC: fixed interfaces).
+
+A scenario file mirrors the dissertation's knobs.  Top-level keys ``p``,
+``agents``, ``runs``, ``steps``, ``seed`` plus ``name`` / ``description``;
+sections ``[world]``, ``[motion]``, ``[sensing]``, ``[cooperation]``,
+``[filter]``.  Any scalar knob may hold a list of values to sweep it; the
+sweep is the Cartesian product, and each result row carries the values of
+the swept knobs under their dotted names (``p``, ``cooperation.drop_rate``).
+
+Every problem (unknown key, wrong type, value out of range, inner region that
+does not fit, ...) raises :class:`ConfigError` naming the key and the allowed
+values, before any simulation starts.
+"""
+
+from __future__ import annotations
+
+import itertools
+import tomllib
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+from .cooperation import BROADCAST_MODES, NOISE_MODELS
+from .filter import CONFLICT_POLICIES
+from .motion import MOTION_KINDS, MOVE_SETS
+from .sensing import MAX_ADJACENT_DEPTH, SCHEDULES
+
+WORLD_KINDS = ("uniform", "correlated", "homogeneous")
+
+
+class ConfigError(ValueError):
+    """A scenario file or option is malformed."""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One fully specified simulation point (no lists).  All distances in tiles."""
+
+    name: str = "scenario"
+    description: str = ""
+    p: float = 0.8
+    agents: int = 1
+    runs: int = 100
+    steps: int = 100
+    seed: int = 0
+    # [world]
+    world_kind: str = "uniform"
+    rows: int = 10
+    cols: int = 10
+    sets: int = 5
+    inner: tuple[int, int] | None = None
+    correlation_length: float = 1.5
+    world_seed: int | None = None
+    # [motion]
+    motion: str = "free"
+    moves: tuple[tuple[int, int], ...] = MOVE_SETS["unicycle6"]
+    odometry_accuracy: float | None = None
+    # [sensing]
+    adjacent_depth: int = 0
+    adjacent_schedule: str = "descending"
+    # [cooperation]
+    broadcast: str = "sets"
+    ranging_noise: str = "bounded"
+    epsilon: float = 0.1
+    sigma: float = 0.5
+    outlier: float = 1e-3
+    drop_rate: float = 0.0
+    silent_agents: int = 0
+    silent_after: float = 0.5
+    late_agents: int = 0
+    join_after: float = 0.25
+    # [filter]
+    on_conflict: str = "reset"
+
+    @property
+    def headings(self) -> int:
+        return 1 if self.motion == "free" else 8
+
+
+# dotted key -> (Scenario field, kind, description of allowed values)
+_KEYS: dict[str, tuple[str, str, str]] = {
+    "name": ("name", "str", "a string"),
+    "description": ("description", "str", "a string"),
+    "p": ("p", "float", "a number in (0, 1]"),
+    "agents": ("agents", "int", "an integer >= 1"),
+    "runs": ("runs", "int", "an integer >= 1"),
+    "steps": ("steps", "int", "an integer >= 1"),
+    "seed": ("seed", "int", "an integer >= 0"),
+    "world.kind": ("world_kind", "str", f"one of {WORLD_KINDS}"),
+    "world.rows": ("rows", "int", "an integer >= 1"),
+    "world.cols": ("cols", "int", "an integer >= 1"),
+    "world.sets": ("sets", "int", "an integer in 1..rows*cols"),
+    "world.inner": ("inner", "pair", "[rows, cols] of an inner region that fits in the map"),
+    "world.correlation_length": ("correlation_length", "float", "a number > 0 (tiles)"),
+    "world.seed": ("world_seed", "int", "an integer >= 0 (one fixed world for all runs); omit for a new world per run"),
+    "motion.model": ("motion", "str", f"one of {MOTION_KINDS}"),
+    "motion.moves": ("moves", "moves", f"one of {tuple(MOVE_SETS)} or a list of [turn, advance] pairs"),
+    "motion.odometry_accuracy": ("odometry_accuracy", "float", "a number in (0, 1]; omit for no odometry"),
+    "sensing.adjacent_depth": ("adjacent_depth", "int", f"an integer in 0..{MAX_ADJACENT_DEPTH}"),
+    "sensing.adjacent_schedule": ("adjacent_schedule", "str", f"one of {SCHEDULES}"),
+    "cooperation.broadcast": ("broadcast", "str", f"one of {BROADCAST_MODES}"),
+    "cooperation.ranging_noise": ("ranging_noise", "str", f"one of {NOISE_MODELS}"),
+    "cooperation.epsilon": ("epsilon", "float", "a number >= 0 (tiles)"),
+    "cooperation.sigma": ("sigma", "float", "a number > 0 (tiles)"),
+    "cooperation.outlier": ("outlier", "float", "a number in [0, 1)"),
+    "cooperation.drop_rate": ("drop_rate", "float", "a number in [0, 1]"),
+    "cooperation.silent_agents": ("silent_agents", "int", "an integer in 0..agents"),
+    "cooperation.silent_after": ("silent_after", "float", "a fraction of the flight in [0, 1]"),
+    "cooperation.late_agents": ("late_agents", "int", "an integer in 0..agents"),
+    "cooperation.join_after": ("join_after", "float", "a fraction of the flight in [0, 1]"),
+    "filter.on_conflict": ("on_conflict", "str", f"one of {CONFLICT_POLICIES}"),
+}
+SECTIONS = sorted({k.split(".")[0] for k in _KEYS if "." in k})
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """A base scenario and the knobs it sweeps (dotted key -> values)."""
+
+    base: Scenario
+    axes: dict[str, tuple[Any, ...]] = field(default_factory=dict)
+
+    def points(self) -> list[tuple[dict[str, Any], Scenario]]:
+        """Every sweep point: (values of swept knobs, scenario)."""
+        keys = list(self.axes)
+        out = []
+        for combo in itertools.product(*(self.axes[k] for k in keys)):
+            values = dict(zip(keys, combo))
+            sc = replace(self.base, **{_KEYS[k][0]: v for k, v in values.items()})
+            validate_scenario(sc)
+            out.append((values, sc))
+        return out
+
+    def config_dict(self) -> dict[str, Any]:
+        d = {}
+        for key, (attr, _, _) in _KEYS.items():
+            d[key] = list(self.axes[key]) if key in self.axes else getattr(self.base, attr)
+        return d
+
+
+def load_sweep(path: str | Path, overrides: dict[str, Any] | None = None) -> Sweep:
+    """Read and validate a scenario file; ``overrides`` (dotted keys) win."""
+    path = Path(path)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such scenario file") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML: {e}") from None
+    try:
+        return parse_sweep(raw, overrides)
+    except ConfigError as e:
+        raise ConfigError(f"{path}: {e}") from None
+
+
+def parse_sweep(raw: dict[str, Any], overrides: dict[str, Any] | None = None) -> Sweep:
+    flat: dict[str, Any] = {}
+    for key, value in raw.items():
+        if isinstance(value, dict):
+            if key not in SECTIONS:
+                raise ConfigError(f"unknown section [{key}]; allowed sections: {', '.join(SECTIONS)}")
+            for sub, v in value.items():
+                if isinstance(v, dict):
+                    raise ConfigError(f"unknown section [{key}.{sub}]; sections do not nest")
+                flat[f"{key}.{sub}"] = v
+        else:
+            flat[key] = value
+    flat.update(overrides or {})
+    values: dict[str, Any] = {}
+    axes: dict[str, tuple[Any, ...]] = {}
+    for key, value in flat.items():
+        if key not in _KEYS:
+            section = key.split(".")[0] if "." in key else None
+            allowed = [k for k in _KEYS if (k.split(".")[0] == section if section else "." not in k)]
+            where = f"in [{section}]" if section in SECTIONS else "at top level"
+            raise ConfigError(f"unknown key '{key}' {where}; allowed keys: {', '.join(allowed)}")
+        attr, kind, allowed = _KEYS[key]
+        if _is_sweep(kind, value):
+            if len(value) == 0:
+                raise ConfigError(f"key '{key}' sweeps an empty list; give at least one value ({allowed})")
+            axes[key] = tuple(_coerce(key, kind, allowed, v) for v in value)
+        else:
+            values[attr] = _coerce(key, kind, allowed, value)
+    base = Scenario(**values)
+    # Validate every sweep point now, so nothing runs on a bad combination.
+    sweep = Sweep(base, axes)
+    if axes:
+        sweep.points()
+    else:
+        validate_scenario(base)
+    return sweep
+
+
+def _is_sweep(kind: str, value: Any) -> bool:
+    if not isinstance(value, list):
+        return False
+    if kind == "pair":
+        return bool(value) and isinstance(value[0], list)
+    if kind == "moves":
+        return bool(value) and (isinstance(value[0], str) or (isinstance(value[0], list) and value[0] and isinstance(value[0][0], list)))
+    return True
+
+
+def _coerce(key: str, kind: str, allowed: str, v: Any) -> Any:
+    bad = ConfigError(f"key '{key}' must be {allowed}, got {v!r}")
+    if kind == "str":
+        if not isinstance(v, str):
+            raise bad
+        return v
+    if kind == "int":
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise bad
+        return v
+    if kind == "float":
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise bad
+        return float(v)
+    if kind == "pair":
+        if not (isinstance(v, list) and len(v) == 2 and all(isinstance(x, int) and not isinstance(x, bool) for x in v)):
+            raise bad
+        return (v[0], v[1])
+    if kind == "moves":
+        if isinstance(v, str):
+            if v not in MOVE_SETS:
+                raise bad
+            return MOVE_SETS[v]
+        if isinstance(v, list) and all(isinstance(m, list) and len(m) == 2 and all(isinstance(x, int) for x in m) for m in v):
+            return tuple((m[0], m[1]) for m in v)
+        raise bad
+    raise AssertionError(kind)  # pragma: no cover
+
+
+def _fail(key: str, value: Any) -> None:
+    raise ConfigError(f"key '{key}' must be {_KEYS[key][2]}, got {value!r}")
+
+
+def validate_scenario(sc: Scenario) -> Scenario:
+    """Range checks across keys; raises ConfigError naming the key."""
+    if not 0 < sc.p <= 1:
+        _fail("p", sc.p)
+    for key, attr, low in [("agents", "agents", 1), ("runs", "runs", 1), ("steps", "steps", 1), ("seed", "seed", 0),
+                           ("world.rows", "rows", 1), ("world.cols", "cols", 1)]:
+        if getattr(sc, attr) < low:
+            _fail(key, getattr(sc, attr))
+    if sc.world_kind not in WORLD_KINDS:
+        _fail("world.kind", sc.world_kind)
+    if not 1 <= sc.sets <= sc.rows * sc.cols:
+        _fail("world.sets", sc.sets)
+    if sc.world_kind == "homogeneous" and sc.sets != 1:
+        raise ConfigError(f"key 'world.sets' must be 1 for world.kind = 'homogeneous', got {sc.sets}")
+    if sc.inner is not None:
+        ih, iw = sc.inner
+        if not (1 <= ih <= sc.rows and 1 <= iw <= sc.cols):
+            raise ConfigError(f"key 'world.inner' {[ih, iw]} does not fit in the {sc.rows}x{sc.cols} map; "
+                              f"allowed: [rows, cols] with 1 <= rows <= {sc.rows}, 1 <= cols <= {sc.cols}")
+    if not sc.correlation_length > 0:
+        _fail("world.correlation_length", sc.correlation_length)
+    if sc.world_seed is not None and sc.world_seed < 0:
+        _fail("world.seed", sc.world_seed)
+    if sc.motion not in MOTION_KINDS:
+        _fail("motion.model", sc.motion)
+    for turn, adv in sc.moves:
+        if adv not in (0, 1) or not -3 <= turn <= 4:
+            raise ConfigError(f"key 'motion.moves' has move {[turn, adv]}; a move is [turn in -3..4, advance 0 or 1]")
+    if sc.odometry_accuracy is not None:
+        if not 0 < sc.odometry_accuracy <= 1:
+            _fail("motion.odometry_accuracy", sc.odometry_accuracy)
+        if sc.motion == "free":
+            raise ConfigError("key 'motion.odometry_accuracy' needs motion.model = 'nonholonomic' "
+                              "(body-frame odometry is defined on the heading state)")
+    if not 0 <= sc.adjacent_depth <= MAX_ADJACENT_DEPTH:
+        _fail("sensing.adjacent_depth", sc.adjacent_depth)
+    if sc.adjacent_depth > 0 and sc.motion == "free":
+        raise ConfigError("key 'sensing.adjacent_depth' > 0 needs motion.model = 'nonholonomic' "
+                          "(adjacent tiles are seen ahead of the heading)")
+    if sc.adjacent_schedule not in SCHEDULES:
+        _fail("sensing.adjacent_schedule", sc.adjacent_schedule)
+    if sc.broadcast not in BROADCAST_MODES:
+        _fail("cooperation.broadcast", sc.broadcast)
+    if sc.ranging_noise not in NOISE_MODELS:
+        _fail("cooperation.ranging_noise", sc.ranging_noise)
+    if sc.epsilon < 0:
+        _fail("cooperation.epsilon", sc.epsilon)
+    if not sc.sigma > 0:
+        _fail("cooperation.sigma", sc.sigma)
+    if not 0 <= sc.outlier < 1:
+        _fail("cooperation.outlier", sc.outlier)
+    if not 0 <= sc.drop_rate <= 1:
+        _fail("cooperation.drop_rate", sc.drop_rate)
+    for key, attr in [("cooperation.silent_agents", "silent_agents"), ("cooperation.late_agents", "late_agents")]:
+        if not 0 <= getattr(sc, attr) <= sc.agents:
+            raise ConfigError(f"key '{key}' must be an integer in 0..agents (= {sc.agents}), got {getattr(sc, attr)}")
+    for key, attr in [("cooperation.silent_after", "silent_after"), ("cooperation.join_after", "join_after")]:
+        if not 0 <= getattr(sc, attr) <= 1:
+            _fail(key, getattr(sc, attr))
+    if sc.on_conflict not in CONFLICT_POLICIES:
+        _fail("filter.on_conflict", sc.on_conflict)
+    return sc
+
+
+def scenario_fields() -> list[str]:
+    return [f.name for f in fields(Scenario)]

@@ -1,0 +1,296 @@
+"""MASSOL cooperation: messages and ring weights (Algorithm 1, eqs. 3.12-3.14, section 5.7).
+
+An agent ``h`` broadcasts a tiny message; a listener ``k`` measures only the
+scalar distance ``d_kh`` to it (RF ranging) and multiplies its belief at each
+tile ``i`` by the broadcaster's probability mass on the ring of radius
+``d_kh`` around ``i`` (eq. 3.13):
+
+    w(i) = sum_j  K(d_kh - dist(i, j))  q_h(j)
+
+where ``q_h`` is the broadcaster's distribution over tiles implied by its
+message and ``K`` is the ranging-noise kernel.
+
+Messages
+    * ``"sets"`` (eq. 3.12): the set probabilities ``P(S(x_h) = S_m)`` of the
+      broadcaster's running estimate; the listener spreads each set's mass
+      uniformly over its tiles, ``q_h(j) = P_m / |S_m|`` (eq. 3.13).
+    * ``"raw"`` (section 5.7): the broadcaster's latest raw-measurement
+      distribution over tiles, ``P(x_h | z_h)``, never passed through its own
+      filter, so successive messages are independent evidence.
+
+Ranging noise
+    * ``"bounded"``: ``|noise| <= epsilon``, ``K`` the indicator of
+      ``|d - dist| <= epsilon`` (the dissertation's hard ring).
+    * ``"gaussian"``: unbounded noise of standard deviation ``sigma``, with an
+      explicit outlier weight ``outlier``: ``P(d | i) = (1 - outlier) *
+      sum_j N(d; dist(i, j), sigma) q(j) + outlier / d_max``.  The outlier
+      term is a documented floor that keeps a wrong or wildly noisy range from
+      ever collapsing the belief.
+
+Computing the ring never builds an ``N x N`` table on big maps: the ring is a
+2-D convolution of ``q`` with a kernel over tile offsets.
+
+* ``method="table"`` (small maps): tile offsets are grouped into classes of
+  equal distance; a bounded ring is a contiguous run of classes, so each
+  message's ring is the exact 0/1 matrix ``[lo <= class(i, j) < hi]`` applied by
+  a matrix product, one product per distinct ring in the batch.  Exact.
+* ``method="fft"``: circular convolution on a ``(2H-1) x (2W-1)`` padded grid
+  with ``scipy.fft``; for bounded noise the kernel spectra are prefix sums
+  over distance classes, precomputed once when they fit in memory.  Round-off
+  below ``fft_tolerance`` (absolute; q sums to one) is set to exactly zero so
+  hard constraints stay hard.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+import scipy.fft
+
+from .grid import max_tile_distance
+
+BROADCAST_MODES = ("sets", "raw")
+NOISE_MODELS = ("bounded", "gaussian")
+RING_METHODS = ("auto", "table", "fft")
+# Exact-equality slack for distances that are square roots of integers.
+_DIST_TOL = 1e-9
+
+
+def set_message(belief: np.ndarray, world: np.ndarray, sets: int) -> np.ndarray:
+    """Set probabilities of a belief (eq. 3.12).
+
+    Parameters
+    ----------
+    belief : (..., H, W, D)
+    world : (..., H, W) int labels (broadcast against the belief's batch axes).
+
+    Returns
+    -------
+    (..., sets), sums to one.
+    """
+    tile = belief.sum(axis=-1)
+    onehot = world[..., None] == np.arange(sets)
+    return np.einsum("...hw,...hwm->...m", tile, onehot)
+
+
+def spread_set_message(set_probs: np.ndarray, world: np.ndarray, sets: int) -> np.ndarray:
+    """Tile distribution ``q(j) = P_m / |S_m|`` implied by a set message (eq. 3.13).
+
+    ``set_probs`` is ``(..., sets)``, ``world`` ``(..., H, W)``; returns ``(..., H, W)``.
+    Empty sets carry no tiles; their probability is dropped and q renormalised.
+    """
+    onehot = world[..., None] == np.arange(sets)
+    sizes = onehot.sum(axis=(-3, -2))
+    per_tile = np.divide(set_probs, sizes, out=np.zeros(np.broadcast_shapes(set_probs.shape, sizes.shape)), where=sizes > 0)
+    q = np.take_along_axis(per_tile[..., None, None, :], world[..., None].astype(np.int64), axis=-1)[..., 0]
+    q = np.broadcast_to(q, np.broadcast_shapes(q.shape, world.shape))
+    total = q.sum(axis=(-2, -1), keepdims=True)
+    return q / np.where(total > 0, total, 1.0)
+
+
+def raw_message(log_likelihood: np.ndarray) -> np.ndarray:
+    """Raw-measurement message (section 5.7): ``P(x | z)`` of the latest
+    observation under a uniform prior, marginalised over headings.
+
+    ``log_likelihood`` is ``(..., H, W, D)``; returns ``(..., H, W)``.
+    """
+    from .filter import normalized_likelihood
+
+    return normalized_likelihood(log_likelihood).sum(axis=-1)
+
+
+@dataclass(frozen=True)
+class RingGeometry:
+    """Distance classes of tile offsets on an ``rows x cols`` grid."""
+
+    rows: int
+    cols: int
+
+    @cached_property
+    def offset_distance(self) -> np.ndarray:
+        """``(2H-1, 2W-1)`` distance of offset ``(dr, dc)`` stored at
+        ``[dr % (2H-1), dc % (2W-1)]`` (circular layout for the FFT)."""
+        L1, L2 = 2 * self.rows - 1, 2 * self.cols - 1
+        dr = np.fft.ifftshift(np.arange(-(self.rows - 1), self.rows))
+        dc = np.fft.ifftshift(np.arange(-(self.cols - 1), self.cols))
+        out = np.hypot(dr[:, None], dc[None, :])
+        return out
+
+    @cached_property
+    def class_distance(self) -> np.ndarray:
+        """Sorted distinct tile distances ``(n_classes,)``."""
+        sq = np.unique(np.round(self.offset_distance**2).astype(np.int64))
+        return np.sqrt(sq.astype(float))
+
+    @cached_property
+    def offset_class(self) -> np.ndarray:
+        """``(2H-1, 2W-1)`` class index of each offset."""
+        sq = np.round(self.offset_distance**2).astype(np.int64)
+        return np.searchsorted(np.round(self.class_distance**2).astype(np.int64), sq)
+
+    @cached_property
+    def pair_class(self) -> np.ndarray:
+        """``(N, N)`` class index of every tile pair (small maps only)."""
+        r, c = np.divmod(np.arange(self.rows * self.cols), self.cols)
+        sq = (r[:, None] - r[None, :]) ** 2 + (c[:, None] - c[None, :]) ** 2
+        return np.searchsorted(np.round(self.class_distance**2).astype(np.int64), sq).astype(np.int32)
+
+    @property
+    def n_tiles(self) -> int:
+        return self.rows * self.cols
+
+    def ring_bounds(self, distance: np.ndarray, epsilon: float) -> tuple[np.ndarray, np.ndarray]:
+        """Class interval ``[lo, hi)`` of ``|class_distance - distance| <= epsilon``."""
+        d = np.asarray(distance, dtype=float)
+        lo = np.searchsorted(self.class_distance, d - epsilon - _DIST_TOL, side="left")
+        hi = np.searchsorted(self.class_distance, d + epsilon + _DIST_TOL, side="right")
+        return lo, np.maximum(hi, lo)
+
+    @cached_property
+    def fft_shape(self) -> tuple[int, int]:
+        return (scipy.fft.next_fast_len(2 * self.rows - 1, real=True), scipy.fft.next_fast_len(2 * self.cols - 1, real=True))
+
+    def _embed_kernel(self, kernel: np.ndarray) -> np.ndarray:
+        """Place ``(..., 2H-1, 2W-1)`` circular kernels into the FFT grid."""
+        L1, L2 = self.fft_shape
+        H, W = self.rows, self.cols
+        out = np.zeros(kernel.shape[:-2] + (L1, L2))
+        # rows: offsets 0..H-1 at the start, negative offsets at the end
+        rs = [(slice(0, H), slice(0, H)), (slice(L1 - (H - 1), L1), slice(H, 2 * H - 1))]
+        cs = [(slice(0, W), slice(0, W)), (slice(L2 - (W - 1), L2), slice(W, 2 * W - 1))]
+        for dst_r, src_r in rs:
+            for dst_c, src_c in cs:
+                out[..., dst_r, dst_c] = kernel[..., src_r, src_c]
+        return out
+
+    @cached_property
+    def class_prefix_spectra(self) -> np.ndarray:
+        """``(n_classes + 1, L1, L2//2 + 1)`` complex spectra of the kernels
+        ``[class(offset) < c]``: a bounded ring's spectrum is a difference of two."""
+        n = len(self.class_distance)
+        indicator = (self.offset_class[None] < np.arange(n + 1)[:, None, None]).astype(float)
+        return scipy.fft.rfft2(self._embed_kernel(indicator), workers=-1)
+
+    def prefix_spectra_bytes(self) -> int:
+        L1, L2 = self.fft_shape
+        return (len(self.class_distance) + 1) * L1 * (L2 // 2 + 1) * 16
+
+
+def ring_weights(
+    q: np.ndarray,
+    distance: np.ndarray,
+    geometry: RingGeometry,
+    noise: str = "bounded",
+    epsilon: float = 0.0,
+    sigma: float = 1.0,
+    outlier: float = 1e-3,
+    method: str = "auto",
+    fft_tolerance: float = 1e-12,
+    max_table_tiles: int = 256,
+    max_spectra_bytes: int = 64 * 2**20,
+) -> np.ndarray:
+    """Ring weights ``w(i)`` of eq. 3.13 for a batch of messages.
+
+    Parameters
+    ----------
+    q : (B, H, W) broadcaster tile distributions (each sums to one).
+    distance : (B,) measured ranges, tile units.
+    geometry : RingGeometry of the map.
+    noise : {"bounded", "gaussian"}
+    epsilon : ring half-width for bounded noise (tile units, >= 0).
+    sigma, outlier : Gaussian noise standard deviation (tile units, > 0) and
+        outlier weight in [0, 1).
+    method : {"auto", "table", "fft"}; "auto" uses "table" for bounded noise
+        on maps of at most ``max_table_tiles`` tiles, else "fft".
+
+    Returns
+    -------
+    (B, H, W) non-negative weights (unnormalised likelihood of the range).
+    """
+    q = np.asarray(q, dtype=float)
+    distance = np.asarray(distance, dtype=float)
+    B, H, W = q.shape
+    if (H, W) != (geometry.rows, geometry.cols):
+        raise ValueError(f"messages are {H}x{W}, the ring geometry is {geometry.rows}x{geometry.cols}")
+    if distance.shape != (B,):
+        raise ValueError(f"need one range per message: {B} messages, distances of shape {distance.shape}")
+    if noise not in NOISE_MODELS:
+        raise ValueError(f"ranging noise must be one of {NOISE_MODELS}, got {noise!r}")
+    if method not in RING_METHODS:
+        raise ValueError(f"ring method must be one of {RING_METHODS}, got {method!r}")
+    if epsilon < 0:
+        raise ValueError(f"epsilon must be >= 0, got {epsilon}")
+    if B == 0:
+        return np.zeros((0, H, W))
+    if noise == "gaussian":
+        if not sigma > 0:
+            raise ValueError(f"sigma must be > 0, got {sigma}")
+        if not 0 <= outlier < 1:
+            raise ValueError(f"outlier weight must lie in [0, 1), got {outlier}")
+        d = geometry.offset_distance
+        kernel = np.exp(-0.5 * ((distance[:, None, None] - d[None]) / sigma) ** 2) / (sigma * np.sqrt(2 * np.pi))
+        w = _fft_ring(q, geometry, geometry_kernel_spectra(geometry, kernel))
+        w = np.maximum(w, 0.0)
+        return (1.0 - outlier) * w + outlier / max_tile_distance(H, W)
+    if method == "auto":
+        method = "table" if H * W <= max_table_tiles else "fft"
+    lo, hi = geometry.ring_bounds(distance, epsilon)
+    if method == "table":
+        return _table_ring(q, geometry, lo, hi)
+    if geometry.prefix_spectra_bytes() <= max_spectra_bytes:
+        spectra = geometry.class_prefix_spectra
+        ks = spectra[hi] - spectra[lo]
+    else:
+        d = geometry.offset_distance
+        kernel = (np.abs(d[None] - distance[:, None, None]) <= epsilon + _DIST_TOL).astype(float)
+        ks = geometry_kernel_spectra(geometry, kernel)
+    w = _fft_ring(q, geometry, ks)
+    return np.where(w > fft_tolerance, w, 0.0)
+
+
+def geometry_kernel_spectra(geometry: RingGeometry, kernel: np.ndarray) -> np.ndarray:
+    """rfft2 of ``(B, 2H-1, 2W-1)`` circular offset kernels on the FFT grid."""
+    return scipy.fft.rfft2(geometry._embed_kernel(kernel), workers=-1)
+
+
+def _fft_ring(q: np.ndarray, geometry: RingGeometry, kernel_spectra: np.ndarray) -> np.ndarray:
+    H, W = geometry.rows, geometry.cols
+    qs = scipy.fft.rfft2(q, s=geometry.fft_shape, workers=-1)
+    return scipy.fft.irfft2(qs * kernel_spectra, s=geometry.fft_shape, workers=-1)[..., :H, :W]
+
+
+def _table_ring(q: np.ndarray, geometry: RingGeometry, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    B, H, W = q.shape
+    flat = q.reshape(B, H * W)
+    out = np.zeros((B, H * W))
+    pair_class = geometry.pair_class
+    keys = lo.astype(np.int64) * (len(geometry.class_distance) + 1) + hi
+    uniq, inverse = np.unique(keys, return_inverse=True)
+    order = np.argsort(inverse, kind="stable")
+    bounds = np.searchsorted(inverse[order], np.arange(len(uniq) + 1))
+    # One exact 0/1 ring matrix per distinct ring in the batch (a handful of
+    # distance classes), applied to every message that shares it.
+    for u, key in enumerate(uniq):
+        a, b = divmod(int(key), len(geometry.class_distance) + 1)
+        if b <= a:
+            continue
+        idx = order[bounds[u] : bounds[u + 1]]
+        ring = ((pair_class >= a) & (pair_class < b)).astype(float)
+        out[idx] = flat[idx] @ ring  # ring is symmetric
+    return out.reshape(B, H, W)
+
+
+def dense_ring_weights(q: np.ndarray, distance: float, epsilon: float) -> np.ndarray:
+    """Brute-force eq. 3.13 for one message on a small grid: loop over tile
+    pairs with an explicit distance table (a reference for the tests)."""
+    H, W = q.shape
+    w = np.zeros((H, W))
+    for r in range(H):
+        for c in range(W):
+            for r2 in range(H):
+                for c2 in range(W):
+                    if abs(np.hypot(r - r2, c - c2) - distance) <= epsilon + _DIST_TOL:
+                        w[r, c] += q[r2, c2]
+    return w

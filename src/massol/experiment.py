@@ -1,0 +1,50 @@
+"""Run a sweep of scenarios and collect result rows (no printing, no files)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable
+
+from .config import Sweep
+from .metrics import METRIC_NAMES
+from .simulate import SimulationResult, simulate
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    """Rows (one per sweep point, each with the swept knobs' values, always
+    ``agents``, every metric and its standard error) and the config."""
+
+    config: dict[str, Any]
+    swept: tuple[str, ...]
+    rows: tuple[dict[str, Any], ...]
+    series: tuple[dict[str, list[float]], ...]
+
+    def to_json(self) -> dict[str, Any]:
+        return {"config": self.config, "swept": list(self.swept), "results": list(self.rows),
+                "series": list(self.series)}
+
+
+def total_work(sweep: Sweep) -> int:
+    """Run-steps in the whole sweep (for a progress bar)."""
+    return sum(sc.runs * sc.steps for _, sc in sweep.points())
+
+
+def run_sweep(sweep: Sweep, progress: Callable[[int], None] | None = None) -> SweepResult:
+    swept = tuple(k for k in sweep.axes if k != "agents")
+    rows, series = [], []
+    for values, sc in sweep.points():
+        res: SimulationResult = simulate(sc, progress=progress)
+        summary = res.summary()
+        row: dict[str, Any] = {k: v for k, v in values.items() if k != "agents"}
+        row["agents"] = sc.agents
+        for name in METRIC_NAMES:
+            row[name] = summary[name]
+            row[name + "_se"] = summary[name + "_se"]
+        row["runs"] = sc.runs
+        row["steps"] = sc.steps
+        row["conflicts"] = res.conflicts
+        rows.append(row)
+        series.append({**{k: v for k, v in row.items() if k in swept or k == "agents"},
+                       **{k: [float(x) for x in v] for k, v in res.series.items()}})
+    return SweepResult(config=sweep.config_dict(), swept=swept, rows=tuple(rows), series=tuple(series))

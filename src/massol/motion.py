@@ -1,0 +1,285 @@
+"""Motion models: the Markov transition ``x(t+1) = T x(t)`` (eqs. 3.11, 5.3).
+
+Two models, both left-stochastic and applied in O(states x moves) with shifted
+slices, never as a dense ``states x states`` matrix:
+
+* **free** (section 3.6.1): stay, or move to one of the 8 neighbouring tiles,
+  uniformly over the legal moves (moves that stay on the map).  ``D = 1``.
+* **nonholonomic** (section 5.5, figure 5-5): the state is (tile, heading);
+  a move is a rotation by ``turn`` heading steps (|turn| <= 1 in the default
+  move set) followed by an optional advance of one tile along the *new*
+  heading.  A move that would leave the map is illegal.  ``D = 8``.
+
+The move set is data.  ``"unicycle6"`` (default) is {-1, 0, +1} turns x
+{stay, advance}.  ``"dissertation8"`` is the "at most 8 legal moves" reading
+of figure 5-5: the three advancing moves, the three in-place turns, and two
+sharp in-place turns of +-2 steps.  Any list of ``(turn, advance)`` pairs is
+accepted.
+
+Odometry (section 5.6): the agent reports which body-frame move it made,
+correct with probability ``accuracy`` and otherwise uniformly one of the other
+moves.  The transition becomes ``T(x' | x, m_obs) = sum_m P(m | x, m_obs)
+[x' = x + m]`` with ``P(m | x, m_obs) ∝ P(m_obs | m) P(m | x)``: the weights of
+T move toward the reported motion while every column still sums to one (the
+agent knows what it did, not what it could have done, so odometry alone never
+says "I am at an edge").  When ``accuracy = 1`` and the reported move is
+illegal at ``x`` the weights are all zero; that state then falls back to the
+uniform legal-move prior, an explicit policy tested in ``tests/test_motion.py``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from .grid import FREE_STEPS, HEADING_STEPS, N_HEADINGS, add_shifted
+
+MOVE_SETS: dict[str, tuple[tuple[int, int], ...]] = {
+    "unicycle6": ((0, 0), (-1, 0), (1, 0), (0, 1), (-1, 1), (1, 1)),
+    "dissertation8": ((0, 0), (-1, 0), (1, 0), (-2, 0), (2, 0), (0, 1), (-1, 1), (1, 1)),
+}
+MOTION_KINDS = ("free", "nonholonomic")
+
+
+@dataclass(frozen=True)
+class MotionModel:
+    """A motion model on an ``rows x cols`` grid.
+
+    Parameters
+    ----------
+    rows, cols : int
+        Grid size in tiles.
+    kind : {"free", "nonholonomic"}
+    moves : tuple of (turn, advance)
+        Nonholonomic move set (ignored by the free model, whose moves are the
+        9 offsets stay/N/NE/.../NW).
+    """
+
+    rows: int
+    cols: int
+    kind: str = "free"
+    moves: tuple[tuple[int, int], ...] = MOVE_SETS["unicycle6"]
+
+    def __post_init__(self):
+        if self.kind not in MOTION_KINDS:
+            raise ValueError(f"motion model must be one of {MOTION_KINDS}, got {self.kind!r}")
+        if self.rows < 1 or self.cols < 1:
+            raise ValueError(f"grid must be at least 1x1, got {self.rows}x{self.cols}")
+        if self.kind == "nonholonomic":
+            if len(self.moves) == 0:
+                raise ValueError("the nonholonomic move set is empty")
+            for m in self.moves:
+                if len(m) != 2 or m[1] not in (0, 1) or not (-3 <= m[0] <= 4):
+                    raise ValueError(f"a move is (turn in -3..4, advance in {{0, 1}}), got {m}")
+            if len(set(map(tuple, self.moves))) != len(self.moves):
+                raise ValueError(f"the move set has duplicate moves: {self.moves}")
+
+    @property
+    def headings(self) -> int:
+        """Size ``D`` of the heading axis of a belief under this model."""
+        return 1 if self.kind == "free" else N_HEADINGS
+
+    @property
+    def n_moves(self) -> int:
+        return len(FREE_STEPS) if self.kind == "free" else len(self.moves)
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return (self.rows, self.cols, self.headings)
+
+    def legal(self, region: np.ndarray | None = None) -> np.ndarray:
+        """``(H, W, D, n_moves)`` bool: move legal from the state, i.e. the
+        destination lies on the map (and inside ``region``, an ``(H, W)`` bool
+        mask, if given: used for the true walk of the edge-free setup)."""
+        H, W, D = self.shape
+        allowed = np.ones((H, W), bool) if region is None else np.asarray(region, bool)
+        rr, cc = np.meshgrid(np.arange(H), np.arange(W), indexing="ij")
+        out = np.zeros((H, W, D, self.n_moves), dtype=bool)
+        for m in range(self.n_moves):
+            for h in range(D):
+                dr, dc = self.move_offset(m, h)
+                r2, c2 = rr + dr, cc + dc
+                inside = (r2 >= 0) & (r2 < H) & (c2 >= 0) & (c2 < W)
+                ok = np.zeros((H, W), bool)
+                ok[inside] = allowed[r2[inside], c2[inside]]
+                out[:, :, h, m] = ok & allowed
+        return out
+
+    def move_offset(self, m: int, h: int) -> tuple[int, int]:
+        """Tile offset of move ``m`` from heading ``h``."""
+        if self.kind == "free":
+            return int(FREE_STEPS[m, 0]), int(FREE_STEPS[m, 1])
+        turn, adv = self.moves[m]
+        h2 = (h + turn) % N_HEADINGS
+        return int(adv * HEADING_STEPS[h2, 0]), int(adv * HEADING_STEPS[h2, 1])
+
+    def move_turn(self, m: int) -> int:
+        return 0 if self.kind == "free" else int(self.moves[m][0])
+
+    @cached_property
+    def legal_table(self) -> np.ndarray:
+        return self.legal()
+
+    @cached_property
+    def uniform_weights(self) -> np.ndarray:
+        """``(H, W, D, n_moves)`` P(m | x) uniform over legal moves."""
+        legal = self.legal_table.astype(float)
+        return legal / legal.sum(axis=-1, keepdims=True)
+
+    @cached_property
+    def _legal_flat(self) -> np.ndarray:
+        return self.legal_table.reshape(-1, self.n_moves).astype(float)
+
+
+def odometry_likelihood(reported: np.ndarray, n_moves: int, accuracy: float) -> np.ndarray:
+    """``P(m_obs | m)`` for every true move ``m``.
+
+    Parameters
+    ----------
+    reported : int array, shape (...)
+        Reported body-frame move index.
+    accuracy : float in (0, 1]
+        Probability the report is the true move; errors are uniform over the
+        other ``n_moves - 1`` moves.
+
+    Returns
+    -------
+    (..., n_moves) float array.
+    """
+    if not 0 < accuracy <= 1:
+        raise ValueError(f"odometry accuracy must lie in (0, 1], got {accuracy}")
+    reported = np.asarray(reported)
+    wrong = (1.0 - accuracy) / (n_moves - 1) if n_moves > 1 else 0.0
+    out = np.full(reported.shape + (n_moves,), wrong)
+    np.put_along_axis(out, reported[..., None], accuracy, axis=-1)
+    return out
+
+
+def predict(belief: np.ndarray, model: MotionModel, odometry: np.ndarray | None = None) -> np.ndarray:
+    """Prediction step (eq. 3.7): ``b'(x') = sum_x T(x' | x) b(x)``.
+
+    Parameters
+    ----------
+    belief : (..., H, W, D) float array
+        Distribution over states; leading axes batch runs and agents.
+    model : MotionModel
+    odometry : (..., n_moves) float array or None
+        ``P(m_obs | m)`` from :func:`odometry_likelihood` for each batch
+        element, or None for the uniform random-walk prior.
+
+    Returns
+    -------
+    (..., H, W, D) array; mass is conserved (T is left-stochastic).
+    """
+    H, W, D = model.shape
+    if belief.shape[-3:] != (H, W, D):
+        raise ValueError(f"belief has state shape {belief.shape[-3:]}, the motion model needs {(H, W, D)}")
+    legal = model.legal_table
+    if odometry is None:
+        weights_of = lambda m: belief * model.uniform_weights[..., m]  # noqa: E731
+    else:
+        odometry = np.asarray(odometry, dtype=float)
+        if odometry.shape[-1] != model.n_moves:
+            raise ValueError(f"odometry has {odometry.shape[-1]} moves, the model has {model.n_moves}")
+        # Normaliser s(x) = sum_m P(m_obs | m) [m legal at x]   (section 5.6)
+        s = (odometry @ model._legal_flat.T).reshape(odometry.shape[:-1] + (H, W, D))
+        stuck = s <= 0.0
+        b_over_s = belief / np.where(stuck, 1.0, s)
+        any_stuck = bool(stuck.any())
+
+        def weights_of(m):
+            w = b_over_s * (legal[..., m] * odometry[..., m, None, None, None])
+            if any_stuck:
+                w = np.where(stuck, belief * model.uniform_weights[..., m], w)
+            return w
+
+    if model.kind == "free":
+        out = np.zeros(np.broadcast_shapes(belief.shape, (H, W, D)))
+        spatial = np.moveaxis(out, -1, -3)  # a view: (..., D, H, W)
+        for m in range(model.n_moves):
+            dr, dc = FREE_STEPS[m]
+            add_shifted(spatial, np.moveaxis(weights_of(m), -1, -3), int(dr), int(dc))
+        return out
+
+    stay = np.zeros(np.broadcast_shapes(belief.shape, (H, W, D)))
+    advance = np.zeros_like(stay)
+    for m, (turn, adv) in enumerate(model.moves):
+        moved = np.roll(weights_of(m), turn, axis=-1)  # new heading h + turn
+        if adv:
+            advance += moved
+        else:
+            stay += moved
+    out = np.moveaxis(stay, -1, -3)  # a view: (..., D, H, W)
+    adv = np.moveaxis(advance, -1, -3)
+    for h in range(D):
+        dr, dc = HEADING_STEPS[h]
+        add_shifted(out[..., h, :, :], adv[..., h, :, :], int(dr), int(dc))
+    return stay
+
+
+def dense_transition(model: MotionModel, odometry: np.ndarray | None = None) -> np.ndarray:
+    """The explicit ``(S, S)`` left-stochastic matrix T for a small grid.
+
+    Built by a plain loop over states; a reference for tests, never used in
+    the filter.  ``T[j, i] = P(x(t+1) = j | x(t) = i)``, state index
+    ``(row * W + col) * D + heading``.
+    """
+    H, W, D = model.shape
+    S = H * W * D
+    T = np.zeros((S, S))
+    legal = model.legal_table
+    for r in range(H):
+        for c in range(W):
+            for h in range(D):
+                i = (r * W + c) * D + h
+                ms = [m for m in range(model.n_moves) if legal[r, c, h, m]]
+                w = np.array([1.0 if odometry is None else odometry[m] for m in ms])
+                if w.sum() <= 0:
+                    w = np.ones(len(ms))
+                w = w / w.sum()
+                for m, wm in zip(ms, w):
+                    dr, dc = model.move_offset(m, h)
+                    h2 = (h + model.move_turn(m)) % D if D > 1 else 0
+                    j = ((r + dr) * W + (c + dc)) * D + h2
+                    T[j, i] += wm
+    return T
+
+
+def sample_moves(legal: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Pick a move uniformly among the legal ones.
+
+    Parameters
+    ----------
+    legal : (..., n_moves) bool, legal moves at each walker's current state.
+    u : (...) uniforms in [0, 1).
+
+    Returns
+    -------
+    (...) int move indices.
+    """
+    counts = legal.sum(axis=-1)
+    k = np.minimum((u * counts).astype(np.int64), counts - 1)
+    return np.argmax(np.cumsum(legal, axis=-1) > k[..., None], axis=-1)
+
+
+def apply_moves(model: MotionModel, rows, cols, headings, moves):
+    """Advance walkers: returns new (rows, cols, headings) int arrays."""
+    rows, cols, headings, moves = map(np.asarray, (rows, cols, headings, moves))
+    if model.kind == "free":
+        return rows + FREE_STEPS[moves, 0], cols + FREE_STEPS[moves, 1], headings
+    mv = np.asarray(model.moves)
+    new_h = (headings + mv[moves, 0]) % N_HEADINGS
+    adv = mv[moves, 1]
+    return rows + adv * HEADING_STEPS[new_h, 0], cols + adv * HEADING_STEPS[new_h, 1], new_h
+
+
+def report_odometry(true_moves: np.ndarray, n_moves: int, accuracy: float, u_ok: np.ndarray, u_which: np.ndarray):
+    """Noisy odometry reports: the true move with probability ``accuracy``,
+    else uniformly one of the other moves.  ``u_ok``, ``u_which`` uniforms."""
+    true_moves = np.asarray(true_moves)
+    if n_moves == 1:
+        return true_moves.copy()
+    other = (true_moves + 1 + (u_which * (n_moves - 1)).astype(np.int64)) % n_moves
+    return np.where(u_ok < accuracy, true_moves, other)

@@ -1,0 +1,98 @@
+"""Tables and plots of sweep results (an edge module: text and PNG files).
+
+Plots follow figures 3-3, 3-4 and 5-7..5-12: one PNG per metric, bars per
+agent count grouped by the other swept knobs (p, ...), with standard-error
+whiskers.  matplotlib is imported lazily with the Agg backend.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Sequence
+
+from .metrics import TABLE_METRICS
+
+LABELS = {
+    "fraction_correct": "fraction correct (↑)",
+    "fraction_correct_tile": "fraction correct, tile only (↑)",
+    "distance_error": "distance error / max distance (↓)",
+    "heading_error": "heading error / headings (↓)",
+    "steps_to_first_match": "steps to first match / flight (↓)",
+    "entropy_remaining": "entropy remaining (↓)",
+    "map_confidence": "MAP confidence P1-P2 (↑)",
+    "map_confidence_correct": "MAP confidence when correct (↑)",
+}
+
+
+def _fmt(v: Any, se: Any = None) -> str:
+    if v is None:
+        return "—"
+    if isinstance(v, float):
+        s = f"{v:.4f}"
+        if se is not None:
+            s += f" ±{se:.4f}"
+        return s
+    return str(v)
+
+
+def format_table(rows: Sequence[dict[str, Any]], swept: Sequence[str], metrics: Sequence[str] = TABLE_METRICS,
+                 markdown: bool = False) -> str:
+    """A readable table: one line per result row, metric ± standard error."""
+    head = list(swept) + ["agents"] + list(metrics)
+    body = [[_fmt(r[k]) for k in list(swept) + ["agents"]] + [_fmt(r[m], r.get(m + "_se")) for m in metrics] for r in rows]
+    widths = [max(len(h), *(len(b[i]) for b in body)) for i, h in enumerate(head)]
+    if markdown:
+        lines = ["| " + " | ".join(h.ljust(w) for h, w in zip(head, widths)) + " |",
+                 "|" + "|".join("-" * (w + 2) for w in widths) + "|"]
+        lines += ["| " + " | ".join(c.ljust(w) for c, w in zip(b, widths)) + " |" for b in body]
+    else:
+        lines = ["  ".join(h.ljust(w) for h, w in zip(head, widths)), "  ".join("-" * w for w in widths)]
+        lines += ["  ".join(c.ljust(w) for c, w in zip(b, widths)) for b in body]
+    return "\n".join(lines)
+
+
+def plot_metrics(rows: Sequence[dict[str, Any]], swept: Sequence[str], out_dir: str | Path, title: str = "",
+                 metrics: Sequence[str] = TABLE_METRICS) -> list[Path]:
+    """One grouped bar chart per metric; returns the PNG paths written."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    groups: list[tuple] = []
+    for r in rows:
+        g = tuple(r[k] for k in swept)
+        if g not in groups:
+            groups.append(g)
+    agents = sorted({r["agents"] for r in rows})
+    written = []
+    for metric in metrics:
+        if all(r.get(metric) is None for r in rows):
+            continue
+        fig, ax = plt.subplots(figsize=(6.4, 4.0))
+        width = 0.8 / len(agents)
+        x = np.arange(len(groups))
+        for j, k in enumerate(agents):
+            vals, errs = [], []
+            for g in groups:
+                match = [r for r in rows if r["agents"] == k and tuple(r[s] for s in swept) == g]
+                v = match[0].get(metric) if match else None
+                e = match[0].get(metric + "_se") if match else None
+                vals.append(np.nan if v is None else v)
+                errs.append(0.0 if e is None else e)
+            ax.bar(x + (j - (len(agents) - 1) / 2) * width, vals, width, yerr=errs, capsize=2, label=f"{k} agent{'s' if k > 1 else ''}")
+        ax.set_xticks(x)
+        ax.set_xticklabels([", ".join(f"{s}={v}" for s, v in zip(swept, g)) or "all" for g in groups])
+        ax.set_ylabel(LABELS.get(metric, metric))
+        ax.set_title(f"{title}: {metric}" if title else metric)
+        ax.legend(fontsize="small")
+        ax.grid(axis="y", alpha=0.3)
+        fig.tight_layout()
+        path = out_dir / f"{metric}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        written.append(path)
+    return written

@@ -1,0 +1,279 @@
+"""Vectorised Monte Carlo harness (sections 3.6.2, 5.9).
+
+Every run is a world (a new one per run unless ``world_seed`` fixes it), ``K``
+agents taking random walks, and one filter per agent.  Runs are batched: the
+belief array is ``(runs, agents, H, W, D)`` and every step is a handful of
+array operations over the whole batch.
+
+Randomness is reproducible per run and independent of batching: run ``r``'s
+world comes from ``SeedSequence(seed, spawn_key=(r, 0))`` and agent ``k``'s
+walk, odometry, sensing and listening noise from ``spawn_key=(r, 1 + k)``,
+each drawn for the whole flight up front.  Agent ``k`` of run ``r`` therefore
+flies the same path and sees the same sensor noise whatever the batch size,
+the number of other agents or the value of ``p`` (common random numbers make
+the comparisons between agent counts sharper).
+
+One step: every agent moves (uniform over legal moves, inside the inner
+region of the edge-free setup), predicts with its odometry, senses (own tile
+plus adjacent tiles per the schedule), updates, broadcasts its message, then
+folds in the ring weights of every message it received (eq. 3.14).  Messages
+are lost independently with ``drop_rate``; ``silent_agents`` (the highest
+agent indices) stop transmitting after ``silent_after`` of the flight, and
+``late_agents`` (the next highest) only start transmitting after
+``join_after`` of it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from . import cooperation, grid, motion, sensing
+from .config import Scenario
+from .filter import map_margin, uniform_belief, update
+from .metrics import METRIC_NAMES, entropy_bits
+
+# uniforms per agent per step: move, odometry ok, odometry which
+_N_MOTION_U = 3
+_N_SEEN = 1 + 3 * sensing.MAX_ADJACENT_DEPTH
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    """Per-run metrics (each ``(runs,)``, averaged over agents and steps),
+    their summary, and per-step series averaged over runs and agents."""
+
+    scenario: Scenario
+    per_run: dict[str, np.ndarray]
+    series: dict[str, np.ndarray] = field(default_factory=dict)
+    conflicts: int = 0
+
+    def summary(self) -> dict[str, float | None]:
+        out: dict[str, float | None] = {}
+        n = len(next(iter(self.per_run.values())))
+        for name, values in self.per_run.items():
+            finite = values[np.isfinite(values)]
+            if len(finite) == 0:
+                out[name] = None
+                out[name + "_se"] = None
+                continue
+            out[name] = float(finite.mean())
+            out[name + "_se"] = float(finite.std(ddof=1) / np.sqrt(len(finite))) if len(finite) > 1 else 0.0
+        out["runs"] = n
+        return out
+
+
+def make_world(sc: Scenario, rng: np.random.Generator) -> np.ndarray:
+    if sc.world_kind == "homogeneous" or sc.sets == 1:
+        return grid.homogeneous_world(sc.rows, sc.cols)
+    if sc.world_kind == "uniform":
+        return grid.uniform_world(sc.rows, sc.cols, sc.sets, rng)
+    return grid.correlated_world(sc.rows, sc.cols, sc.sets, sc.correlation_length, rng)
+
+
+def _run_streams(sc: Scenario, run_ids: np.ndarray):
+    """Draw every random number of the given runs (the only per-run loop,
+    outside the time loop)."""
+    K, T = sc.agents, sc.steps
+    worlds, starts, mot, sen, rng_u, rng_n, drop_u = [], [], [], [], [], [], []
+    fixed = None
+    if sc.world_seed is not None:
+        fixed = make_world(sc, np.random.default_rng(np.random.SeedSequence(sc.world_seed)))
+    for r in run_ids:
+        if fixed is None:
+            worlds.append(make_world(sc, np.random.default_rng(np.random.SeedSequence(sc.seed, spawn_key=(int(r), 0)))))
+        else:
+            worlds.append(fixed)
+        a_start, a_mot, a_sen, a_ru, a_rn, a_drop = [], [], [], [], [], []
+        for k in range(K):
+            g = np.random.default_rng(np.random.SeedSequence(sc.seed, spawn_key=(int(r), 1 + k)))
+            a_start.append(g.random(3))
+            a_mot.append(g.random((T, _N_MOTION_U)))
+            a_sen.append(g.random((T, _N_SEEN, 2)))
+            a_ru.append(g.random((T, K)))
+            a_rn.append(g.standard_normal((T, K)))
+            a_drop.append(g.random((T, K)))
+        starts.append(a_start)
+        mot.append(a_mot)
+        sen.append(a_sen)
+        rng_u.append(a_ru)
+        rng_n.append(a_rn)
+        drop_u.append(a_drop)
+    return (np.stack(worlds), np.asarray(starts), np.asarray(mot), np.asarray(sen),
+            np.asarray(rng_u), np.asarray(rng_n), np.asarray(drop_u))
+
+
+def transmit_schedule(sc: Scenario) -> np.ndarray:
+    """``(steps, agents)`` bool: does agent k transmit at step t."""
+    K, T = sc.agents, sc.steps
+    tx = np.ones((T, K), dtype=bool)
+    t = np.arange(T)[:, None]
+    silent = np.arange(K) >= K - sc.silent_agents
+    late = (np.arange(K) >= K - sc.silent_agents - sc.late_agents) & ~silent
+    tx &= ~(silent[None, :] & (t >= sc.silent_after * T))
+    tx &= ~(late[None, :] & (t < sc.join_after * T))
+    return tx
+
+
+def simulate(
+    sc: Scenario,
+    chunk: int | None = None,
+    progress: Callable[[int], None] | None = None,
+    ring_method: str = "auto",
+) -> SimulationResult:
+    """Run ``sc.runs`` Monte Carlo runs of one scenario point.
+
+    ``chunk`` bounds how many runs are batched at once (default: sized to keep
+    the belief batch around 64 MB); results do not depend on it.
+    ``progress(n)`` is called with the number of run-steps just completed.
+    """
+    states = sc.rows * sc.cols * sc.headings
+    if chunk is None:
+        chunk = int(max(1, min(sc.runs, 8e6 // (states * sc.agents))))
+    per_run: dict[str, list[np.ndarray]] = {name: [] for name in METRIC_NAMES}
+    series_sum: dict[str, np.ndarray] = {}
+    conflicts = 0
+    for start in range(0, sc.runs, chunk):
+        ids = np.arange(start, min(sc.runs, start + chunk))
+        metrics, series, n_conf = _simulate_chunk(sc, ids, progress, ring_method)
+        conflicts += n_conf
+        for name, v in metrics.items():
+            per_run[name].append(v)
+        for name, s in series.items():
+            series_sum[name] = series_sum.get(name, 0.0) + s * len(ids)
+    return SimulationResult(
+        scenario=sc,
+        per_run={k: np.concatenate(v) for k, v in per_run.items()},
+        series={k: v / sc.runs for k, v in series_sum.items()},
+        conflicts=conflicts,
+    )
+
+
+def _simulate_chunk(sc: Scenario, run_ids: np.ndarray, progress, ring_method: str):
+    R, K, T = len(run_ids), sc.agents, sc.steps
+    H, W = sc.rows, sc.cols
+    model = motion.MotionModel(H, W, sc.motion, sc.moves)
+    D = model.headings
+    region = grid.region_mask(H, W, sc.inner)
+    truth_legal = model.legal(region)
+    r0, r1, c0, c1 = grid.inner_region(H, W, sc.inner)
+    worlds, starts, mot_u, sen_u, rng_u, rng_n, drop_u = _run_streams(sc, run_ids)
+    table = sensing.set_loglik_table(worlds, sc.sets, sc.p)  # (R, M, H, W)
+    schedule = sensing.depth_schedule(T, sc.adjacent_depth, sc.adjacent_schedule)
+    tx = transmit_schedule(sc)
+    geometry = cooperation.RingGeometry(H, W)
+    dmax = grid.max_tile_distance(H, W)
+    run_ix = np.arange(R)[:, None]
+    onehot = (worlds.reshape(R, H * W, 1) == np.arange(sc.sets)).astype(float)  # (R, N, M)
+    sizes = onehot.sum(axis=1, keepdims=True)  # (R, 1, M)
+    inv_sizes = np.divide(1.0, sizes, out=np.zeros_like(sizes), where=sizes > 0)
+
+    pos_r = r0 + np.minimum((starts[..., 0] * (r1 - r0)).astype(np.int64), r1 - r0 - 1)
+    pos_c = c0 + np.minimum((starts[..., 1] * (c1 - c0)).astype(np.int64), c1 - c0 - 1)
+    head = np.minimum((starts[..., 2] * D).astype(np.int64), D - 1)
+    belief = uniform_belief((R, K, H, W, D))
+    h_max = np.log2(H * W * D)
+
+    acc = {name: np.zeros((R, K)) for name in ("correct", "correct_tile", "distance", "heading", "margin", "margin_correct")}
+    first = np.full((R, K), np.nan)
+    series = {"fraction_correct": np.zeros(T), "distance_error": np.zeros(T), "map_confidence": np.zeros(T)}
+    n_conf = 0
+
+    for t in range(T):
+        # --- truth moves and odometry --------------------------------------
+        legal_here = truth_legal[pos_r, pos_c, head]
+        moves = motion.sample_moves(legal_here, mot_u[:, :, t, 0])
+        pos_r, pos_c, head = motion.apply_moves(model, pos_r, pos_c, head, moves)
+        odo = None
+        if sc.odometry_accuracy is not None:
+            reported = motion.report_odometry(moves, model.n_moves, sc.odometry_accuracy, mot_u[:, :, t, 1], mot_u[:, :, t, 2])
+            odo = motion.odometry_likelihood(reported, model.n_moves, sc.odometry_accuracy)
+        belief = motion.predict(belief, model, odo)
+
+        # --- own sensing -----------------------------------------------------
+        depth = int(schedule[t])
+        sr, sc_, on_map = sensing.seen_tiles(H, W, pos_r, pos_c, head, depth)
+        n_seen = sr.shape[-1]
+        true_sets = worlds[run_ix[..., None], np.clip(sr, 0, H - 1), np.clip(sc_, 0, W - 1)]
+        u = sen_u[:, :, t, :n_seen]
+        observed = sensing.observe_sets(true_sets, sc.sets, sc.p, u[..., 0], u[..., 1])
+        observed = np.where(on_map, observed, -1)
+        loglik = sensing.observation_loglik(table, observed, depth, D)
+        res = update(belief, loglik, sc.on_conflict)
+        belief, n_conf = res.posterior, n_conf + int(res.conflict.sum())
+
+        # --- cooperation (Algorithm 1) ----------------------------------------
+        if K > 1:
+            if sc.broadcast == "sets":
+                # eq. 3.12 then 3.13 as two batched products with the (run, tile, set) one-hot
+                set_probs = belief.sum(axis=-1).reshape(R, K, H * W) @ onehot
+                q = (set_probs * inv_sizes) @ onehot.transpose(0, 2, 1)
+                q = q.reshape(R, K, H, W)
+            else:
+                q = cooperation.raw_message(loglik)
+            d_true = np.hypot(pos_r[:, :, None] - pos_r[:, None, :], pos_c[:, :, None] - pos_c[:, None, :])
+            if sc.ranging_noise == "bounded":
+                d_meas = d_true + (2.0 * rng_u[:, :, t, :] - 1.0) * sc.epsilon
+            else:
+                d_meas = d_true + sc.sigma * rng_n[:, :, t, :]
+            valid = (drop_u[:, :, t, :] >= sc.drop_rate) & tx[t][None, None, :] & ~np.eye(K, dtype=bool)[None]
+            rr, kk, hh = np.nonzero(valid)
+            if len(rr):
+                w = cooperation.ring_weights(
+                    q[rr, hh], d_meas[rr, kk, hh], geometry, noise=sc.ranging_noise,
+                    epsilon=sc.epsilon, sigma=sc.sigma, outlier=sc.outlier, method=ring_method,
+                )
+                per_pair = np.zeros((R, K, K, H, W))  # log ring weight, 0 for no message
+                with np.errstate(divide="ignore"):
+                    per_pair[rr, kk, hh] = np.log(w)
+                res = update(belief, per_pair.sum(axis=2)[..., None], sc.on_conflict)  # eq. 3.14
+                belief, n_conf = res.posterior, n_conf + int(res.conflict.sum())
+
+        # --- metrics (SPEC part 7) --------------------------------------------
+        flat = belief.reshape(R, K, -1)
+        est = np.argmax(flat, axis=-1)
+        est_tile, est_head = np.divmod(est, D)
+        est_r, est_c = np.divmod(est_tile, W)
+        tile_ok = (est_r == pos_r) & (est_c == pos_c)
+        ok = tile_ok & (est_head == head)
+        dist = np.hypot(est_r - pos_r, est_c - pos_c) / dmax
+        margin = map_margin(belief)
+        acc["correct"] += ok
+        acc["correct_tile"] += tile_ok
+        acc["distance"] += dist
+        if D > 1:
+            acc["heading"] += grid.heading_error(est_head, head) / D
+        acc["margin"] += margin
+        acc["margin_correct"] += np.where(ok, margin, 0.0)
+        first = np.where(np.isnan(first) & ok, t + 1, first)
+        series["fraction_correct"][t] = ok.mean()
+        series["distance_error"][t] = dist.mean()
+        series["map_confidence"][t] = margin.mean()
+        if progress is not None:
+            progress(R)
+
+    entropy_final = entropy_bits(belief) / h_max if h_max > 0 else np.zeros((R, K))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        margin_correct = acc["margin_correct"] / acc["correct"]
+    per_agent = {
+        "fraction_correct": acc["correct"] / T,
+        "fraction_correct_tile": acc["correct_tile"] / T,
+        "distance_error": acc["distance"] / T,
+        "heading_error": acc["heading"] / T if D > 1 else np.full((R, K), np.nan),
+        "steps_to_first_match": np.where(np.isnan(first), 1.0, first / T),
+        "entropy_remaining": entropy_final,
+        "map_confidence": acc["margin"] / T,
+        "map_confidence_correct": margin_correct,
+    }
+    per_run = {name: _mean_over_agents(v) for name, v in per_agent.items()}
+    return per_run, series, n_conf
+
+
+def _mean_over_agents(v: np.ndarray) -> np.ndarray:
+    """Mean over the agent axis ignoring NaN (undefined) entries; NaN where
+    every agent is undefined."""
+    n = np.isfinite(v).sum(axis=1)
+    total = np.where(np.isfinite(v), v, 0.0).sum(axis=1)
+    return np.where(n > 0, total / np.maximum(n, 1), np.nan)
