@@ -34,6 +34,10 @@ Computing the ring never builds an ``N x N`` table on big maps: the ring is a
   equal distance; a bounded ring is a contiguous run of classes, so each
   message's ring is the exact 0/1 matrix ``[lo <= class(i, j) < hi]`` applied by
   a matrix product, one product per distinct ring in the batch.  Exact.
+* ``method="shift"``: the same exact ring as a sum of shifted copies of
+  ``q``, one per tile offset on the ring, grouped by distance class so every
+  message sharing a class is shifted at once; cheap when rings are thin
+  (small epsilon, short ranges), whatever the map size.
 * ``method="fft"``: circular convolution on a ``(2H-1) x (2W-1)`` padded grid
   with ``scipy.fft``; for bounded noise the kernel spectra are prefix sums
   over distance classes, precomputed once when they fit in memory.  Round-off
@@ -49,11 +53,11 @@ from functools import cached_property
 import numpy as np
 import scipy.fft
 
-from .grid import max_tile_distance
+from .grid import add_shifted, max_tile_distance
 
 BROADCAST_MODES = ("sets", "raw")
 NOISE_MODELS = ("bounded", "gaussian")
-RING_METHODS = ("auto", "table", "fft")
+RING_METHODS = ("auto", "table", "shift", "fft")
 # Exact-equality slack for distances that are square roots of integers.
 _DIST_TOL = 1e-9
 
@@ -149,6 +153,27 @@ class RingGeometry:
         return lo, np.maximum(hi, lo)
 
     @cached_property
+    def _offsets_by_class(self) -> tuple[np.ndarray, np.ndarray]:
+        """All (dr, dc) offsets sorted by class, and each class's start."""
+        dr, dc = np.meshgrid(np.arange(-(self.rows - 1), self.rows), np.arange(-(self.cols - 1), self.cols), indexing="ij")
+        sq = (dr**2 + dc**2).ravel()
+        cls = np.searchsorted(np.round(self.class_distance**2).astype(np.int64), sq)
+        order = np.argsort(cls, kind="stable")
+        offsets = np.stack([dr.ravel(), dc.ravel()], axis=1)[order]
+        starts = np.searchsorted(cls[order], np.arange(len(self.class_distance) + 1))
+        return offsets, starts
+
+    def class_offsets(self, c: int) -> np.ndarray:
+        """``(n, 2)`` tile offsets at the distance of class ``c``."""
+        offsets, starts = self._offsets_by_class
+        return offsets[starts[c] : starts[c + 1]]
+
+    @cached_property
+    def class_offset_counts_prefix(self) -> np.ndarray:
+        """Number of offsets in classes ``< c``, for c in 0..n_classes."""
+        return self._offsets_by_class[1]
+
+    @cached_property
     def fft_shape(self) -> tuple[int, int]:
         return (scipy.fft.next_fast_len(2 * self.rows - 1, real=True), scipy.fft.next_fast_len(2 * self.cols - 1, real=True))
 
@@ -190,6 +215,7 @@ def ring_weights(
     fft_tolerance: float = 1e-12,
     max_table_tiles: int = 256,
     max_spectra_bytes: int = 64 * 2**20,
+    source: np.ndarray | None = None,
 ) -> np.ndarray:
     """Ring weights ``w(i)`` of eq. 3.13 for a batch of messages.
 
@@ -202,8 +228,12 @@ def ring_weights(
     epsilon : ring half-width for bounded noise (tile units, >= 0).
     sigma, outlier : Gaussian noise standard deviation (tile units, > 0) and
         outlier weight in [0, 1).
-    method : {"auto", "table", "fft"}; "auto" uses "table" for bounded noise
-        on maps of at most ``max_table_tiles`` tiles, else "fft".
+    method : {"auto", "table", "shift", "fft"}; "auto" uses "table" for
+        bounded noise on maps of at most ``max_table_tiles`` tiles, else the
+        cheaper of "shift" and "fft" by an operation count.
+    source : (B,) int or None
+        Row of ``q`` each message uses (messages that share a broadcaster
+        share its FFT); None means ``q`` has one row per message.
 
     Returns
     -------
@@ -211,7 +241,11 @@ def ring_weights(
     """
     q = np.asarray(q, dtype=float)
     distance = np.asarray(distance, dtype=float)
-    B, H, W = q.shape
+    Bq, H, W = q.shape
+    if source is None:
+        source = np.arange(Bq)
+    source = np.asarray(source)
+    B = len(source)
     if (H, W) != (geometry.rows, geometry.cols):
         raise ValueError(f"messages are {H}x{W}, the ring geometry is {geometry.rows}x{geometry.cols}")
     if distance.shape != (B,):
@@ -231,14 +265,22 @@ def ring_weights(
             raise ValueError(f"outlier weight must lie in [0, 1), got {outlier}")
         d = geometry.offset_distance
         kernel = np.exp(-0.5 * ((distance[:, None, None] - d[None]) / sigma) ** 2) / (sigma * np.sqrt(2 * np.pi))
-        w = _fft_ring(q, geometry, geometry_kernel_spectra(geometry, kernel))
+        w = _fft_ring(q, source, geometry, geometry_kernel_spectra(geometry, kernel))
         w = np.maximum(w, 0.0)
         return (1.0 - outlier) * w + outlier / max_tile_distance(H, W)
-    if method == "auto":
-        method = "table" if H * W <= max_table_tiles else "fft"
     lo, hi = geometry.ring_bounds(distance, epsilon)
+    if method == "auto":
+        if H * W <= max_table_tiles:
+            method = "table"
+        else:
+            L1, L2 = geometry.fft_shape
+            shift_ops = float(geometry.class_offset_counts_prefix[hi].sum() - geometry.class_offset_counts_prefix[lo].sum()) * H * W
+            fft_ops = 8.0 * B * L1 * L2 * np.log2(L1 * L2)
+            method = "shift" if shift_ops < fft_ops else "fft"
     if method == "table":
-        return _table_ring(q, geometry, lo, hi)
+        return _table_ring(q[source], geometry, lo, hi)
+    if method == "shift":
+        return _shift_ring(q, source, geometry, lo, hi)
     if geometry.prefix_spectra_bytes() <= max_spectra_bytes:
         spectra = geometry.class_prefix_spectra
         ks = spectra[hi] - spectra[lo]
@@ -246,7 +288,7 @@ def ring_weights(
         d = geometry.offset_distance
         kernel = (np.abs(d[None] - distance[:, None, None]) <= epsilon + _DIST_TOL).astype(float)
         ks = geometry_kernel_spectra(geometry, kernel)
-    w = _fft_ring(q, geometry, ks)
+    w = _fft_ring(q, source, geometry, ks)
     return np.where(w > fft_tolerance, w, 0.0)
 
 
@@ -255,10 +297,33 @@ def geometry_kernel_spectra(geometry: RingGeometry, kernel: np.ndarray) -> np.nd
     return scipy.fft.rfft2(geometry._embed_kernel(kernel), workers=-1)
 
 
-def _fft_ring(q: np.ndarray, geometry: RingGeometry, kernel_spectra: np.ndarray) -> np.ndarray:
+def _fft_ring(q: np.ndarray, source: np.ndarray, geometry: RingGeometry, kernel_spectra: np.ndarray) -> np.ndarray:
     H, W = geometry.rows, geometry.cols
-    qs = scipy.fft.rfft2(q, s=geometry.fft_shape, workers=-1)
-    return scipy.fft.irfft2(qs * kernel_spectra, s=geometry.fft_shape, workers=-1)[..., :H, :W]
+    used, inverse = np.unique(source, return_inverse=True)
+    qs = scipy.fft.rfft2(q[used], s=geometry.fft_shape, workers=-1)
+    return scipy.fft.irfft2(qs[inverse] * kernel_spectra, s=geometry.fft_shape, workers=-1)[..., :H, :W]
+
+
+def _shift_ring(q: np.ndarray, source: np.ndarray, geometry: RingGeometry, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    B = len(source)
+    H, W = geometry.rows, geometry.cols
+    out = np.zeros((B, H, W))
+    counts = hi - lo
+    msg = np.repeat(np.arange(B), counts)
+    cls = lo[msg] + (np.arange(len(msg)) - np.repeat(np.cumsum(counts) - counts, counts))
+    order = np.argsort(cls, kind="stable")
+    cls, msg = cls[order], msg[order]
+    classes, starts = np.unique(cls, return_index=True)
+    ends = np.r_[starts[1:], len(cls)]
+    # Each message appears once per class, so the fancy-indexed add below is safe.
+    for c, a, b in zip(classes, starts, ends):
+        idx = msg[a:b]
+        block = q[source[idx]]
+        acc = np.zeros_like(block)
+        for dr, dc in geometry.class_offsets(int(c)):
+            add_shifted(acc, block, int(dr), int(dc))
+        out[idx] += acc
+    return out
 
 
 def _table_ring(q: np.ndarray, geometry: RingGeometry, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:

@@ -43,11 +43,13 @@ _N_SEEN = 1 + 3 * sensing.MAX_ADJACENT_DEPTH
 @dataclass(frozen=True)
 class SimulationResult:
     """Per-run metrics (each ``(runs,)``, averaged over agents and steps),
-    their summary, and per-step series averaged over runs and agents."""
+    per-agent metrics (``(runs, agents)``), per-step series averaged over runs
+    and agents, and the number of filter updates that hit the conflict policy."""
 
     scenario: Scenario
     per_run: dict[str, np.ndarray]
     series: dict[str, np.ndarray] = field(default_factory=dict)
+    per_agent: dict[str, np.ndarray] = field(default_factory=dict)
     conflicts: int = 0
 
     def summary(self) -> dict[str, float | None]:
@@ -133,20 +135,23 @@ def simulate(
     if chunk is None:
         chunk = int(max(1, min(sc.runs, 8e6 // (states * sc.agents))))
     per_run: dict[str, list[np.ndarray]] = {name: [] for name in METRIC_NAMES}
+    per_agent: dict[str, list[np.ndarray]] = {name: [] for name in METRIC_NAMES}
     series_sum: dict[str, np.ndarray] = {}
     conflicts = 0
     for start in range(0, sc.runs, chunk):
         ids = np.arange(start, min(sc.runs, start + chunk))
-        metrics, series, n_conf = _simulate_chunk(sc, ids, progress, ring_method)
+        agent_metrics, series, n_conf = _simulate_chunk(sc, ids, progress, ring_method)
         conflicts += n_conf
-        for name, v in metrics.items():
-            per_run[name].append(v)
+        for name, v in agent_metrics.items():
+            per_agent[name].append(v)
+            per_run[name].append(_mean_over_agents(v))
         for name, s in series.items():
             series_sum[name] = series_sum.get(name, 0.0) + s * len(ids)
     return SimulationResult(
         scenario=sc,
         per_run={k: np.concatenate(v) for k, v in per_run.items()},
         series={k: v / sc.runs for k, v in series_sum.items()},
+        per_agent={k: np.concatenate(v) for k, v in per_agent.items()},
         conflicts=conflicts,
     )
 
@@ -222,8 +227,9 @@ def _simulate_chunk(sc: Scenario, run_ids: np.ndarray, progress, ring_method: st
             rr, kk, hh = np.nonzero(valid)
             if len(rr):
                 w = cooperation.ring_weights(
-                    q[rr, hh], d_meas[rr, kk, hh], geometry, noise=sc.ranging_noise,
+                    q.reshape(R * K, H, W), d_meas[rr, kk, hh], geometry, noise=sc.ranging_noise,
                     epsilon=sc.epsilon, sigma=sc.sigma, outlier=sc.outlier, method=ring_method,
+                    source=rr * K + hh,
                 )
                 per_pair = np.zeros((R, K, K, H, W))  # log ring weight, 0 for no message
                 with np.errstate(divide="ignore"):
@@ -267,8 +273,7 @@ def _simulate_chunk(sc: Scenario, run_ids: np.ndarray, progress, ring_method: st
         "map_confidence": acc["margin"] / T,
         "map_confidence_correct": margin_correct,
     }
-    per_run = {name: _mean_over_agents(v) for name, v in per_agent.items()}
-    return per_run, series, n_conf
+    return per_agent, series, n_conf
 
 
 def _mean_over_agents(v: np.ndarray) -> np.ndarray:

@@ -1,0 +1,56 @@
+"""The command line as other tools call it (SPEC: fixed interfaces)."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from massol.cli import main
+
+REQUIRED = ["agents", "fraction_correct", "distance_error", "heading_error", "steps_to_first_match",
+            "entropy_remaining", "map_confidence"]
+
+
+def test_simulate_writes_the_fixed_json(tmp_path, capsys):
+    out = tmp_path / "r.json"
+    rc = main(["simulate", "--config", "configs/fig3_3.toml", "--runs", "6", "--steps", "10", "--agents", "1,3",
+               "--seed", "2", "--json", str(out), "--plots", str(tmp_path / "plots"), "--quiet"])
+    assert rc == 0
+    data = json.loads(out.read_text())
+    assert data["config"]["runs"] == 6 and data["config"]["agents"] == [1, 3]
+    rows = data["results"]
+    assert len(rows) == 3 * 2
+    for row in rows:
+        for key in REQUIRED:
+            assert key in row
+        assert "p" in row  # swept knobs are carried
+    assert {r["agents"] for r in rows} == {1, 3}
+    assert (tmp_path / "plots" / "fraction_correct.png").stat().st_size > 1000
+
+
+def test_simulate_prints_a_table(tmp_path, capsys):
+    main(["simulate", "--config", "fig3_3", "--runs", "3", "--steps", "5", "--agents", "2", "--json", str(tmp_path / "x.json")])
+    out = capsys.readouterr().out
+    assert "fraction_correct" in out and "±" in out
+
+
+@pytest.mark.parametrize("args,fragment", [
+    (["--config", "nope.toml"], "no such scenario file"),
+    (["--config", "fig3_3", "--agents", "0,2"], "--agents"),
+    (["--config", "fig3_3", "--runs", "0"], "'runs'"),
+])
+def test_simulate_refuses_bad_options(args, fragment, capsys, tmp_path):
+    rc = main(["simulate", *args, "--json", str(tmp_path / "x.json")])
+    assert rc == 2
+    assert fragment in capsys.readouterr().err
+    assert not (tmp_path / "x.json").exists()
+
+
+def test_demo_writes_table_and_plots(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "massol.cli", "demo", "--out", str(tmp_path / "demo"), "--runs", "8",
+                           "--quiet"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert (tmp_path / "demo" / "table.md").read_text().count("|") > 20
+    assert json.loads((tmp_path / "demo" / "results.json").read_text())["results"]
+    assert (tmp_path / "demo" / "plots" / "distance_error.png").exists()

@@ -1,0 +1,80 @@
+"""Set sensor and adjacent-tile sensing against loop references."""
+
+import numpy as np
+import pytest
+
+from massol import sensing
+from massol.grid import HEADING_STEPS, uniform_world
+
+
+def test_loglik_table_is_eq_4_2():
+    world = np.array([[0, 1], [2, 1]])
+    t = np.exp(sensing.set_loglik_table(world, 3, 0.7))
+    assert t[1, 0, 1] == pytest.approx(0.7) and t[1, 0, 0] == pytest.approx(0.15)
+    np.testing.assert_allclose(t.sum(axis=0), 1.0)  # each tile's observation distribution sums to 1
+
+
+def test_observed_sets_have_fidelity_p_and_uniform_errors():
+    rng = np.random.default_rng(0)
+    true = rng.integers(0, 5, 200000)
+    obs = sensing.observe_sets(true, 5, 0.6, rng.random(200000), rng.random(200000))
+    assert np.mean(obs == true) == pytest.approx(0.6, abs=0.005)
+    err = (obs[obs != true] - true[obs != true]) % 5
+    np.testing.assert_allclose(np.bincount(err, minlength=5)[1:] / len(err), 0.25, atol=0.01)
+
+
+def test_adjacent_offsets_match_figure_5_6():
+    off = sensing.adjacent_offsets(3)
+    north = {tuple(o) for o in off[0]}
+    assert north == {(-k, dc) for k in (1, 2, 3) for dc in (-1, 0, 1)}
+    # depth 1 is exactly the three tiles reachable next (headings h-1, h, h+1)
+    for h in range(8):
+        assert {tuple(o) for o in off[h, :3]} == {tuple(HEADING_STEPS[(h + d) % 8]) for d in (-1, 0, 1)}
+
+
+def test_descending_schedule_quarters():
+    s = sensing.depth_schedule(400, 3)
+    assert [int((s == d).sum()) for d in (3, 2, 1, 0)] == [100, 100, 100, 100]
+    assert s[0] == 3 and s[-1] == 0 and np.all(np.diff(s) <= 0)
+
+
+def test_observation_loglik_equals_loop_reference():
+    rng = np.random.default_rng(1)
+    H, W, M, p, depth = 5, 6, 3, 0.7, 2
+    world = uniform_world(H, W, M, rng)
+    table = sensing.set_loglik_table(world[None], M, p)
+    observed = rng.integers(-1, M, size=(1, 2, 1 + 3 * depth))
+    observed[..., 0] = rng.integers(0, M, size=(1, 2))
+    ll = sensing.observation_loglik(table, observed, depth, 8)
+    off = sensing.adjacent_offsets(depth)
+    for k in range(2):
+        for r in range(H):
+            for c in range(W):
+                for h in range(8):
+                    ref = np.log(p if world[r, c] == observed[0, k, 0] else (1 - p) / (M - 1))
+                    for j in range(3 * depth):
+                        z = observed[0, k, 1 + j]
+                        if z < 0:
+                            continue
+                        r2, c2 = r + off[h, j, 0], c + off[h, j, 1]
+                        if 0 <= r2 < H and 0 <= c2 < W:
+                            ref += np.log(p if world[r2, c2] == z else (1 - p) / (M - 1))
+                        else:
+                            ref += np.log(1 / M)
+                    assert ll[0, k, r, c, h] == pytest.approx(ref)
+
+
+def test_seen_tiles_mark_off_map():
+    r, c, on = sensing.seen_tiles(4, 4, np.array([0]), np.array([0]), np.array([0]), 1)
+    assert on.tolist() == [[True, False, False, False]]
+
+
+def test_bad_sensing_arguments():
+    with pytest.raises(ValueError, match="fidelity"):
+        sensing.set_loglik_table(np.zeros((2, 2), int), 2, 1.2)
+    with pytest.raises(ValueError, match="depth"):
+        sensing.adjacent_offsets(4)
+    with pytest.raises(ValueError, match="schedule"):
+        sensing.depth_schedule(10, 2, "random")
+    with pytest.raises(ValueError, match="8-heading"):
+        sensing.observation_loglik(np.zeros((1, 2, 3, 3)), np.zeros((1, 1, 4), int), 1, 1)

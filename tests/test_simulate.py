@@ -1,0 +1,99 @@
+"""The Monte Carlo harness: reproducibility, failure modes, and the dissertation's qualitative claims."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from massol.config import Scenario
+from massol.simulate import simulate, transmit_schedule
+
+SMALL = Scenario(p=0.8, agents=3, runs=24, steps=30, seed=5)
+CH5 = Scenario(p=0.6, agents=2, runs=12, steps=24, motion="nonholonomic", odometry_accuracy=0.9,
+               adjacent_depth=3, broadcast="raw", world_kind="correlated", seed=3)
+
+
+@pytest.mark.parametrize("sc", [SMALL, CH5], ids=["fig3_3-like", "ch5-like"])
+def test_results_do_not_depend_on_batching(sc):
+    a = simulate(sc)
+    b = simulate(sc, chunk=5)
+    for name in a.per_agent:
+        # equal up to BLAS round-off (batched products may sum in another order)
+        np.testing.assert_allclose(a.per_agent[name], b.per_agent[name], rtol=1e-9, atol=1e-12)
+
+
+def test_ring_method_does_not_change_results():
+    a = simulate(SMALL, ring_method="table")
+    b = simulate(SMALL, ring_method="fft")
+    np.testing.assert_allclose(a.per_agent["distance_error"], b.per_agent["distance_error"], atol=1e-12)
+
+
+def test_all_messages_lost_is_flying_alone():
+    """Common random numbers: agent 0 flies the same path whatever the agent
+    count, so with every message dropped it must match the 1-agent run exactly."""
+    alone = simulate(replace(SMALL, agents=1))
+    lost = simulate(replace(SMALL, drop_rate=1.0))
+    silent = simulate(replace(SMALL, silent_agents=3, silent_after=0.0))
+    for name in ("fraction_correct", "distance_error", "entropy_remaining"):
+        np.testing.assert_array_equal(lost.per_agent[name][:, 0], alone.per_agent[name][:, 0])
+        np.testing.assert_array_equal(silent.per_agent[name], lost.per_agent[name])
+
+
+def test_transmit_schedule():
+    sc = replace(SMALL, agents=4, steps=8, silent_agents=1, silent_after=0.5, late_agents=1, join_after=0.25)
+    tx = transmit_schedule(sc)
+    assert tx[:, :2].all()
+    assert tx[:4, 3].all() and not tx[4:, 3].any()      # silent after half the flight
+    assert not tx[:2, 2].any() and tx[2:, 2].all()      # joins after a quarter
+
+
+def test_more_agents_beat_fewer():
+    """Figures 3-3/3-4: each added agent raises accuracy and lowers distance
+    error, by many standard errors at 300 runs."""
+    rows = [simulate(replace(SMALL, agents=k, runs=300, steps=60)).summary() for k in (1, 2, 4)]
+    for a, b in zip(rows, rows[1:]):
+        se = np.hypot(a["fraction_correct_se"], b["fraction_correct_se"])
+        assert b["fraction_correct"] - a["fraction_correct"] > 4 * se
+        se = np.hypot(a["distance_error_se"], b["distance_error_se"])
+        assert a["distance_error"] - b["distance_error"] > 4 * se
+
+
+def test_in_the_one_set_world_more_agents_bring_nothing():
+    """Section 3.6.2 control: a homogeneous world, edge-free setup.  No agent
+    count finds its tile more often than a blind guess of the tile a random
+    walk visits most (its stationary law is proportional to the number of
+    legal moves), and adding agents beyond two changes nothing.  (One agent
+    does worse than the blind guess: with a uniform belief its MAP is tile 0,
+    outside the inner region; a ring message from any agent makes tiles far
+    from the map's edge more likely, the geometry of a finite map.)"""
+    from massol.grid import region_mask
+    from massol.motion import MotionModel
+
+    base = Scenario(p=1.0, runs=300, steps=40, world_kind="homogeneous", sets=1, rows=20, cols=20, inner=(6, 6))
+    n_legal = MotionModel(20, 20, "free").legal(region_mask(20, 20, (6, 6))).sum(axis=-1)[..., 0]
+    blind_guess = n_legal.max() / n_legal[region_mask(20, 20, (6, 6))].sum()
+    rows = {k: simulate(replace(base, agents=k)).summary() for k in (1, 2, 4)}
+    for k, r in rows.items():
+        assert r["fraction_correct"] <= blind_guess + 3 * r["fraction_correct_se"] + 1e-9, k
+    se = np.hypot(rows[2]["fraction_correct_se"], rows[4]["fraction_correct_se"])
+    assert abs(rows[4]["fraction_correct"] - rows[2]["fraction_correct"]) <= 3 * se
+
+
+def test_gaussian_ranging_with_underestimated_noise_never_collapses():
+    """Unbounded ranging noise much larger than the hard ring would accept:
+    the Gaussian model with its outlier floor keeps every belief finite and
+    normalised, and still beats flying alone."""
+    sc = replace(SMALL, agents=3, runs=60, steps=80, ranging_noise="gaussian", sigma=1.0)
+    res = simulate(sc)
+    alone = simulate(replace(sc, agents=1))
+    assert all(np.isfinite(v[~np.isnan(v)]).all() for v in res.per_agent.values())
+    assert res.summary()["distance_error"] < alone.summary()["distance_error"]
+
+
+def test_chapter5_model_runs_and_cooperation_helps():
+    sc = replace(CH5, runs=40, steps=80)
+    one = simulate(replace(sc, agents=1)).summary()
+    three = simulate(replace(sc, agents=3)).summary()
+    assert 0 <= one["heading_error"] <= 0.5
+    assert three["fraction_correct"] > one["fraction_correct"]
+    assert three["entropy_remaining"] < one["entropy_remaining"]
