@@ -100,9 +100,12 @@ def raw_message(log_likelihood: np.ndarray) -> np.ndarray:
 
     ``log_likelihood`` is ``(..., H, W, D)``; returns ``(..., H, W)``.
     """
-    from .filter import normalized_likelihood
-
-    return normalized_likelihood(log_likelihood).sum(axis=-1)
+    ll = np.asarray(log_likelihood, dtype=float)
+    shift = ll.max(axis=(-3, -2, -1), keepdims=True)
+    if not np.isfinite(shift).all():
+        raise ValueError("a raw-measurement message needs a finite log-likelihood somewhere")
+    tile = np.exp(ll - shift).sum(axis=-1)
+    return tile / tile.sum(axis=(-2, -1), keepdims=True)
 
 
 @dataclass(frozen=True)

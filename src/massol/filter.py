@@ -8,7 +8,9 @@ over headings).
 Underflow is handled in exactly one place, :func:`update`: the
 log-likelihood is shifted by its maximum over states before exponentiating,
 so a sharply peaked likelihood over thousands of steps never turns the belief
-into all zeros or NaN.
+into all zeros or NaN.  :func:`update_scaled` is the same update for
+likelihoods a sensor already produced on a linear scale with maximum one
+(products of a few bounded factors), which saves the exponential.
 
 Conflict policy.  If the evidence gives zero probability to every state the
 belief gives mass to (a contradiction, e.g. a hard ranging constraint that
@@ -87,27 +89,42 @@ def update(belief: np.ndarray, log_likelihood: np.ndarray, on_conflict: str = "r
     -------
     UpdateResult(posterior, log_evidence, conflict); nothing is mutated.
     """
-    if on_conflict not in CONFLICT_POLICIES:
-        raise ValueError(f"on_conflict must be one of {CONFLICT_POLICIES}, got {on_conflict!r}")
     log_likelihood = np.asarray(log_likelihood, dtype=float)
     # The one underflow guard: shift by the max over states, exponentiate.
     shift = np.max(log_likelihood, axis=STATE_AXES, keepdims=True)
     if np.isnan(shift).any() or np.isposinf(shift).any():  # max propagates NaN and +inf
         raise ValueError("log-likelihood contains NaN or +inf")
     finite_shift = np.where(np.isfinite(shift), shift, 0.0)
-    lik = np.exp(log_likelihood - finite_shift)
-    product = belief * lik
+    res = update_scaled(belief, np.exp(log_likelihood - finite_shift), on_conflict)
+    return res._replace(log_evidence=res.log_evidence + finite_shift[..., 0, 0, 0])
+
+
+def update_scaled(belief: np.ndarray, likelihood: np.ndarray, on_conflict: str = "reset") -> UpdateResult:
+    """Measurement update with a likelihood given on a linear scale.
+
+    ``likelihood`` is ``c * P(z | x)`` for an unknown constant ``c > 0`` per
+    batch element, finite and non-negative, with its maximum over states
+    near one (as :func:`update` and the sensors produce it) so the product
+    with the belief cannot underflow.  ``log_evidence`` is then
+    ``log(c P(z))``.
+    """
+    if on_conflict not in CONFLICT_POLICIES:
+        raise ValueError(f"on_conflict must be one of {CONFLICT_POLICIES}, got {on_conflict!r}")
+    product = belief * likelihood
     total = product.sum(axis=STATE_AXES, keepdims=True)
-    if np.isnan(total).any():
-        raise ValueError("belief contains NaN")
+    if not np.isfinite(total).all():
+        raise ValueError("belief or likelihood contains NaN or infinite values")
     conflict = total <= 0.0
     with np.errstate(divide="ignore"):
-        log_evidence = (np.log(total) + finite_shift)[..., 0, 0, 0]
+        log_evidence = np.log(total)[..., 0, 0, 0]
     if not conflict.any():
-        return UpdateResult(product / total, log_evidence, conflict[..., 0, 0, 0])
+        product /= total
+        return UpdateResult(product, log_evidence, conflict[..., 0, 0, 0])
+    if (np.asarray(likelihood) < 0).any():
+        raise ValueError("likelihood has negative entries")
     if on_conflict == "raise":
         raise BeliefConflictError(f"evidence contradicts the belief in {int(conflict.sum())} batch element(s)")
-    lik = np.broadcast_to(lik, product.shape)
+    lik = np.broadcast_to(likelihood, product.shape)
     lik_total = lik.sum(axis=STATE_AXES, keepdims=True)
     keep = conflict & ((on_conflict == "keep") | (lik_total <= 0.0))
     reset = conflict & ~keep

@@ -172,50 +172,63 @@ def predict(belief: np.ndarray, model: MotionModel, odometry: np.ndarray | None 
     Returns
     -------
     (..., H, W, D) array; mass is conserved (T is left-stochastic).
+
+    Notes
+    -----
+    ``T(x + m | x) = P(m_obs | m) [m legal at x] / s(x)`` with
+    ``s(x) = sum_m P(m_obs | m) [m legal at x]``.  Only the normaliser needs
+    the legal-move table: an illegal move is one whose advance leaves the
+    map, and the shifted slice that applies the advance drops exactly that
+    mass.  Moves are grouped by turn, so a step costs one division, one roll
+    per distinct turn and one shifted add per heading.
     """
     H, W, D = model.shape
+    belief = np.asarray(belief, dtype=float)
     if belief.shape[-3:] != (H, W, D):
         raise ValueError(f"belief has state shape {belief.shape[-3:]}, the motion model needs {(H, W, D)}")
-    legal = model.legal_table
     if odometry is None:
-        weights_of = lambda m: belief * model.uniform_weights[..., m]  # noqa: E731
-    else:
-        odometry = np.asarray(odometry, dtype=float)
-        if odometry.shape[-1] != model.n_moves:
-            raise ValueError(f"odometry has {odometry.shape[-1]} moves, the model has {model.n_moves}")
-        # Normaliser s(x) = sum_m P(m_obs | m) [m legal at x]   (section 5.6)
-        s = (odometry @ model._legal_flat.T).reshape(odometry.shape[:-1] + (H, W, D))
-        stuck = s <= 0.0
-        b_over_s = belief / np.where(stuck, 1.0, s)
-        any_stuck = bool(stuck.any())
+        return _apply_moves(belief / model.legal_table.sum(axis=-1), model, None)
+    odometry = np.asarray(odometry, dtype=float)
+    if odometry.shape[-1] != model.n_moves:
+        raise ValueError(f"odometry has {odometry.shape[-1]} moves, the model has {model.n_moves}")
+    # Normaliser s(x) = sum_m P(m_obs | m) [m legal at x]   (section 5.6)
+    s = (odometry @ model._legal_flat.T).reshape(odometry.shape[:-1] + (H, W, D))
+    stuck = s <= 0.0
+    out = _apply_moves(belief / np.where(stuck, 1.0, s) * ~stuck, model, odometry)
+    if stuck.any():  # exact odometry naming a move illegal here: uniform legal moves (module docstring)
+        out = out + _apply_moves(belief * stuck / model.legal_table.sum(axis=-1), model, None)
+    return out
 
-        def weights_of(m):
-            w = b_over_s * (legal[..., m] * odometry[..., m, None, None, None])
-            if any_stuck:
-                w = np.where(stuck, belief * model.uniform_weights[..., m], w)
-            return w
 
+def _apply_moves(scaled: np.ndarray, model: MotionModel, odometry: np.ndarray | None) -> np.ndarray:
+    """``sum_m odometry[m] * shift_m(scaled)``; odometry None means weight 1."""
+    H, W, D = model.shape
     if model.kind == "free":
-        out = np.zeros(np.broadcast_shapes(belief.shape, (H, W, D)))
+        out = np.zeros(scaled.shape)
         spatial = np.moveaxis(out, -1, -3)  # a view: (..., D, H, W)
+        src = np.moveaxis(scaled, -1, -3)
         for m in range(model.n_moves):
             dr, dc = FREE_STEPS[m]
-            add_shifted(spatial, np.moveaxis(weights_of(m), -1, -3), int(dr), int(dc))
+            add_shifted(spatial, src, int(dr), int(dc))
         return out
-
-    stay = np.zeros(np.broadcast_shapes(belief.shape, (H, W, D)))
-    advance = np.zeros_like(stay)
-    for m, (turn, adv) in enumerate(model.moves):
-        moved = np.roll(weights_of(m), turn, axis=-1)  # new heading h + turn
-        if adv:
-            advance += moved
-        else:
-            stay += moved
+    shape = np.broadcast_shapes(scaled.shape, (odometry.shape[:-1] + (1, 1, 1)) if odometry is not None else ())
+    stay = np.zeros(shape)
+    advance = np.zeros(shape)
+    for turn in sorted({t for t, _ in model.moves}):
+        rolled = np.roll(scaled, turn, axis=-1)  # new heading h + turn
+        for target, adv in ((stay, 0), (advance, 1)):
+            ms = [m for m, mv in enumerate(model.moves) if mv == (turn, adv)]
+            if not ms:
+                continue
+            if odometry is None:
+                target += rolled
+            else:
+                target += rolled * odometry[..., ms].sum(axis=-1)[..., None, None, None]
     out = np.moveaxis(stay, -1, -3)  # a view: (..., D, H, W)
-    adv = np.moveaxis(advance, -1, -3)
+    adv_view = np.moveaxis(advance, -1, -3)
     for h in range(D):
         dr, dc = HEADING_STEPS[h]
-        add_shifted(out[..., h, :, :], adv[..., h, :, :], int(dr), int(dc))
+        add_shifted(out[..., h, :, :], adv_view[..., h, :, :], int(dr), int(dc))
     return stay
 
 

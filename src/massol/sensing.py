@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .grid import HEADING_STEPS, N_HEADINGS, shift2d
+from .grid import HEADING_STEPS, N_HEADINGS
 
 MAX_ADJACENT_DEPTH = 3
 SCHEDULES = ("descending", "constant")
@@ -104,11 +104,24 @@ def seen_tiles(rows: int, cols: int, pos_r, pos_c, heading, depth: int):
 
 
 def observation_loglik(table: np.ndarray, observed: np.ndarray, depth: int, headings: int) -> np.ndarray:
+    """Log of :func:`observation_likelihood` (``log_table`` in, log out)."""
+    with np.errstate(divide="ignore"):
+        return np.log(observation_likelihood(np.exp(table), observed, depth, headings))
+
+
+def likelihood_table(world: np.ndarray, sets: int, p: float) -> np.ndarray:
+    """``P(z = s | x) / p``: :func:`set_loglik_table` on a linear scale with
+    maximum one (every factor lies in [0, 1], so a product over the at most
+    10 seen tiles stays far above underflow).  Shape ``(..., sets, H, W)``."""
+    return np.exp(set_loglik_table(world, sets, p) - (np.log(p) if sets > 1 else 0.0))
+
+
+def observation_likelihood(table: np.ndarray, observed: np.ndarray, depth: int, headings: int) -> np.ndarray:
     """Log-likelihood of a set observation over all states.
 
     Parameters
     ----------
-    table : (R, M, H, W) from :func:`set_loglik_table` (one world per run).
+    table : (R, M, H, W) from :func:`likelihood_table` (one world per run).
     observed : (R, K, 1 + 3 * depth) int
         Observed set of the own tile, then of each adjacent tile in the order
         of :func:`adjacent_offsets`; ``-1`` where the seen tile was off the map.
@@ -117,29 +130,34 @@ def observation_loglik(table: np.ndarray, observed: np.ndarray, depth: int, head
 
     Returns
     -------
-    (R, K, H, W, D) float log-likelihood.
+    (R, K, H, W, D) float likelihood on the table's scale.
     """
     R, M, H, W = table.shape
     if depth > 0 and headings != N_HEADINGS:
         raise ValueError("adjacent-tile sensing needs the 8-heading (nonholonomic) state")
     run = np.arange(R)[:, None]
     own = table[run, np.maximum(observed[..., 0], 0)]  # (R, K, H, W)
-    out = np.repeat(own[..., None], headings, axis=-1)
     if depth == 0:
-        return out
-    neutral = -np.log(M) if M > 1 else 0.0
+        return np.repeat(own[..., None], headings, axis=-1)
+    # Work heading-major (R, K, D, H, W) so each adjacent tile is one slice-add
+    # per heading, read from the table padded with the neutral value 1/M.
+    pad = depth
+    # 1/M on the table's scale: each tile's column over observed sets sums to the scale
+    neutral = table[:, :, 0, 0].sum(axis=1) / M
+    padded = np.empty((R, M, H + 2 * pad, W + 2 * pad))
+    padded[:] = neutral[:, None, None, None]
+    padded[..., pad:pad + H, pad:pad + W] = table
+    out = np.repeat(own[:, :, None], headings, axis=2)
     offsets = adjacent_offsets(depth)
     for j in range(3 * depth):
         z = observed[..., 1 + j]
         seen = z >= 0
         if not seen.any():
             continue
-        ll = table[run, np.maximum(z, 0)]
-        ll = np.where(seen[..., None, None], ll, 0.0)
-        fill_void = np.where(seen, neutral, 0.0)[..., None, None]
+        ll = padded[run, np.maximum(z, 0)]
+        ll[~seen] = 1.0  # unseen tiles contribute nothing
         for h in range(headings):
             dr, dc = offsets[h, j]
             # value at the tile (r + dr, c + dc) predicted by hypothesis (r, c, h)
-            looked = shift2d(ll, -int(dr), -int(dc), fill=np.nan)
-            out[..., h] += np.where(np.isnan(looked), fill_void, looked)
-    return out
+            out[:, :, h] *= ll[..., pad + dr:pad + dr + H, pad + dc:pad + dc + W]
+    return np.moveaxis(out, 2, -1)

@@ -32,7 +32,7 @@ import numpy as np
 
 from . import cooperation, grid, motion, sensing
 from .config import Scenario
-from .filter import map_margin, uniform_belief, update
+from .filter import map_margin, uniform_belief, update_scaled
 from .metrics import METRIC_NAMES, entropy_bits
 
 # uniforms per agent per step: move, odometry ok, odometry which
@@ -128,12 +128,12 @@ def simulate(
     """Run ``sc.runs`` Monte Carlo runs of one scenario point.
 
     ``chunk`` bounds how many runs are batched at once (default: sized to keep
-    the belief batch around 64 MB); results do not depend on it.
+    the belief batch around 2 MB, cache-sized); results do not depend on it.
     ``progress(n)`` is called with the number of run-steps just completed.
     """
     states = sc.rows * sc.cols * sc.headings
     if chunk is None:
-        chunk = int(max(1, min(sc.runs, 8e6 // (states * sc.agents))))
+        chunk = int(max(1, min(sc.runs, 2.5e5 // (states * sc.agents))))
     per_run: dict[str, list[np.ndarray]] = {name: [] for name in METRIC_NAMES}
     per_agent: dict[str, list[np.ndarray]] = {name: [] for name in METRIC_NAMES}
     series_sum: dict[str, np.ndarray] = {}
@@ -165,7 +165,7 @@ def _simulate_chunk(sc: Scenario, run_ids: np.ndarray, progress, ring_method: st
     truth_legal = model.legal(region)
     r0, r1, c0, c1 = grid.inner_region(H, W, sc.inner)
     worlds, starts, mot_u, sen_u, rng_u, rng_n, drop_u = _run_streams(sc, run_ids)
-    table = sensing.set_loglik_table(worlds, sc.sets, sc.p)  # (R, M, H, W)
+    table = sensing.likelihood_table(worlds, sc.sets, sc.p)  # (R, M, H, W), max 1
     schedule = sensing.depth_schedule(T, sc.adjacent_depth, sc.adjacent_schedule)
     tx = transmit_schedule(sc)
     geometry = cooperation.RingGeometry(H, W)
@@ -205,8 +205,8 @@ def _simulate_chunk(sc: Scenario, run_ids: np.ndarray, progress, ring_method: st
         u = sen_u[:, :, t, :n_seen]
         observed = sensing.observe_sets(true_sets, sc.sets, sc.p, u[..., 0], u[..., 1])
         observed = np.where(on_map, observed, -1)
-        loglik = sensing.observation_loglik(table, observed, depth, D)
-        res = update(belief, loglik, sc.on_conflict)
+        lik = sensing.observation_likelihood(table, observed, depth, D)
+        res = update_scaled(belief, lik, sc.on_conflict)
         belief, n_conf = res.posterior, n_conf + int(res.conflict.sum())
 
         # --- cooperation (Algorithm 1) ----------------------------------------
@@ -217,7 +217,8 @@ def _simulate_chunk(sc: Scenario, run_ids: np.ndarray, progress, ring_method: st
                 q = (set_probs * inv_sizes) @ onehot.transpose(0, 2, 1)
                 q = q.reshape(R, K, H, W)
             else:
-                q = cooperation.raw_message(loglik)
+                tile_lik = lik.sum(axis=-1)  # section 5.7: P(x | z) of the latest observation
+                q = (tile_lik / tile_lik.sum(axis=(-2, -1), keepdims=True)).reshape(R, K, H, W)
             d_true = np.hypot(pos_r[:, :, None] - pos_r[:, None, :], pos_c[:, :, None] - pos_c[:, None, :])
             if sc.ranging_noise == "bounded":
                 d_meas = d_true + (2.0 * rng_u[:, :, t, :] - 1.0) * sc.epsilon
@@ -231,10 +232,11 @@ def _simulate_chunk(sc: Scenario, run_ids: np.ndarray, progress, ring_method: st
                     epsilon=sc.epsilon, sigma=sc.sigma, outlier=sc.outlier, method=ring_method,
                     source=rr * K + hh,
                 )
-                per_pair = np.zeros((R, K, K, H, W))  # log ring weight, 0 for no message
-                with np.errstate(divide="ignore"):
-                    per_pair[rr, kk, hh] = np.log(w)
-                res = update(belief, per_pair.sum(axis=2)[..., None], sc.on_conflict)  # eq. 3.14
+                # eq. 3.14: the product of every received ring, each scaled to max one
+                peak = w.max(axis=(-2, -1), keepdims=True)
+                per_pair = np.ones((R, K, K, H, W))
+                per_pair[rr, kk, hh] = w / np.where(peak > 0, peak, 1.0)
+                res = update_scaled(belief, per_pair.prod(axis=2)[..., None], sc.on_conflict)
                 belief, n_conf = res.posterior, n_conf + int(res.conflict.sum())
 
         # --- metrics (SPEC part 7) --------------------------------------------
