@@ -211,19 +211,19 @@ def _apply_moves(scaled: np.ndarray, model: MotionModel, odometry: np.ndarray | 
             dr, dc = FREE_STEPS[m]
             add_shifted(spatial, src, int(dr), int(dc))
         return out
-    shape = np.broadcast_shapes(scaled.shape, (odometry.shape[:-1] + (1, 1, 1)) if odometry is not None else ())
-    stay = np.zeros(shape)
-    advance = np.zeros(shape)
-    for turn in sorted({t for t, _ in model.moves}):
-        rolled = np.roll(scaled, turn, axis=-1)  # new heading h + turn
-        for target, adv in ((stay, 0), (advance, 1)):
-            ms = [m for m, mv in enumerate(model.moves) if mv == (turn, adv)]
-            if not ms:
-                continue
-            if odometry is None:
-                target += rolled
-            else:
-                target += rolled * odometry[..., ms].sum(axis=-1)[..., None, None, None]
+    # Turning is a circular convolution along the heading axis; with per-batch
+    # odometry weights it is one batched product with a (D, 2D) matrix whose
+    # first D columns collect the staying moves and the last D the advancing.
+    mix = np.zeros((() if odometry is None else odometry.shape[:-1]) + (D, 2 * D))
+    h = np.arange(D)
+    for m, (turn, adv) in enumerate(model.moves):
+        weight = 1.0 if odometry is None else odometry[..., m, None]
+        mix[..., h, adv * D + (h + turn) % D] += weight
+    lead = np.broadcast_shapes(scaled.shape[:-3], mix.shape[:-2])
+    moved = np.matmul(np.broadcast_to(scaled, lead + (H, W, D)).reshape(lead + (H * W, D)), mix)
+    moved = moved.reshape(lead + (H, W, 2 * D))
+    stay = np.ascontiguousarray(moved[..., :D])
+    advance = moved[..., D:]
     out = np.moveaxis(stay, -1, -3)  # a view: (..., D, H, W)
     adv_view = np.moveaxis(advance, -1, -3)
     for h in range(D):

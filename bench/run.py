@@ -1,0 +1,141 @@
+"""massol benchmarks: ratios against a baseline run in the same process.
+
+    python bench/run.py --json OUT [--quick]
+
+Writes {"filterpy_ratio", "fig3_3_sweep_s", "ch5_sweep_s", "big_map_step_s", ...} and prints
+each against its target (issue #2, on the 2-core reference machine):
+filterpy_ratio >= 20, fig3_3_sweep_s <= 60, ch5_sweep_s <= 180, big_map_step_s <= 0.5.
+
+* filterpy_ratio: time per run-step of single-agent, heading-free 10x10 filtering done run by run
+  with filterpy.discrete_bayes.predict/update, over the same work through massol's batched engine
+  (same transition kernel, same random observations; outputs checked equal to 1e-9 here).
+* fig3_3_sweep_s: the full figure 3-3 sweep, configs/fig3_3.toml (3 p x 4 agent counts x 1000 runs x 100 steps).
+* ch5_sweep_s: configs/ch5_synthetic.toml (1000 runs x 400 steps x 1-4 agents, 10x10 x 8 headings).
+* big_map_step_s: one filter step (predict with odometry, depth-3 sensing, 3 incoming raw messages
+  each) for 4 agents on a 200x200 x 8 map.
+--quick scales the runs down (for a smoke test) and says so in the output.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def bench_filterpy(runs: int = 500, steps: int = 100) -> dict:
+    from filterpy import discrete_bayes as fp
+
+    from massol import grid, sensing
+    from massol.filter import update_scaled, uniform_belief
+    from massol.motion import MotionModel, predict
+
+    rng = np.random.default_rng(0)
+    model = MotionModel(10, 10, "free")
+    world = grid.uniform_world(10, 10, 5, rng)
+    table = sensing.likelihood_table(world, 5, 0.8)  # (5, 10, 10)
+    obs = rng.integers(0, 5, size=(runs, steps))
+    liks = table[obs]  # (runs, steps, 10, 10): the same random observations for both
+    n_legal = model.legal_table.sum(axis=-1)[..., 0]
+    kernel = np.ones((3, 3))
+
+    t0 = time.perf_counter()
+    ref = np.empty((runs, 10, 10))
+    for r in range(runs):
+        b = np.full((10, 10), 0.01)
+        for t in range(steps):
+            prior = fp.predict(b / n_legal, 0, kernel, mode="constant")  # T(x'|x) = 1/n_legal(x)
+            b = fp.update(liks[r, t].ravel(), prior.ravel()).reshape(10, 10)
+        ref[r] = b
+    t_fp = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    b = uniform_belief((runs, 10, 10, 1))
+    for t in range(steps):
+        b = predict(b, model)
+        b = update_scaled(b, liks[:, t, :, :, None]).posterior
+    t_massol = time.perf_counter() - t0
+    err = float(np.abs(b[..., 0] - ref).max())
+    if err > 1e-9:
+        raise SystemExit(f"filterpy and massol disagree by {err:.3g} (> 1e-9)")
+    return {"filterpy_ratio": t_fp / t_massol, "filterpy_us_per_run_step": 1e6 * t_fp / (runs * steps),
+            "massol_us_per_run_step": 1e6 * t_massol / (runs * steps), "filterpy_max_abs_diff": err}
+
+
+def bench_sweep(name: str, runs: int | None) -> float:
+    from massol.config import load_sweep
+    from massol.experiment import run_sweep
+
+    overrides = {"runs": runs} if runs else None
+    sweep = load_sweep(ROOT / "configs" / f"{name}.toml", overrides)
+    t0 = time.perf_counter()
+    run_sweep(sweep)
+    return time.perf_counter() - t0
+
+
+def bench_big_map(repeats: int = 3) -> float:
+    from massol import cooperation, motion, sensing
+    from massol.filter import uniform_belief, update_scaled
+    from massol.grid import correlated_world
+
+    rng = np.random.default_rng(1)
+    H = W = 200
+    K = 4
+    world = correlated_world(H, W, 8, 6.0, rng)
+    table = sensing.likelihood_table(world[None], 8, 0.7)
+    model = motion.MotionModel(H, W, "nonholonomic")
+    geometry = cooperation.RingGeometry(H, W)
+    belief = uniform_belief((1, K, H, W, 8))
+    pos = rng.integers(50, 150, size=(K, 2))
+    times = []
+    for _ in range(repeats + 1):
+        t0 = time.perf_counter()
+        odo = motion.odometry_likelihood(rng.integers(0, model.n_moves, size=(1, K)), model.n_moves, 0.9)
+        belief = motion.predict(belief, model, odo)
+        observed = rng.integers(0, 8, size=(1, K, 10))
+        lik = sensing.observation_likelihood(table, observed, 3, 8)
+        belief = update_scaled(belief, lik).posterior
+        tile = lik.sum(axis=-1)[0]
+        q = tile / tile.sum(axis=(-2, -1), keepdims=True)
+        kk, hh = np.nonzero(~np.eye(K, dtype=bool))
+        d = np.hypot(*(pos[kk] - pos[hh]).T) + rng.uniform(-0.1, 0.1, len(kk))
+        w = cooperation.ring_weights(q, d, geometry, epsilon=0.1, source=hh)
+        w = w / w.max(axis=(-2, -1), keepdims=True)
+        total = np.ones((K, H, W))
+        for k in range(K):
+            total[k] = w[kk == k].prod(axis=0)
+        belief = update_scaled(belief, total[None, ..., None]).posterior
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times[1:]))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--json", required=True)
+    ap.add_argument("--quick", action="store_true", help="100 runs instead of 1000 in the sweeps (not the reported numbers)")
+    args = ap.parse_args(argv)
+    runs = 100 if args.quick else None
+    out = {}
+    out.update(bench_filterpy())
+    print(f"filterpy_ratio   {out['filterpy_ratio']:8.1f}x   (target >= 20; filterpy {out['filterpy_us_per_run_step']:.1f} us "
+          f"vs massol {out['massol_us_per_run_step']:.2f} us per run-step, max |diff| {out['filterpy_max_abs_diff']:.1e})", flush=True)
+    out["big_map_step_s"] = bench_big_map()
+    print(f"big_map_step_s   {out['big_map_step_s']:8.3f} s   (target <= 0.5; ratio {out['big_map_step_s'] / 0.5:.2f} of target)", flush=True)
+    out["fig3_3_sweep_s"] = bench_sweep("fig3_3", runs)
+    print(f"fig3_3_sweep_s   {out['fig3_3_sweep_s']:8.1f} s   (target <= 60; ratio {out['fig3_3_sweep_s'] / 60:.2f} of target)", flush=True)
+    out["ch5_sweep_s"] = bench_sweep("ch5_synthetic", runs)
+    print(f"ch5_sweep_s      {out['ch5_sweep_s']:8.1f} s   (target <= 180; ratio {out['ch5_sweep_s'] / 180:.2f} of target)", flush=True)
+    out["quick"] = bool(args.quick)
+    Path(args.json).write_text(json.dumps(out, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
