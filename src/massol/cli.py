@@ -96,6 +96,59 @@ def cmd_demo(args) -> int:
     return 0
 
 
+def _parse_position(text: str, flag: str) -> tuple[int, int]:
+    try:
+        r, c = (int(x) for x in text.split(","))
+    except ValueError:
+        raise ConfigError(f"{flag} must be ROW,COL (1-based integers), got {text!r}") from None
+    if r < 1 or c < 1:
+        raise ConfigError(f"{flag} is 1-based: ROW and COL start at 1, got {text!r}")
+    return r - 1, c - 1
+
+
+def cmd_entropy(args) -> int:
+    import numpy as np
+
+    from .entropy import p_curves, read_environment, summarize_curves
+
+    path = Path(args.env)
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read the environment file ({e.strerror})") from None
+    labels = read_environment(text, str(path))
+    k = _parse_position(args.agent_k, "--agent-k")
+    h = _parse_position(args.agent_h, "--agent-h")
+    H, W = labels.shape
+    for name, (r, c) in (("--agent-k", k), ("--agent-h", h)):
+        if not (0 <= r < H and 0 <= c < W):
+            raise ConfigError(f"{name} {r + 1},{c + 1} is outside the {H}x{W} grid of {path}")
+    if k == h:
+        raise ConfigError(f"--agent-k and --agent-h are both at {k[0] + 1},{k[1] + 1}; the agents must be on different tiles")
+    ps = np.round(np.linspace(0.5, 1.0, args.points + 1)[1:], 10)
+    curves = p_curves(labels, k, h, ps)
+    summary = summarize_curves(curves)
+    payload = {**curves, "summary": summary, "agent_k": [k[0] + 1, k[1] + 1], "agent_h": [h[0] + 1, h[1] + 1],
+               "environment": labels.tolist()}
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(payload, indent=1))
+    ranges = summary["multi_above_single"]
+    print(f"{path}: {H}x{W}, {labels.max() + 1} sets; agent k at {k[0] + 1},{k[1] + 1}, agent h at {h[0] + 1},{h[1] + 1} "
+          f"(1-based), d = {np.hypot(k[0] - h[0], k[1] - h[1]):.3f}")
+    print("multi-agent entropy above single agent at the same p: "
+          + (", ".join(f"{a:.3f} <= p <= {b:.3f}" for a, b in ranges) if ranges else "nowhere"))
+    sp = summary["smallest_p_below_perfect_single"]
+    print(f"smallest p where multi-agent entropy < single agent with p = 1 ({curves['entropy_single_perfect']:.4f} bits): "
+          + (f"{sp:.3f}" if sp is not None else "none in (0.5, 1]"))
+    print("multi-agent MAP is agent k's true tile over the whole range: " + ("yes" if summary["map_correct_everywhere"] else "no"))
+    if args.plot:
+        from .report import plot_entropy
+
+        plot_entropy(curves, args.plot, title=path.stem)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="massol", description="GPS-denied multi-agent semantic localization (MASSOL).")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -116,6 +169,15 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--plots", help="write one PNG per metric into this folder")
     sim.add_argument("--quiet", action="store_true", help="no progress bar or table")
     sim.set_defaults(func=cmd_simulate)
+
+    ent = sub.add_parser("entropy", help="chapter-4 entropy analysis of a set environment")
+    ent.add_argument("--env", required=True, help="text grid of set labels, one row per line, labels separated by spaces")
+    ent.add_argument("--agent-k", required=True, help="ROW,COL of agent k, 1-based (row 1 = north)")
+    ent.add_argument("--agent-h", required=True, help="ROW,COL of agent h, 1-based")
+    ent.add_argument("--json", help="write the p-curves here")
+    ent.add_argument("--plot", help="write a PNG like figures 4-2 / 4-4")
+    ent.add_argument("--points", type=int, default=100, help="grid of p in (0.5, 1] (default 100 points)")
+    ent.set_defaults(func=cmd_entropy)
     return parser
 
 

@@ -96,3 +96,33 @@ def plot_metrics(rows: Sequence[dict[str, Any]], swept: Sequence[str], out_dir: 
         plt.close(fig)
         written.append(path)
     return written
+
+
+def plot_entropy(curves: dict, path: str | Path, title: str = "") -> Path:
+    """Figures 4-2 / 4-4: entropies against p, the eq. 4.33 difference and the MAP margin."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    p = np.asarray(curves["p"])
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
+    a1.plot(p, curves["entropy_single"], label="single agent")
+    a1.plot(p, curves["entropy_multi"], label="multi-agent")
+    a1.axhline(curves["entropy_single_perfect"], color="grey", ls=":", label="single agent, p = 1")
+    a1.set_xlabel("p"); a1.set_ylabel("entropy H (bits)"); a1.legend(); a1.grid(alpha=0.3)
+    diff = np.asarray(curves["entropy_multi"]) - np.asarray(curves["entropy_single"])
+    a2.plot(p, diff, label="H_multi - H_single (eq. 4.33)")
+    a2.plot(p, curves["between_term"], ls="--", label="between sets")
+    a2.plot(p, curves["within_term"], ls="--", label="within sets")
+    a2.plot(p, curves["map_margin_multi"], label="MAP margin P1 - P2 (multi)")
+    a2.axhline(0, color="k", lw=0.5)
+    a2.set_xlabel("p"); a2.legend(fontsize="small"); a2.grid(alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
