@@ -22,6 +22,13 @@ def test_results_do_not_depend_on_batching(sc):
         np.testing.assert_allclose(a.per_agent[name], b.per_agent[name], rtol=1e-9, atol=1e-12)
 
 
+def test_results_do_not_depend_on_worker_count():
+    a = simulate(SMALL, chunk=6)
+    b = simulate(SMALL, chunk=6, workers=2)
+    for name in a.per_agent:
+        np.testing.assert_array_equal(a.per_agent[name], b.per_agent[name])
+
+
 def test_ring_method_does_not_change_results():
     a = simulate(SMALL, ring_method="table")
     b = simulate(SMALL, ring_method="fft")

@@ -35,7 +35,8 @@ def _parse_agents(text: str) -> list[int]:
     return values
 
 
-def _run_and_report(sweep, json_out: Path | None, plot_dir: Path | None, quiet: bool, title: str) -> dict:
+def _run_and_report(sweep, json_out: Path | None, plot_dir: Path | None, quiet: bool, title: str,
+                    workers: int | None = None) -> dict:
     from tqdm import tqdm
 
     from .experiment import run_sweep, total_work
@@ -44,7 +45,7 @@ def _run_and_report(sweep, json_out: Path | None, plot_dir: Path | None, quiet: 
     started = time.perf_counter()
     with tqdm(total=total_work(sweep), unit="run-step", unit_scale=True, disable=quiet or None,
               desc=title, file=sys.stderr, leave=False) as bar:
-        result = run_sweep(sweep, progress=bar.update)
+        result = run_sweep(sweep, progress=bar.update, workers=workers)
     elapsed = time.perf_counter() - started
     payload = result.to_json()
     payload["elapsed_s"] = elapsed
@@ -70,8 +71,10 @@ def cmd_simulate(args) -> int:
     if args.agents is not None:
         overrides["agents"] = _parse_agents(args.agents)
     sweep = load_sweep(_resolve_config(args.config), overrides)
+    if args.workers is not None and args.workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {args.workers}")
     _run_and_report(sweep, Path(args.json) if args.json else None, Path(args.plots) if args.plots else None,
-                    args.quiet, sweep.base.name)
+                    args.quiet, sweep.base.name, workers=args.workers)
     return 0
 
 
@@ -168,6 +171,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--json", help="write results here")
     sim.add_argument("--plots", help="write one PNG per metric into this folder")
     sim.add_argument("--quiet", action="store_true", help="no progress bar or table")
+    sim.add_argument("--workers", type=int, help="worker processes (default: every core); results do not depend on it")
     sim.set_defaults(func=cmd_simulate)
 
     ent = sub.add_parser("entropy", help="chapter-4 entropy analysis of a set environment")

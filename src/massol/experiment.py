@@ -7,7 +7,7 @@ from typing import Any, Callable
 
 from .config import Sweep
 from .metrics import METRIC_NAMES
-from .simulate import SimulationResult, simulate
+from .simulate import simulate_many
 
 
 @dataclass(frozen=True)
@@ -30,11 +30,13 @@ def total_work(sweep: Sweep) -> int:
     return sum(sc.runs * sc.steps for _, sc in sweep.points())
 
 
-def run_sweep(sweep: Sweep, progress: Callable[[int], None] | None = None) -> SweepResult:
+def run_sweep(sweep: Sweep, progress: Callable[[int], None] | None = None, workers: int | None = None) -> SweepResult:
+    """Run every point of a sweep; ``workers`` processes (None = every core)."""
     swept = tuple(k for k in sweep.axes if k != "agents")
+    points = sweep.points()
+    results = simulate_many([sc for _, sc in points], progress=progress, workers=workers)
     rows, series = [], []
-    for values, sc in sweep.points():
-        res: SimulationResult = simulate(sc, progress=progress)
+    for (values, sc), res in zip(points, results):
         summary = res.summary()
         row: dict[str, Any] = {k: v for k, v in values.items() if k != "agents"}
         row["agents"] = sc.agents

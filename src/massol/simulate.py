@@ -25,6 +25,7 @@ agent indices) stop transmitting after ``silent_after`` of the flight, and
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -124,39 +125,68 @@ def simulate(
     chunk: int | None = None,
     progress: Callable[[int], None] | None = None,
     ring_method: str = "auto",
+    workers: int = 1,
 ) -> SimulationResult:
     """Run ``sc.runs`` Monte Carlo runs of one scenario point.
 
     ``chunk`` bounds how many runs are batched at once (default: sized to keep
-    the belief batch around 2 MB, cache-sized); results do not depend on it.
-    ``progress(n)`` is called with the number of run-steps just completed.
+    the belief batch around 2 MB, cache-sized); ``workers`` processes share
+    the chunks.  Results do not depend on either.  ``progress(n)`` is called
+    with the number of run-steps just completed.
     """
+    return simulate_many([sc], chunk=chunk, progress=progress, ring_method=ring_method, workers=workers)[0]
+
+
+def default_chunk(sc: Scenario) -> int:
     states = sc.rows * sc.cols * sc.headings
-    if chunk is None:
-        chunk = int(max(1, min(sc.runs, 2.5e5 // (states * sc.agents))))
-    per_run: dict[str, list[np.ndarray]] = {name: [] for name in METRIC_NAMES}
-    per_agent: dict[str, list[np.ndarray]] = {name: [] for name in METRIC_NAMES}
-    series_sum: dict[str, np.ndarray] = {}
-    conflicts = 0
-    for start in range(0, sc.runs, chunk):
-        ids = np.arange(start, min(sc.runs, start + chunk))
-        agent_metrics, series, n_conf = _simulate_chunk(sc, ids, progress, ring_method)
-        conflicts += n_conf
-        for name, v in agent_metrics.items():
-            per_agent[name].append(v)
-            per_run[name].append(_mean_over_agents(v))
-        for name, s in series.items():
-            series_sum[name] = series_sum.get(name, 0.0) + s * len(ids)
-    return SimulationResult(
-        scenario=sc,
-        per_run={k: np.concatenate(v) for k, v in per_run.items()},
-        series={k: v / sc.runs for k, v in series_sum.items()},
-        per_agent={k: np.concatenate(v) for k, v in per_agent.items()},
-        conflicts=conflicts,
-    )
+    return int(max(1, min(sc.runs, 2.5e5 // (states * sc.agents))))
 
 
-def _simulate_chunk(sc: Scenario, run_ids: np.ndarray, progress, ring_method: str):
+def simulate_many(
+    scenarios: list[Scenario],
+    chunk: int | None = None,
+    progress: Callable[[int], None] | None = None,
+    ring_method: str = "auto",
+    workers: int | None = 1,
+) -> list[SimulationResult]:
+    """Run several scenario points, their run chunks spread over ``workers``
+    processes (joblib/loky; None = every core).  Per-run seeding makes the
+    results independent of the worker count and of the chunking."""
+    tasks = []
+    for i, sc in enumerate(scenarios):
+        size = chunk or default_chunk(sc)
+        for start in range(0, sc.runs, size):
+            tasks.append((i, np.arange(start, min(sc.runs, start + size))))
+    n_workers = (os.cpu_count() or 1) if workers is None else max(1, int(workers))
+    n_workers = min(n_workers, len(tasks))
+    if n_workers == 1:
+        outputs = (_simulate_chunk(scenarios[i], ids, ring_method) for i, ids in tasks)
+    else:
+        from joblib import Parallel, delayed
+
+        outputs = Parallel(n_jobs=n_workers, return_as="generator")(
+            delayed(_simulate_chunk)(scenarios[i], ids, ring_method) for i, ids in tasks
+        )
+    collected: list[list] = [[] for _ in scenarios]
+    for (i, ids), out in zip(tasks, outputs):
+        collected[i].append(out)
+        if progress is not None:
+            progress(len(ids) * scenarios[i].steps)
+    results = []
+    for sc, parts in zip(scenarios, collected):
+        per_agent = {name: np.concatenate([p[0][name] for p in parts]) for name in METRIC_NAMES}
+        series = {name: sum(p[1][name] * len(p[0][METRIC_NAMES[0]]) for p in parts) / sc.runs for name in parts[0][1]}
+        results.append(SimulationResult(
+            scenario=sc,
+            per_run={name: _mean_over_agents(v) for name, v in per_agent.items()},
+            series=series,
+            per_agent=per_agent,
+            conflicts=sum(p[2] for p in parts),
+        ))
+    return results
+
+
+def _simulate_chunk(sc: Scenario, run_ids: np.ndarray, ring_method: str):
     R, K, T = len(run_ids), sc.agents, sc.steps
     H, W = sc.rows, sc.cols
     model = motion.MotionModel(H, W, sc.motion, sc.moves)
@@ -259,8 +289,6 @@ def _simulate_chunk(sc: Scenario, run_ids: np.ndarray, progress, ring_method: st
         series["fraction_correct"][t] = ok.mean()
         series["distance_error"][t] = dist.mean()
         series["map_confidence"][t] = margin.mean()
-        if progress is not None:
-            progress(R)
 
     entropy_final = entropy_bits(belief) / h_max if h_max > 0 else np.zeros((R, K))
     with np.errstate(invalid="ignore", divide="ignore"):
