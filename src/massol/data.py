@@ -1,0 +1,85 @@
+"""Real imagery that ships inside registry packages (located, never downloaded at run time).
+
+* ``longmont``: the ``dgsamples`` package (PyPI, DigitalGlobe sample chips;
+  the package states no licence, so massol never copies its files, it only
+  reads them where pip installed them).  The same ~1 km square of Longmont,
+  Colorado, by WorldView-3 (2014-10-06, 8-band 1.2 m, pan 0.3 m) and
+  WorldView-2 (2014-06-20, 8-band 2 m, pan 0.5 m): a "satellite map" and
+  "in-flight imagery" from a different sensor and season.  ``import
+  dgsamples`` needs ``tinytools``; massol locates the files with
+  ``importlib.util.find_spec`` instead of importing it.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from dataclasses import dataclass
+from pathlib import Path
+
+from .imagery import ImageError, Raster, common_bounds, read_raster
+
+LONGMONT_FILES = {
+    "wv3_mul": "wv3_longmont_1k/055516443010_01_P001_MUL/14OCT06175136-M2AS-055516443010_01_P001.TIF",
+    "wv3_pan": "wv3_longmont_1k/055516443010_01_P001_PAN/14OCT06175136-P2AS-055516443010_01_P001.TIF",
+    "wv2_mul": "wv2_longmont_1k/053792616010_01_P001_MUL/14JUN20181517-M2AS-053792616010_01_P001.TIF",
+    "wv2_pan": "wv2_longmont_1k/053792616010_01_P001_PAN/14JUN20181517-P2AS-053792616010_01_P001.TIF",
+}
+
+
+class DataError(ValueError):
+    """A dataset package is missing or incomplete."""
+
+
+def package_dir(name: str) -> Path:
+    spec = importlib.util.find_spec(name)
+    if spec is None or not spec.submodule_search_locations:
+        raise DataError(f"the {name!r} package is not installed; install it with pip install {name} "
+                        "(or pip install -e '.[vision]')")
+    return Path(list(spec.submodule_search_locations)[0])
+
+
+def longmont_paths() -> dict[str, Path]:
+    root = package_dir("dgsamples")
+    out = {}
+    for key, rel in LONGMONT_FILES.items():
+        p = root / rel
+        if not p.is_file():
+            raise DataError(f"dgsamples is installed at {root} but {rel} is missing; reinstall dgsamples==1.1.2")
+        out[key] = p
+    return out
+
+
+@dataclass(frozen=True)
+class ImagePair:
+    """A satellite map image and in-flight images of the same ground square."""
+
+    satellite: Raster
+    flight: tuple[Raster, ...]
+
+
+def longmont_pair() -> ImagePair:
+    """WorldView-3 multispectral as the map; WorldView-2 multispectral and
+    panchromatic as two in-flight views per tile (section 5.3's several
+    query images per tile), all cut to their common ground square."""
+    paths = longmont_paths()
+    import rasterio
+
+    with rasterio.open(paths["wv3_mul"]) as a, rasterio.open(paths["wv2_mul"]) as b, rasterio.open(paths["wv2_pan"]) as c:
+        bounds = common_bounds(tuple(a.bounds), tuple(b.bounds), tuple(c.bounds))
+    try:
+        sat = read_raster(paths["wv3_mul"], bounds=bounds)
+        flight = (read_raster(paths["wv2_mul"], bounds=bounds), read_raster(paths["wv2_pan"], bounds=bounds))
+    except ImageError as e:
+        raise DataError(f"dgsamples imagery unusable: {e}") from None
+    return ImagePair(satellite=sat, flight=flight)
+
+
+def check_data() -> list[tuple[str, str, str]]:
+    """(dataset, status, detail) rows for ``massol data``."""
+    rows = []
+    try:
+        paths = longmont_paths()
+        rows.append(("longmont (dgsamples)", "ok", str(paths["wv3_mul"].parents[2])))
+    except DataError as e:
+        rows.append(("longmont (dgsamples)", "missing", str(e)))
+    return rows

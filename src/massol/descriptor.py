@@ -1,0 +1,104 @@
+"""The descriptor sensor: from an observed descriptor to P(x | z) over map tiles (eqs. 5.1, 5.2).
+
+Distances between an observation's descriptor and every map tile's (exact,
+vectorised):
+
+* ``euclidean`` (the dissertation's), ``hellinger`` (for probability vectors:
+  ``||sqrt(a) - sqrt(b)|| / sqrt(2)``), ``cosine`` (``1 - cos``).
+
+Likelihoods:
+
+* ``inverse`` (eqs. 5.1-5.2): ``d~ = d + delta``, ``P(x | z) = 1 / (d~_x sum_x' 1 / d~_x')``.
+* ``exponential``: ``P(x | z) ∝ exp(-d_x / tau)``, with the temperature ``tau``
+  fit by :func:`fit_temperature` on data the user has (held-out pairs or
+  augmentations of the map itself), never on the test flight.
+
+:func:`evaluate` reports recall@k, the median rank of the true tile and the
+mean ``P(true) / uniform`` so a user can judge a map before flying.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import minimize_scalar
+
+DISTANCES = ("euclidean", "hellinger", "cosine")
+LIKELIHOODS = ("inverse", "exponential")
+
+
+def distances(query: np.ndarray, reference: np.ndarray, metric: str = "euclidean") -> np.ndarray:
+    """``(Q, N)`` distances between ``(Q, E)`` queries and ``(N, E)`` map descriptors."""
+    q = np.asarray(query, dtype=np.float64)
+    r = np.asarray(reference, dtype=np.float64)
+    if q.ndim != 2 or r.ndim != 2 or q.shape[1] != r.shape[1]:
+        raise ValueError(f"descriptors must be (Q, E) and (N, E) with the same E, got {q.shape} and {r.shape}")
+    if metric == "hellinger":
+        if (q < 0).any() or (r < 0).any():
+            raise ValueError("the Hellinger distance needs non-negative (probability) descriptors")
+        q, r = np.sqrt(q), np.sqrt(r)
+        metric, scale = "euclidean", 1.0 / np.sqrt(2.0)
+    else:
+        scale = 1.0
+    if metric == "euclidean":
+        sq = (q * q).sum(1)[:, None] + (r * r).sum(1)[None, :] - 2.0 * q @ r.T
+        return scale * np.sqrt(np.maximum(sq, 0.0))
+    if metric == "cosine":
+        qn = q / np.maximum(np.linalg.norm(q, axis=1, keepdims=True), 1e-300)
+        rn = r / np.maximum(np.linalg.norm(r, axis=1, keepdims=True), 1e-300)
+        return np.clip(1.0 - qn @ rn.T, 0.0, 2.0)
+    raise ValueError(f"distance must be one of {DISTANCES}, got {metric!r}")
+
+
+def likelihood(d: np.ndarray, kind: str = "inverse", delta: float = 1e-6, tau: float | None = None) -> np.ndarray:
+    """``P(x | z)`` rows (each sums to one) from ``(Q, N)`` distances."""
+    d = np.asarray(d, dtype=np.float64)
+    if not np.isfinite(d).all() or (d < 0).any():
+        raise ValueError("distances must be finite and non-negative")
+    if kind == "inverse":
+        if not delta > 0:
+            raise ValueError(f"delta must be > 0 (eq. 5.1 keeps d + delta positive), got {delta}")
+        inv = 1.0 / (d + delta)  # eq. 5.1
+        return inv / inv.sum(axis=-1, keepdims=True)  # eq. 5.2
+    if kind == "exponential":
+        if tau is None or not tau > 0:
+            raise ValueError(f"the exponential likelihood needs a temperature tau > 0, got {tau}")
+        z = -d / tau
+        z -= z.max(axis=-1, keepdims=True)
+        e = np.exp(z)
+        return e / e.sum(axis=-1, keepdims=True)
+    raise ValueError(f"likelihood must be one of {LIKELIHOODS}, got {kind!r}")
+
+
+def fit_temperature(d: np.ndarray, true_index: np.ndarray) -> float:
+    """Temperature maximising the mean log ``P(true | z)`` of the exponential
+    likelihood on calibration pairs (``(Q, N)`` distances, ``(Q,)`` truths)."""
+    d = np.asarray(d, dtype=np.float64)
+    t = np.asarray(true_index)
+    scale = float(np.median(d)) or 1.0
+
+    def loss(log_tau):
+        p = likelihood(d, "exponential", tau=float(np.exp(log_tau)))
+        return -np.mean(np.log(np.maximum(p[np.arange(len(t)), t], 1e-300)))
+
+    res = minimize_scalar(loss, bounds=(np.log(scale) - 12, np.log(scale) + 4), method="bounded")
+    return float(np.exp(res.x))
+
+
+def rank_of_truth(p: np.ndarray, true_index: np.ndarray) -> np.ndarray:
+    """1-based rank of the true tile in each row of ``p`` (ties count against it)."""
+    p = np.asarray(p)
+    truth = p[np.arange(len(p)), np.asarray(true_index)]
+    return (p >= truth[:, None]).sum(axis=1)
+
+
+def evaluate(p: np.ndarray, true_index: np.ndarray) -> dict[str, float]:
+    """Recall@1/5/10, median rank of the true tile, mean P(true)/uniform."""
+    ranks = rank_of_truth(p, true_index)
+    n = p.shape[1]
+    return {
+        "recall_at_1": float(np.mean(ranks <= 1)),
+        "recall_at_5": float(np.mean(ranks <= 5)),
+        "recall_at_10": float(np.mean(ranks <= 10)),
+        "median_rank": float(np.median(ranks)),
+        "p_true_over_uniform": float(np.mean(p[np.arange(len(p)), np.asarray(true_index)]) * n),
+    }

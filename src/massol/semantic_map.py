@@ -1,0 +1,159 @@
+"""Semantic maps: a grid of tiles described by category probabilities (SPEC part 1; sections 5.2, 5.3).
+
+A :class:`SemanticMap` holds, for an ``H x W`` grid, each tile's
+category-probability vector ``probs`` ``(H, W, C)``, optionally the
+classifier's pooled embedding ``(H, W, E)``, optionally the same per heading
+(the tile's image rotated to each of the 8 headings: ``(H, W, 8, C)``), the
+category names, the classifier's name, the tile size in metres and the
+georeference.  Saved as a compressed ``.npz`` with a JSON header.
+
+Loading checks everything (shapes, finiteness, non-negative rows that sum
+to one, category names) and says what is wrong; :func:`check_compatible`
+refuses to compare maps built with different category sets.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+FORMAT = "massol-semantic-map/1"
+
+
+class MapError(ValueError):
+    """A semantic map is malformed or incompatible."""
+
+
+def check_probability_rows(probs: np.ndarray, where: str, n_categories: int | None = None, atol: float = 1e-4) -> np.ndarray:
+    """Raise MapError unless the last axis holds probability vectors."""
+    p = np.asarray(probs, dtype=np.float64)
+    if n_categories is not None and p.shape[-1] != n_categories:
+        raise MapError(f"{where}: probability vectors have length {p.shape[-1]}, expected {n_categories} (one per category)")
+    bad = ~np.isfinite(p)
+    if bad.any():
+        idx = tuple(int(i) for i in np.argwhere(bad)[0][:-1])
+        raise MapError(f"{where}: NaN or infinite probability at tile {idx}")
+    if (p < 0).any():
+        idx = tuple(int(i) for i in np.argwhere(p < 0)[0][:-1])
+        raise MapError(f"{where}: negative probability at tile {idx}")
+    sums = p.sum(axis=-1)
+    off = np.abs(sums - 1.0) > atol
+    if off.any():
+        idx = tuple(int(i) for i in np.argwhere(off)[0])
+        raise MapError(f"{where}: probabilities at tile {idx} sum to {sums[idx]:.6f}, not 1")
+    return p
+
+
+@dataclass(frozen=True)
+class SemanticMap:
+    probs: np.ndarray
+    categories: tuple[str, ...]
+    classifier: str
+    tile_size_m: float | None = None
+    bounds: tuple[float, float, float, float] | None = None
+    crs: str | None = None
+    embedding: np.ndarray | None = None
+    heading_probs: np.ndarray | None = None
+    heading_embedding: np.ndarray | None = None
+    source: str = ""
+    notes: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        validate_map(self)
+
+    @property
+    def rows(self) -> int:
+        return self.probs.shape[0]
+
+    @property
+    def cols(self) -> int:
+        return self.probs.shape[1]
+
+    def descriptor(self, kind: str, per_heading: bool = False) -> np.ndarray:
+        """``"probs"`` or ``"embedding"`` descriptors, ``(H, W, E)`` or ``(H, W, 8, E)``."""
+        if kind not in ("probs", "embedding"):
+            raise MapError(f"descriptor must be 'probs' or 'embedding', got {kind!r}")
+        arr = (self.heading_probs if kind == "probs" else self.heading_embedding) if per_heading else \
+            (self.probs if kind == "probs" else self.embedding)
+        if arr is None:
+            what = "per-heading " if per_heading else ""
+            raise MapError(f"this map has no {what}{kind} descriptors (rebuild it with them)")
+        return arr
+
+    def save(self, path: str | Path) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        header = {"format": FORMAT, "categories": list(self.categories), "classifier": self.classifier,
+                  "tile_size_m": self.tile_size_m, "bounds": self.bounds, "crs": self.crs, "source": self.source,
+                  "notes": self.notes}
+        arrays = {"probs": self.probs}
+        for name in ("embedding", "heading_probs", "heading_embedding"):
+            if getattr(self, name) is not None:
+                arrays[name] = getattr(self, name)
+        tmp = path.with_name(path.name + ".tmp.npz")
+        np.savez_compressed(tmp, header=np.array(json.dumps(header)), **arrays)
+        tmp.replace(path)  # never leave a half-written map where a good one was
+        return path
+
+
+def validate_map(m: SemanticMap) -> None:
+    p = np.asarray(m.probs)
+    if p.ndim != 3 or p.shape[0] < 1 or p.shape[1] < 1:
+        raise MapError(f"map probabilities must be (rows, cols, categories), got shape {p.shape}")
+    if len(m.categories) != p.shape[2]:
+        raise MapError(f"{p.shape[2]} probabilities per tile but {len(m.categories)} category names")
+    if len(set(m.categories)) != len(m.categories):
+        raise MapError("category names must be unique")
+    check_probability_rows(p, "map", len(m.categories))
+    if m.heading_probs is not None:
+        hp = np.asarray(m.heading_probs)
+        if hp.shape != p.shape[:2] + (8, p.shape[2]):
+            raise MapError(f"per-heading probabilities must be {p.shape[:2] + (8, p.shape[2])}, got {hp.shape}")
+        check_probability_rows(hp, "map (per heading)", len(m.categories))
+    for name in ("embedding", "heading_embedding"):
+        e = getattr(m, name)
+        if e is not None:
+            e = np.asarray(e)
+            want = p.shape[:2] if name == "embedding" else p.shape[:2] + (8,)
+            if e.shape[:-1] != want:
+                raise MapError(f"{name} must be {want} + (features,), got {e.shape}")
+            if not np.isfinite(e).all():
+                raise MapError(f"{name} contains NaN or infinite values")
+    if m.tile_size_m is not None and not m.tile_size_m > 0:
+        raise MapError(f"tile size must be > 0 m, got {m.tile_size_m}")
+
+
+def load_map(path: str | Path) -> SemanticMap:
+    path = Path(path)
+    if not path.is_file():
+        raise MapError(f"{path}: no such map file")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            header = json.loads(str(z["header"]))
+            arrays = {k: z[k] for k in ("probs", "embedding", "heading_probs", "heading_embedding") if k in z.files}
+    except (OSError, ValueError, KeyError) as e:
+        raise MapError(f"{path}: not a massol semantic map ({e})") from None
+    if header.get("format") != FORMAT:
+        raise MapError(f"{path}: unknown map format {header.get('format')!r} (expected {FORMAT})")
+    try:
+        return SemanticMap(
+            categories=tuple(header["categories"]), classifier=header["classifier"], tile_size_m=header["tile_size_m"],
+            bounds=tuple(header["bounds"]) if header["bounds"] else None, crs=header["crs"], source=header.get("source", ""),
+            notes=header.get("notes", {}), **arrays,
+        )
+    except MapError as e:
+        raise MapError(f"{path}: {e}") from None
+
+
+def check_compatible(a: SemanticMap, b: SemanticMap, what: str = "queries") -> None:
+    """Refuse to compare descriptors from different category sets or grids."""
+    if a.categories != b.categories:
+        only_a = sorted(set(a.categories) - set(b.categories))[:3]
+        raise MapError(f"the map and the {what} use different category sets ({a.classifier}: {len(a.categories)} "
+                       f"categories, {b.classifier}: {len(b.categories)}; e.g. {only_a or 'same names, other order'}); "
+                       "build both with the same classifier")
+    if (a.rows, a.cols) != (b.rows, b.cols):
+        raise MapError(f"the map is {a.rows}x{a.cols} tiles but the {what} are {b.rows}x{b.cols}")
