@@ -25,7 +25,10 @@ from .filter import CONFLICT_POLICIES
 from .motion import MOTION_KINDS, MOVE_SETS
 from .sensing import MAX_ADJACENT_DEPTH, SCHEDULES
 
-WORLD_KINDS = ("uniform", "correlated", "homogeneous")
+WORLD_KINDS = ("uniform", "correlated", "homogeneous", "semantic")
+DESCRIPTOR_CHOICES = ("probs", "embedding")
+DISTANCE_CHOICES = ("euclidean", "hellinger", "cosine")
+LIKELIHOOD_CHOICES = ("inverse", "exponential")
 
 
 class ConfigError(ValueError):
@@ -51,6 +54,8 @@ class Scenario:
     inner: tuple[int, int] | None = None
     correlation_length: float = 1.5
     world_seed: int | None = None
+    semantic_map: str | None = None
+    semantic_queries: tuple[str, ...] | None = None
     # [motion]
     motion: str = "free"
     moves: tuple[tuple[int, int], ...] = MOVE_SETS["unicycle6"]
@@ -58,6 +63,11 @@ class Scenario:
     # [sensing]
     adjacent_depth: int = 0
     adjacent_schedule: str = "descending"
+    descriptor: str = "probs"
+    distance: str = "euclidean"
+    likelihood: str = "inverse"
+    heading_aware: bool = False
+    tau: float | None = None
     # [cooperation]
     broadcast: str = "sets"
     ranging_noise: str = "bounded"
@@ -93,11 +103,18 @@ _KEYS: dict[str, tuple[str, str, str]] = {
     "world.inner": ("inner", "pair", "[rows, cols] of an inner region that fits in the map"),
     "world.correlation_length": ("correlation_length", "float", "a number > 0 (tiles)"),
     "world.seed": ("world_seed", "int", "an integer >= 0 (one fixed world for all runs); omit for a new world per run"),
+    "world.map": ("semantic_map", "str", "a dataset name ('longmont') or the path of a semantic map file (.npz)"),
+    "world.queries": ("semantic_queries", "paths", "a list of semantic map files of the same grid (the in-flight imagery)"),
     "motion.model": ("motion", "str", f"one of {MOTION_KINDS}"),
     "motion.moves": ("moves", "moves", f"one of {tuple(MOVE_SETS)} or a list of [turn, advance] pairs"),
     "motion.odometry_accuracy": ("odometry_accuracy", "float", "a number in (0, 1]; omit for no odometry"),
     "sensing.adjacent_depth": ("adjacent_depth", "int", f"an integer in 0..{MAX_ADJACENT_DEPTH}"),
     "sensing.adjacent_schedule": ("adjacent_schedule", "str", f"one of {SCHEDULES}"),
+    "sensing.descriptor": ("descriptor", "str", f"one of {DESCRIPTOR_CHOICES}"),
+    "sensing.distance": ("distance", "str", f"one of {DISTANCE_CHOICES}"),
+    "sensing.likelihood": ("likelihood", "str", f"one of {LIKELIHOOD_CHOICES}"),
+    "sensing.heading_aware": ("heading_aware", "bool", "true or false"),
+    "sensing.tau": ("tau", "float", "a number > 0; omit to fit it on the map's own rotated tiles"),
     "cooperation.broadcast": ("broadcast", "str", f"one of {BROADCAST_MODES}"),
     "cooperation.ranging_noise": ("ranging_noise", "str", f"one of {NOISE_MODELS}"),
     "cooperation.epsilon": ("epsilon", "float", "a number >= 0 (tiles)"),
@@ -196,6 +213,8 @@ def _is_sweep(kind: str, value: Any) -> bool:
         return False
     if kind == "pair":
         return bool(value) and isinstance(value[0], list)
+    if kind == "paths":
+        return bool(value) and isinstance(value[0], list)
     if kind == "moves":
         return bool(value) and (isinstance(value[0], str) or (isinstance(value[0], list) and value[0] and isinstance(value[0][0], list)))
     return True
@@ -215,6 +234,14 @@ def _coerce(key: str, kind: str, allowed: str, v: Any) -> Any:
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise bad
         return float(v)
+    if kind == "bool":
+        if not isinstance(v, bool):
+            raise bad
+        return v
+    if kind == "paths":
+        if not (isinstance(v, list) and v and all(isinstance(x, str) for x in v)):
+            raise bad
+        return tuple(v)
     if kind == "pair":
         if not (isinstance(v, list) and len(v) == 2 and all(isinstance(x, int) and not isinstance(x, bool) for x in v)):
             raise bad
@@ -246,6 +273,24 @@ def validate_scenario(sc: Scenario) -> Scenario:
         _fail("world.kind", sc.world_kind)
     if not 1 <= sc.sets <= sc.rows * sc.cols:
         _fail("world.sets", sc.sets)
+    if sc.world_kind == "semantic":
+        if sc.semantic_map is None:
+            raise ConfigError("world.kind = 'semantic' needs key 'world.map' (a dataset name such as 'longmont' or a map file)")
+        if sc.semantic_map != "longmont" and not sc.semantic_queries:
+            raise ConfigError("key 'world.queries' is needed when 'world.map' is a file: list the query map files")
+        if sc.broadcast != "raw":
+            raise ConfigError("key 'cooperation.broadcast' must be 'raw' in a semantic world (there are no sets to broadcast)")
+        if sc.heading_aware and sc.motion == "free":
+            raise ConfigError("key 'sensing.heading_aware' needs motion.model = 'nonholonomic' (the heading state)")
+    for key, attr, allowed in [("sensing.descriptor", "descriptor", DESCRIPTOR_CHOICES),
+                               ("sensing.distance", "distance", DISTANCE_CHOICES),
+                               ("sensing.likelihood", "likelihood", LIKELIHOOD_CHOICES)]:
+        if getattr(sc, attr) not in allowed:
+            _fail(key, getattr(sc, attr))
+    if sc.distance == "hellinger" and sc.descriptor != "probs":
+        raise ConfigError("key 'sensing.distance' = 'hellinger' needs sensing.descriptor = 'probs' (probability vectors)")
+    if sc.tau is not None and not sc.tau > 0:
+        _fail("sensing.tau", sc.tau)
     if sc.world_kind == "homogeneous" and sc.sets != 1:
         raise ConfigError(f"key 'world.sets' must be 1 for world.kind = 'homogeneous', got {sc.sets}")
     if sc.inner is not None:

@@ -83,3 +83,31 @@ def check_data() -> list[tuple[str, str, str]]:
     except DataError as e:
         rows.append(("longmont (dgsamples)", "missing", str(e)))
     return rows
+
+
+def longmont_maps(rows: int, cols: int, classifier=None, refresh: bool = False):
+    """Semantic maps of the Longmont pair on a ``rows x cols`` grid, with
+    per-heading descriptors: (WorldView-3 map, [WorldView-2 MUL, WorldView-2
+    PAN] queries).  Each image is classified once and cached in
+    :func:`massol.classifier.cache_dir` (keyed by grid and classifier)."""
+    from .classifier import cache_dir, default_classifier
+    from .mapping import build_map
+    from .semantic_map import MapError, load_map
+
+    clf = classifier or default_classifier()
+    names = [("wv3_mul", "map"), ("wv2_mul", "query-mul"), ("wv2_pan", "query-pan")]
+    paths = [cache_dir() / f"longmont-{role}-{rows}x{cols}-{clf.name}.npz" for _, role in names]
+    if not refresh and all(p.is_file() for p in paths):
+        try:
+            maps = [load_map(p) for p in paths]
+            return maps[0], maps[1:]
+        except MapError:
+            pass  # a stale or damaged cache entry: rebuild it
+    pair = longmont_pair()
+    rasters = [pair.satellite, *pair.flight]
+    maps = []
+    for raster, path in zip(rasters, paths):
+        m = build_map(raster, rows, cols, clf, headings=True)
+        m.save(path)
+        maps.append(m)
+    return maps[0], maps[1:]

@@ -117,7 +117,7 @@ def likelihood_table(world: np.ndarray, sets: int, p: float) -> np.ndarray:
 
 
 def observation_likelihood(table: np.ndarray, observed: np.ndarray, depth: int, headings: int) -> np.ndarray:
-    """Log-likelihood of a set observation over all states.
+    """Likelihood of a set observation over all states.
 
     Parameters
     ----------
@@ -133,31 +133,52 @@ def observation_likelihood(table: np.ndarray, observed: np.ndarray, depth: int, 
     (R, K, H, W, D) float likelihood on the table's scale.
     """
     R, M, H, W = table.shape
+    run = np.arange(R)[:, None, None]
+    seen = observed >= 0
+    maps = table[run, np.maximum(observed, 0)]  # (R, K, n, H, W)
+    # 1/M on the table's scale: each tile's column over observed sets sums to the scale
+    neutral = np.broadcast_to((table[:, :, 0, 0].sum(axis=1) / M)[:, None, None], seen.shape)
+    return combine_observations(maps[..., None], seen, neutral, depth, headings)
+
+
+def combine_observations(maps: np.ndarray, seen: np.ndarray, neutral: np.ndarray, depth: int, headings: int) -> np.ndarray:
+    """Product of the likelihoods of the own tile and the adjacent tiles seen.
+
+    Parameters
+    ----------
+    maps : (R, K, 1 + 3 * depth, H, W, Dm)
+        Likelihood of each observation as a function of the tile (and, with
+        ``Dm = D``, the heading) it came from; observation 0 is the own tile.
+    seen : (R, K, 1 + 3 * depth) bool, False where the seen tile was off the map.
+    neutral : (R, K, 1 + 3 * depth) factor for a hypothesis whose predicted
+        tile lies off the map.
+    depth, headings : adjacent depth and D.
+
+    Returns
+    -------
+    (R, K, H, W, D): hypothesis ``(r, c, h)`` predicts that observation ``j``
+    came from ``(r, c) + offset_j(h)`` (figure 5-6), a geometric constraint per heading.
+    """
+    R, K, n, H, W, Dm = maps.shape
     if depth > 0 and headings != N_HEADINGS:
         raise ValueError("adjacent-tile sensing needs the 8-heading (nonholonomic) state")
-    run = np.arange(R)[:, None]
-    own = table[run, np.maximum(observed[..., 0], 0)]  # (R, K, H, W)
+    own = maps[:, :, 0]
+    out = np.array(np.broadcast_to(np.moveaxis(own, -1, 2), (R, K, headings, H, W)))  # heading-major
     if depth == 0:
-        return np.repeat(own[..., None], headings, axis=-1)
-    # Work heading-major (R, K, D, H, W) so each adjacent tile is one slice-add
-    # per heading, read from the table padded with the neutral value 1/M.
+        return np.moveaxis(out, 2, -1)
+    # Work heading-major so each adjacent tile is one slice-add per heading,
+    # read from the observation map padded with its neutral value.
     pad = depth
-    # 1/M on the table's scale: each tile's column over observed sets sums to the scale
-    neutral = table[:, :, 0, 0].sum(axis=1) / M
-    padded = np.empty((R, M, H + 2 * pad, W + 2 * pad))
-    padded[:] = neutral[:, None, None, None]
-    padded[..., pad:pad + H, pad:pad + W] = table
-    out = np.repeat(own[:, :, None], headings, axis=2)
     offsets = adjacent_offsets(depth)
-    for j in range(3 * depth):
-        z = observed[..., 1 + j]
-        seen = z >= 0
-        if not seen.any():
+    for j in range(1, n):
+        if not seen[:, :, j].any():
             continue
-        ll = padded[run, np.maximum(z, 0)]
-        ll[~seen] = 1.0  # unseen tiles contribute nothing
+        padded = np.empty((R, K, H + 2 * pad, W + 2 * pad, Dm))
+        padded[:] = neutral[:, :, j, None, None, None]
+        padded[:, :, pad:pad + H, pad:pad + W] = maps[:, :, j]
+        padded[~seen[:, :, j]] = 1.0  # unseen tiles contribute nothing
         for h in range(headings):
-            dr, dc = offsets[h, j]
+            dr, dc = offsets[h, j - 1]
             # value at the tile (r + dr, c + dc) predicted by hypothesis (r, c, h)
-            out[:, :, h] *= ll[..., pad + dr:pad + dr + H, pad + dc:pad + dc + W]
+            out[:, :, h] *= padded[:, :, pad + dr:pad + dr + H, pad + dc:pad + dc + W, h if Dm > 1 else 0]
     return np.moveaxis(out, 2, -1)

@@ -31,7 +31,7 @@ from typing import Callable
 
 import numpy as np
 
-from . import cooperation, grid, motion, sensing
+from . import cooperation, grid, motion, semantic_world, sensing
 from .config import Scenario
 from .filter import map_margin, uniform_belief, update_scaled
 from .metrics import METRIC_NAMES, entropy_bits
@@ -69,6 +69,8 @@ class SimulationResult:
 
 
 def make_world(sc: Scenario, rng: np.random.Generator) -> np.ndarray:
+    if sc.world_kind == "semantic":
+        return np.zeros((sc.rows, sc.cols), dtype=np.int64)  # tiles are described by the semantic map, not sets
     if sc.world_kind == "homogeneous" or sc.sets == 1:
         return grid.homogeneous_world(sc.rows, sc.cols)
     if sc.world_kind == "uniform":
@@ -159,13 +161,14 @@ def simulate_many(
             tasks.append((i, np.arange(start, min(sc.runs, start + size))))
     n_workers = (os.cpu_count() or 1) if workers is None else max(1, int(workers))
     n_workers = min(n_workers, len(tasks))
+    worlds = {i: descriptor_world_for(sc) for i, sc in enumerate(scenarios) if sc.world_kind == "semantic"}
     if n_workers == 1:
-        outputs = (_simulate_chunk(scenarios[i], ids, ring_method) for i, ids in tasks)
+        outputs = (_simulate_chunk(scenarios[i], ids, ring_method, worlds.get(i)) for i, ids in tasks)
     else:
         from joblib import Parallel, delayed
 
         outputs = Parallel(n_jobs=n_workers, return_as="generator")(
-            delayed(_simulate_chunk)(scenarios[i], ids, ring_method) for i, ids in tasks
+            delayed(_simulate_chunk)(scenarios[i], ids, ring_method, worlds.get(i)) for i, ids in tasks
         )
     collected: list[list] = [[] for _ in scenarios]
     for (i, ids), out in zip(tasks, outputs):
@@ -186,7 +189,36 @@ def simulate_many(
     return results
 
 
-def _simulate_chunk(sc: Scenario, run_ids: np.ndarray, ring_method: str):
+def descriptor_world_for(sc: Scenario):
+    """The precomputed descriptor sensor of a semantic scenario (cached per process)."""
+    from .semantic_world import build_descriptor_world
+
+    key = (sc.semantic_map, sc.semantic_queries, sc.rows, sc.cols, sc.descriptor, sc.distance, sc.likelihood,
+           sc.heading_aware, sc.tau)
+    if key not in _WORLD_CACHE:
+        if sc.semantic_map == "longmont" and not sc.semantic_queries:
+            from .data import longmont_maps
+
+            world_map, queries = longmont_maps(sc.rows, sc.cols)
+        else:
+            from .semantic_map import load_map
+
+            world_map = load_map(sc.semantic_map)
+            queries = [load_map(q) for q in sc.semantic_queries]
+        if (world_map.rows, world_map.cols) != (sc.rows, sc.cols):
+            from .config import ConfigError
+
+            raise ConfigError(f"key 'world.rows'/'world.cols' say {sc.rows}x{sc.cols} but the map is "
+                              f"{world_map.rows}x{world_map.cols}")
+        _WORLD_CACHE[key] = build_descriptor_world(world_map, list(queries), sc.descriptor, sc.distance,
+                                                   sc.likelihood, sc.heading_aware, sc.tau)
+    return _WORLD_CACHE[key]
+
+
+_WORLD_CACHE: dict = {}
+
+
+def _simulate_chunk(sc: Scenario, run_ids: np.ndarray, ring_method: str, descriptor_world=None):
     R, K, T = len(run_ids), sc.agents, sc.steps
     H, W = sc.rows, sc.cols
     model = motion.MotionModel(H, W, sc.motion, sc.moves)
@@ -231,11 +263,15 @@ def _simulate_chunk(sc: Scenario, run_ids: np.ndarray, ring_method: str):
         depth = int(schedule[t])
         sr, sc_, on_map = sensing.seen_tiles(H, W, pos_r, pos_c, head, depth)
         n_seen = sr.shape[-1]
-        true_sets = worlds[run_ix[..., None], np.clip(sr, 0, H - 1), np.clip(sc_, 0, W - 1)]
         u = sen_u[:, :, t, :n_seen]
-        observed = sensing.observe_sets(true_sets, sc.sets, sc.p, u[..., 0], u[..., 1])
-        observed = np.where(on_map, observed, -1)
-        lik = sensing.observation_likelihood(table, observed, depth, D)
+        if descriptor_world is None:
+            true_sets = worlds[run_ix[..., None], np.clip(sr, 0, H - 1), np.clip(sc_, 0, W - 1)]
+            observed = sensing.observe_sets(true_sets, sc.sets, sc.p, u[..., 0], u[..., 1])
+            observed = np.where(on_map, observed, -1)
+            lik = sensing.observation_likelihood(table, observed, depth, D)
+        else:  # the camera sees each tile at the agent's heading (north-up for the free model)
+            maps, neutral = semantic_world.observe(descriptor_world, sr, sc_, on_map, head, u[..., 0])
+            lik = sensing.combine_observations(maps, on_map, neutral, depth, D)
         res = update_scaled(belief, lik, sc.on_conflict)
         belief, n_conf = res.posterior, n_conf + int(res.conflict.sum())
 
