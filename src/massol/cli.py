@@ -152,6 +152,84 @@ def cmd_entropy(args) -> int:
     return 0
 
 
+def _parse_grid(text: str) -> tuple[int, int]:
+    try:
+        r, c = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        raise ConfigError(f"--grid must be ROWSxCOLS, e.g. 10x10, got {text!r}") from None
+    if r < 1 or c < 1:
+        raise ConfigError(f"--grid must be at least 1x1, got {text!r}")
+    return r, c
+
+
+def _classifier_from_args(args):
+    from .classifier import EfficientNetLite0Classifier, OnnxClassifier
+
+    if getattr(args, "onnx", None):
+        if not args.labels:
+            raise ConfigError("--onnx needs --labels FILE (one category name per line)")
+        return OnnxClassifier(args.onnx, args.labels)
+    return EfficientNetLite0Classifier()
+
+
+def cmd_data(args) -> int:
+    from .data import check_data, longmont_maps
+
+    rows = check_data()
+    for name, status, detail in rows:
+        print(f"{name:24s} {status:8s} {detail}")
+    if args.prepare:
+        for grid in args.prepare:
+            r, c = _parse_grid(grid)
+            longmont_maps(r, c)
+            print(f"longmont {r}x{c}: semantic maps classified and cached")
+    return 0 if all(st == "ok" for _, st, _ in rows) else 1
+
+
+def cmd_map_build(args) -> int:
+    from .imagery import read_raster
+    from .mapping import build_map
+    from .semantic_map import load_map
+
+    rows, cols = _parse_grid(args.grid)
+    bounds = None
+    if args.like:
+        ref = load_map(args.like)
+        if ref.bounds is None:
+            raise ConfigError(f"--like {args.like}: that map has no georeference to copy")
+        bounds = ref.bounds
+    raster = read_raster(args.image, bounds=bounds)
+    m = build_map(raster, rows, cols, _classifier_from_args(args), headings=not args.no_headings)
+    m.save(args.out)
+    top = [m.categories[i] for i in (-m.probs.mean(axis=(0, 1))).argsort()[:5]]
+    print(f"wrote {args.out}: {rows}x{cols} tiles" + (f" of {m.tile_size_m:.1f} m" if m.tile_size_m else "")
+          + f", {len(m.categories)} categories ({m.classifier}); most present: {', '.join(top)}")
+    return 0
+
+
+def cmd_map_show(args) -> int:
+    from .report import plot_semantic_map
+    from .semantic_map import load_map
+
+    m = load_map(args.map)
+    plot_semantic_map(m, args.out, top=args.top)
+    print(f"wrote {args.out}")
+    return 0
+
+
+def cmd_map_evaluate(args) -> int:
+    from .mapping import evaluate_queries
+    from .report import format_table
+    from .semantic_map import load_map
+
+    rows = evaluate_queries(load_map(args.map), load_map(args.queries))
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=1))
+    print(format_table(rows, ["descriptor", "distance", "likelihood", "matching"], keys=(),
+                       metrics=["recall_at_1", "recall_at_5", "recall_at_10", "median_rank", "p_true_over_uniform"]))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="massol", description="GPS-denied multi-agent semantic localization (MASSOL).")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -174,6 +252,32 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--workers", type=int, help="worker processes (default: every core); results do not depend on it")
     sim.set_defaults(func=cmd_simulate)
 
+    data = sub.add_parser("data", help="check the packaged imagery (and classify it into cached semantic maps)")
+    data.add_argument("--prepare", nargs="*", metavar="ROWSxCOLS", help="classify the Longmont pair on these grids")
+    data.set_defaults(func=cmd_data)
+
+    mp = sub.add_parser("map", help="build, show and evaluate semantic maps")
+    msub = mp.add_subparsers(dest="map_command", required=True)
+    b = msub.add_parser("build", help="cut an image into a grid and classify every tile")
+    b.add_argument("image", help="GeoTIFF, PNG or JPEG")
+    b.add_argument("--grid", required=True, help="ROWSxCOLS, e.g. 10x10")
+    b.add_argument("--out", required=True, help="semantic map file to write (.npz)")
+    b.add_argument("--like", help="use the georeferenced bounds of this map (to build aligned queries)")
+    b.add_argument("--no-headings", action="store_true", help="skip the 8 per-heading descriptors")
+    b.add_argument("--onnx", help="classify with this ONNX model instead of the default")
+    b.add_argument("--labels", help="labels file for --onnx, one category per line")
+    b.set_defaults(func=cmd_map_build)
+    sh = msub.add_parser("show", help="draw the top categories of every tile")
+    sh.add_argument("map")
+    sh.add_argument("--out", required=True, help="PNG to write")
+    sh.add_argument("--top", type=int, default=1, help="categories per tile (default 1)")
+    sh.set_defaults(func=cmd_map_show)
+    ev = msub.add_parser("evaluate", help="recall and likelihood quality of queries against a map")
+    ev.add_argument("map")
+    ev.add_argument("queries", help="a semantic map of the same grid from the in-flight imagery")
+    ev.add_argument("--json", help="write the rows here")
+    ev.set_defaults(func=cmd_map_evaluate)
+
     ent = sub.add_parser("entropy", help="chapter-4 entropy analysis of a set environment")
     ent.add_argument("--env", required=True, help="text grid of set labels, one row per line, labels separated by spaces")
     ent.add_argument("--agent-k", required=True, help="ROW,COL of agent k, 1-based (row 1 = north)")
@@ -192,6 +296,9 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except ConfigError as e:
         print(f"massol: error: {e}", file=sys.stderr)
+        return 2
+    except ImportError as e:
+        print(f"massol: error: {e}; install the vision extra: pip install -e '.[vision]'", file=sys.stderr)
         return 2
     except ValueError as e:
         print(f"massol: error: {e}", file=sys.stderr)

@@ -36,10 +36,10 @@ def _fmt(v: Any, se: Any = None) -> str:
 
 
 def format_table(rows: Sequence[dict[str, Any]], swept: Sequence[str], metrics: Sequence[str] = TABLE_METRICS,
-                 markdown: bool = False) -> str:
+                 markdown: bool = False, keys: Sequence[str] = ("agents",)) -> str:
     """A readable table: one line per result row, metric ± standard error."""
-    head = list(swept) + ["agents"] + list(metrics)
-    body = [[_fmt(r[k]) for k in list(swept) + ["agents"]] + [_fmt(r[m], r.get(m + "_se")) for m in metrics] for r in rows]
+    head = list(swept) + list(keys) + list(metrics)
+    body = [[_fmt(r[k]) for k in list(swept) + list(keys)] + [_fmt(r[m], r.get(m + "_se")) for m in metrics] for r in rows]
     widths = [max(len(h), *(len(b[i]) for b in body)) for i, h in enumerate(head)]
     if markdown:
         lines = ["| " + " | ".join(h.ljust(w) for h, w in zip(head, widths)) + " |",
@@ -124,5 +124,41 @@ def plot_entropy(curves: dict, path: str | Path, title: str = "") -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_semantic_map(m, path: str | Path, top: int = 1) -> Path:
+    """Figures 5-1/5-2 analogue: each tile coloured by its top category,
+    labelled with its ``top`` categories and their probabilities, beside the
+    map-wide mean of the most present categories."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    probs = m.probs
+    best = probs.argmax(axis=-1)
+    uniq, idx = np.unique(best, return_inverse=True)
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(13, 6), gridspec_kw={"width_ratios": [1.3, 1]})
+    a1.imshow(idx.reshape(best.shape), cmap="tab20", interpolation="nearest")
+    size = max(4, 9 - max(m.rows, m.cols) // 3)
+    for r in range(m.rows):
+        for c in range(m.cols):
+            order = np.argsort(-probs[r, c])[:top]
+            a1.text(c, r, "\n".join(f"{m.categories[i][:12]} {probs[r, c, i]:.2f}" for i in order),
+                    ha="center", va="center", fontsize=size)
+    a1.set_title(f"top categories per tile ({m.classifier})")
+    a1.set_xticks(range(m.cols)); a1.set_yticks(range(m.rows))
+    mean = probs.mean(axis=(0, 1))
+    order = np.argsort(-mean)[:25]
+    a2.barh(range(len(order))[::-1], mean[order])
+    a2.set_yticks(range(len(order))[::-1]); a2.set_yticklabels([m.categories[i] for i in order], fontsize=7)
+    a2.set_title("mean probability over the map (top 25)")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
