@@ -79,23 +79,59 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_demo(args) -> int:
+    """The main job on the embedded default data: build a semantic map of real
+    satellite imagery, judge it, localize 1-4 agents on it (chapter 5) with the
+    dissertation's sensor and the best one, and write tables, plots and a GIF."""
     import tomllib
+    from dataclasses import replace
 
     from .report import format_table
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    say = (lambda *a: None) if args.quiet else print
+    lines = [f"# massol demo\n"]
+    try:
+        from .data import longmont_maps, longmont_pair
+        from .mapping import evaluate_queries
+        from .report import belief_animation, plot_semantic_map
+
+        say("1/4 semantic maps of Longmont, CO (WorldView-3 map, WorldView-2 flight views), EfficientNet-Lite0 ...")
+        world_map, queries = longmont_maps(10, 10)
+        plot_semantic_map(world_map, out / "semantic_map.png")
+        say("2/4 judging the map: descriptor x distance x likelihood x matching ...")
+        rows = evaluate_queries(world_map, queries[0])
+        (out / "map_evaluation.json").write_text(json.dumps(rows, indent=1))
+        table = format_table(rows, ["descriptor", "distance", "likelihood", "matching"], keys=(),
+                             metrics=["recall_at_1", "recall_at_5", "median_rank", "p_true_over_uniform"], markdown=True)
+        lines += ["## Map evaluation (WorldView-2 multispectral queries against the WorldView-3 map, 10x10)\n", table, ""]
+        for name in ("ch5_real_10x10", "ch5_real_best_10x10"):
+            say(f"3/4 chapter-5 experiment {name} ({args.real_runs} runs x 400 steps x 1-4 agents) ...")
+            raw = tomllib.loads((BUILTIN_CONFIGS / f"{name}.toml").read_text())
+            raw["runs"] = args.real_runs
+            sweep = parse_sweep(raw)
+            payload = _run_and_report(sweep, out / f"{name}.json", out / f"plots_{name}", args.quiet, name)
+            lines += [f"## {name}: {args.real_runs} runs x {sweep.base.steps} steps\n",
+                      sweep.base.description.replace("\n", " ") + "\n",
+                      format_table(payload["results"], payload["swept"], markdown=True), ""]
+        say("4/4 animation of four agents' beliefs ...")
+        sc = replace(parse_sweep(tomllib.loads((BUILTIN_CONFIGS / "ch5_real_10x10.toml").read_text())).base, agents=4,
+                     steps=120)
+        from .simulate import trace
+
+        belief_animation(trace(sc), out / "beliefs.gif", background=longmont_pair().satellite.rgb, every=3,
+                         title="ch5_real_10x10, 4 agents")
+    except ImportError as e:
+        raise ConfigError(f"the demo needs the vision extra ({e}); run: pip install -e '.[dev,vision]'") from None
     raw = tomllib.loads((BUILTIN_CONFIGS / "fig3_3.toml").read_text())
     raw["runs"] = args.runs
-    raw["name"] = "demo (figure 3-3, small)"
+    raw["name"] = "figure 3-3 (small)"
     sweep = parse_sweep(raw)
-    payload = _run_and_report(sweep, out / "results.json", out / "plots", args.quiet, "figure 3-3 demo")
-    swept = [k for k in payload["swept"]]
-    (out / "table.md").write_text(
-        f"# massol demo: figure 3-3 experiment, {args.runs} runs x {sweep.base.steps} steps\n\n"
-        + format_table(payload["results"], swept, markdown=True) + "\n"
-    )
-    print(f"\nwrote {out}/results.json, {out}/table.md and {out}/plots/*.png")
+    payload = _run_and_report(sweep, out / "fig3_3.json", out / "plots_fig3_3", args.quiet, "figure 3-3 demo")
+    lines += [f"## Figure 3-3 on synthetic set worlds: {args.runs} runs x {sweep.base.steps} steps\n",
+              format_table(payload["results"], payload["swept"], markdown=True), ""]
+    (out / "report.md").write_text("\n".join(lines))
+    print(f"\nwrote {out}/report.md, semantic_map.png, beliefs.gif, *.json and plots_*/ ")
     return 0
 
 
@@ -236,7 +272,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo = sub.add_parser("demo", help="run the main job on the embedded default data")
     demo.add_argument("--out", default="massol-demo", help="output folder (default: massol-demo)")
-    demo.add_argument("--runs", type=int, default=200, help="Monte Carlo runs per point (default 200)")
+    demo.add_argument("--runs", type=int, default=200, help="runs per point of the synthetic figure 3-3 part (default 200)")
+    demo.add_argument("--real-runs", type=int, default=100, help="runs per point of the real-imagery part (default 100)")
     demo.add_argument("--quiet", action="store_true")
     demo.set_defaults(func=cmd_demo)
 

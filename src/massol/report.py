@@ -162,3 +162,52 @@ def plot_semantic_map(m, path: str | Path, top: int = 1) -> Path:
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
+
+
+def belief_animation(trace: dict, path: str | Path, background=None, every: int = 4, fps: int = 8,
+                     title: str = "") -> Path:
+    """Animated GIF of each agent's tile belief over the map (one panel per
+    agent), its true tile marked; ``background`` an optional RGB map image."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    belief, pos = trace["belief"], trace["position"]
+    T, K, H, W = belief.shape
+    frames = list(range(0, T, every)) + ([T - 1] if (T - 1) % every else [])
+    fig, axes = plt.subplots(1, K, figsize=(3.2 * K, 3.4), squeeze=False)
+    images, marks = [], []
+    for k, ax in enumerate(axes[0]):
+        if background is not None:
+            ax.imshow(background, extent=(-0.5, W - 0.5, H - 0.5, -0.5))
+        images.append(ax.imshow(belief[0, k], cmap="autumn_r", vmin=0, vmax=1, interpolation="nearest",
+                                alpha=_belief_alpha(belief[0, k])))
+        marks.append(ax.plot([pos[0, k, 1]], [pos[0, k, 0]], "c*", ms=12, mec="k")[0])
+        ax.set_xticks([]); ax.set_yticks([])
+        ax.set_title(f"agent {k + 1}")
+    label = fig.suptitle("")
+
+    def draw(t):
+        for k in range(K):
+            images[k].set_data(belief[t, k] / max(float(belief[t, k].max()), 1e-300))
+            images[k].set_alpha(_belief_alpha(belief[t, k]))
+            marks[k].set_data([pos[t, k, 1]], [pos[t, k, 0]])
+        label.set_text(f"{title}  step {t + 1}/{T}  (star: true tile)")
+        return images + marks
+
+    anim = FuncAnimation(fig, draw, frames=frames, blit=False)
+    fig.set_dpi(80)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    anim.save(path, writer=PillowWriter(fps=fps))
+    plt.close(fig)
+    return path
+
+
+def _belief_alpha(b):
+    import numpy as np
+
+    return np.clip(b / max(float(b.max()), 1e-300), 0.0, 1.0) * 0.85

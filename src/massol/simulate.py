@@ -218,7 +218,15 @@ def descriptor_world_for(sc: Scenario):
 _WORLD_CACHE: dict = {}
 
 
-def _simulate_chunk(sc: Scenario, run_ids: np.ndarray, ring_method: str, descriptor_world=None):
+def trace(sc: Scenario, run: int = 0) -> dict[str, np.ndarray]:
+    """One run step by step, for pictures: ``belief`` ``(steps, agents, H, W)``
+    tile marginals, ``position`` ``(steps, agents, 2)`` true (row, col) and
+    ``heading`` ``(steps, agents)``.  Same streams as run ``run`` of :func:`simulate`."""
+    world = descriptor_world_for(sc) if sc.world_kind == "semantic" else None
+    return _simulate_chunk(sc, np.array([run]), "auto", world, record=True)[3]
+
+
+def _simulate_chunk(sc: Scenario, run_ids: np.ndarray, ring_method: str, descriptor_world=None, record: bool = False):
     R, K, T = len(run_ids), sc.agents, sc.steps
     H, W = sc.rows, sc.cols
     model = motion.MotionModel(H, W, sc.motion, sc.moves)
@@ -247,6 +255,7 @@ def _simulate_chunk(sc: Scenario, run_ids: np.ndarray, ring_method: str, descrip
     first = np.full((R, K), np.nan)
     series = {"fraction_correct": np.zeros(T), "distance_error": np.zeros(T), "map_confidence": np.zeros(T)}
     n_conf = 0
+    recorded = {"belief": [], "position": [], "heading": []} if record else None
 
     for t in range(T):
         # --- truth moves and odometry --------------------------------------
@@ -325,6 +334,10 @@ def _simulate_chunk(sc: Scenario, run_ids: np.ndarray, ring_method: str, descrip
         series["fraction_correct"][t] = ok.mean()
         series["distance_error"][t] = dist.mean()
         series["map_confidence"][t] = margin.mean()
+        if record:
+            recorded["belief"].append(belief[0].sum(axis=-1))
+            recorded["position"].append(np.stack([pos_r[0], pos_c[0]], axis=-1))
+            recorded["heading"].append(head[0].copy())
 
     entropy_final = entropy_bits(belief) / h_max if h_max > 0 else np.zeros((R, K))
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -339,6 +352,8 @@ def _simulate_chunk(sc: Scenario, run_ids: np.ndarray, ring_method: str, descrip
         "map_confidence": acc["margin"] / T,
         "map_confidence_correct": margin_correct,
     }
+    if record:
+        return per_agent, series, n_conf, {k: np.stack(v) for k, v in recorded.items()}
     return per_agent, series, n_conf
 
 
