@@ -337,6 +337,9 @@ def main(argv: list[str] | None = None) -> int:
     except ImportError as e:
         print(f"massol: error: {e}; install the vision extra: pip install -e '.[vision]'", file=sys.stderr)
         return 2
+    except (OSError, RuntimeError) as e:
+        print(f"massol: error: {e}", file=sys.stderr)
+        return 2
     except ValueError as e:
         print(f"massol: error: {e}", file=sys.stderr)
         return 2
