@@ -11,6 +11,11 @@ filterpy_ratio >= 20, fig3_3_sweep_s <= 60, ch5_sweep_s <= 180, big_map_step_s <
   (same transition kernel, same random observations; outputs checked equal to 1e-9 here).
 * fig3_3_sweep_s: the full figure 3-3 sweep, configs/fig3_3.toml (3 p x 4 agent counts x 1000 runs x 100 steps).
 * ch5_sweep_s: configs/ch5_synthetic.toml (1000 runs x 400 steps x 1-4 agents, 10x10 x 8 headings).
+* classify_ms_per_image: the default classifier (EfficientNet-Lite0 through onnxruntime), batches of 32
+  Longmont tiles, CPU; printed beside eager PyTorch on the same images (target <= 30 ms, the
+  dissertation's Places-CNN took 300 ms per image on a laptop GPU).
+* likelihood_ms_20x20: one observation's descriptor (1000 category probabilities) against a 400-tile
+  map: Euclidean distances and eq. 5.2's likelihood.
 * big_map_step_s: one filter step (predict with odometry, depth-3 sensing, 3 incoming raw messages
   each) for 4 agents on a 200x200 x 8 map.
 --quick scales the runs down (for a smoke test) and says so in the output.
@@ -116,6 +121,39 @@ def bench_big_map(repeats: int = 3) -> float:
     return float(np.median(times[1:]))
 
 
+def bench_classifier(n: int = 256) -> dict:
+    from massol.classifier import EfficientNetLite0Classifier
+    from massol.data import longmont_pair
+    from massol.imagery import cut_tiles
+
+    tiles = cut_tiles(longmont_pair().satellite.rgb, 16, 16)
+    images = list(tiles.reshape(-1, *tiles.shape[2:])[:n])
+    ort = EfficientNetLite0Classifier()
+    ort.classify(images[:32])  # export/load outside the timing
+    t0 = time.perf_counter()
+    ort.classify(images, batch_size=32)
+    t_ort = (time.perf_counter() - t0) / len(images)
+    torch_clf = EfficientNetLite0Classifier(runtime="torch")
+    torch_clf.classify(images[:8])
+    t0 = time.perf_counter()
+    torch_clf.classify(images[:64], batch_size=32)
+    t_torch = (time.perf_counter() - t0) / 64
+    return {"classify_ms_per_image": 1e3 * t_ort, "classify_torch_ms_per_image": 1e3 * t_torch}
+
+
+def bench_likelihood(repeats: int = 200) -> float:
+    from massol import descriptor as dsc
+
+    rng = np.random.default_rng(2)
+    ref = rng.dirichlet(np.full(1000, 0.05), size=400)
+    q = rng.dirichlet(np.full(1000, 0.05), size=1)
+    dsc.likelihood(dsc.distances(q, ref), "inverse")
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        dsc.likelihood(dsc.distances(q, ref), "inverse")
+    return 1e3 * (time.perf_counter() - t0) / repeats
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--json", required=True)
@@ -128,6 +166,15 @@ def main(argv=None) -> int:
           f"vs massol {out['massol_us_per_run_step']:.2f} us per run-step, max |diff| {out['filterpy_max_abs_diff']:.1e})", flush=True)
     out["big_map_step_s"] = bench_big_map()
     print(f"big_map_step_s   {out['big_map_step_s']:8.3f} s   (target <= 0.5; ratio {out['big_map_step_s'] / 0.5:.2f} of target)", flush=True)
+    try:
+        out.update(bench_classifier())
+        print(f"classify_ms_per_image {out['classify_ms_per_image']:6.1f} ms (target <= 30; eager PyTorch "
+              f"{out['classify_torch_ms_per_image']:.1f} ms, ratio {out['classify_torch_ms_per_image'] / out['classify_ms_per_image']:.1f}x; "
+              f"dissertation 300 ms, ratio {300 / out['classify_ms_per_image']:.0f}x)", flush=True)
+    except ImportError as e:
+        print(f"classify_ms_per_image skipped: {e} (install the vision extra)")
+    out["likelihood_ms_20x20"] = bench_likelihood()
+    print(f"likelihood_ms_20x20 {out['likelihood_ms_20x20']:6.3f} ms (one observation against 400 tiles)", flush=True)
     out["fig3_3_sweep_s"] = bench_sweep("fig3_3", runs)
     print(f"fig3_3_sweep_s   {out['fig3_3_sweep_s']:8.1f} s   (target <= 60; ratio {out['fig3_3_sweep_s'] / 60:.2f} of target)", flush=True)
     out["ch5_sweep_s"] = bench_sweep("ch5_synthetic", runs)

@@ -47,10 +47,15 @@ def test_simulate_refuses_bad_options(args, fragment, capsys, tmp_path):
     assert not (tmp_path / "x.json").exists()
 
 
-def test_demo_writes_table_and_plots(tmp_path):
+def test_demo_writes_report_plots_and_animation(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "massol.cli", "demo", "--out", str(tmp_path / "demo"), "--runs", "8",
-                           "--quiet"], capture_output=True, text=True, timeout=300)
+                           "--real-runs", "4", "--quiet"], capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr
-    assert (tmp_path / "demo" / "table.md").read_text().count("|") > 20
-    assert json.loads((tmp_path / "demo" / "results.json").read_text())["results"]
-    assert (tmp_path / "demo" / "plots" / "distance_error.png").exists()
+    out = tmp_path / "demo"
+    report = (out / "report.md").read_text()
+    assert report.count("|") > 100 and "ch5_real_best_10x10" in report and "Map evaluation" in report
+    assert json.loads((out / "fig3_3.json").read_text())["results"]
+    assert len(json.loads((out / "ch5_real_10x10.json").read_text())["results"]) == 4
+    assert (out / "plots_fig3_3" / "distance_error.png").exists()
+    assert (out / "semantic_map.png").stat().st_size > 10000
+    assert (out / "beliefs.gif").read_bytes()[:6] == b"GIF89a"
