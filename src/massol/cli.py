@@ -40,6 +40,7 @@ def _run_and_report(sweep, json_out: Path | None, plot_dir: Path | None, quiet: 
     from tqdm import tqdm
 
     from .experiment import run_sweep, total_work
+    from .metrics import TABLE_METRICS
     from .report import format_table, plot_metrics
 
     started = time.perf_counter()
@@ -52,11 +53,14 @@ def _run_and_report(sweep, json_out: Path | None, plot_dir: Path | None, quiet: 
     if json_out is not None:
         json_out.parent.mkdir(parents=True, exist_ok=True)
         json_out.write_text(json.dumps(payload, indent=1))
+    landing = bool(result.rows) and "landing_distance" in result.rows[0]
+    metrics = ("landing_distance", "landing_distance_floor", "landing_coverage") if landing else TABLE_METRICS
+    swept = tuple(k for k in result.swept if k != "steps") + (("steps",) if landing else ())
     if not quiet:
         print(f"{title} ({elapsed:.1f} s, mean ± standard error over runs)")
-        print(format_table(result.rows, result.swept))
+        print(format_table(result.rows, swept, metrics=metrics))
     if plot_dir is not None:
-        plot_metrics(result.rows, result.swept, plot_dir, title=title)
+        plot_metrics(result.rows, swept, plot_dir, title=title, metrics=metrics)
     return payload
 
 

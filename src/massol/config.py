@@ -41,6 +41,8 @@ class Scenario:
 
     name: str = "scenario"
     description: str = ""
+    task: str = "localization"
+    landing_weights: str = "imagenet1k"
     p: float = 0.8
     agents: int = 1
     runs: int = 100
@@ -91,6 +93,8 @@ class Scenario:
 _KEYS: dict[str, tuple[str, str, str]] = {
     "name": ("name", "str", "a string"),
     "description": ("description", "str", "a string"),
+    "task": ("task", "str", "one of ('localization', 'landing')"),
+    "landing.weights": ("landing_weights", "str", "a built-in weight table (places205, places365, imagenet1k) or a TOML file"),
     "p": ("p", "float", "a number in (0, 1]"),
     "agents": ("agents", "int", "an integer >= 1"),
     "runs": ("runs", "int", "an integer >= 1"),
@@ -265,6 +269,10 @@ def validate_scenario(sc: Scenario) -> Scenario:
     """Range checks across keys; raises ConfigError naming the key."""
     if not 0 < sc.p <= 1:
         _fail("p", sc.p)
+    if sc.task not in ("localization", "landing"):
+        _fail("task", sc.task)
+    if sc.task == "landing" and sc.world_kind != "semantic":
+        raise ConfigError("task = 'landing' needs world.kind = 'semantic' (landing scores come from imagery)")
     for key, attr, low in [("agents", "agents", 1), ("runs", "runs", 1), ("steps", "steps", 1), ("seed", "seed", 0),
                            ("world.rows", "rows", 1), ("world.cols", "cols", 1)]:
         if getattr(sc, attr) < low:

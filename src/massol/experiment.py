@@ -6,7 +6,6 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 from .config import Sweep
-from .metrics import METRIC_NAMES
 from .simulate import simulate_many
 
 
@@ -40,11 +39,12 @@ def run_sweep(sweep: Sweep, progress: Callable[[int], None] | None = None, worke
         summary = res.summary()
         row: dict[str, Any] = {k: v for k, v in values.items() if k != "agents"}
         row["agents"] = sc.agents
-        for name in METRIC_NAMES:
+        row["steps"] = sc.steps
+        for name in res.per_run:
             row[name] = summary[name]
             row[name + "_se"] = summary[name + "_se"]
+        row.update(res.extras)
         row["runs"] = sc.runs
-        row["steps"] = sc.steps
         row["conflicts"] = res.conflicts
         rows.append(row)
         series.append({**{k: v for k, v in row.items() if k in swept or k == "agents"},

@@ -52,6 +52,7 @@ class SimulationResult:
     series: dict[str, np.ndarray] = field(default_factory=dict)
     per_agent: dict[str, np.ndarray] = field(default_factory=dict)
     conflicts: int = 0
+    extras: dict = field(default_factory=dict)
 
     def summary(self) -> dict[str, float | None]:
         out: dict[str, float | None] = {}
@@ -161,32 +162,63 @@ def simulate_many(
             tasks.append((i, np.arange(start, min(sc.runs, start + size))))
     n_workers = (os.cpu_count() or 1) if workers is None else max(1, int(workers))
     n_workers = min(n_workers, len(tasks))
-    worlds = {i: descriptor_world_for(sc) for i, sc in enumerate(scenarios) if sc.world_kind == "semantic"}
+    from .landing_sim import landing_chunk, landing_tables
+
+    worlds = {i: (landing_tables(sc) if sc.task == "landing" else descriptor_world_for(sc))
+              for i, sc in enumerate(scenarios) if sc.world_kind == "semantic"}
+
+    def job(i, ids):
+        if scenarios[i].task == "landing":
+            return delayed_call(landing_chunk, scenarios[i], ids, worlds[i])
+        return delayed_call(_simulate_chunk, scenarios[i], ids, ring_method, worlds.get(i))
+
     if n_workers == 1:
-        outputs = (_simulate_chunk(scenarios[i], ids, ring_method, worlds.get(i)) for i, ids in tasks)
+        delayed_call = lambda f, *a: f(*a)  # noqa: E731
+        outputs = (job(i, ids) for i, ids in tasks)
     else:
         from joblib import Parallel, delayed
 
-        outputs = Parallel(n_jobs=n_workers, return_as="generator")(
-            delayed(_simulate_chunk)(scenarios[i], ids, ring_method, worlds.get(i)) for i, ids in tasks
-        )
+        delayed_call = lambda f, *a: delayed(f)(*a)  # noqa: E731
+        outputs = Parallel(n_jobs=n_workers, return_as="generator")(job(i, ids) for i, ids in tasks)
     collected: list[list] = [[] for _ in scenarios]
     for (i, ids), out in zip(tasks, outputs):
         collected[i].append(out)
         if progress is not None:
             progress(len(ids) * scenarios[i].steps)
     results = []
-    for sc, parts in zip(scenarios, collected):
-        per_agent = {name: np.concatenate([p[0][name] for p in parts]) for name in METRIC_NAMES}
-        series = {name: sum(p[1][name] * len(p[0][METRIC_NAMES[0]]) for p in parts) / sc.runs for name in parts[0][1]}
+    for i, (sc, parts) in enumerate(zip(scenarios, collected)):
+        names = list(parts[0][0])
+        per_agent = {name: np.concatenate([p[0][name] for p in parts]) for name in names}
+        series = {name: sum(p[1][name] * len(p[0][names[0]]) for p in parts) / sc.runs for name in parts[0][1]}
+        extras = {"landing_distance_floor": worlds[i][2]} if sc.task == "landing" else {}
         results.append(SimulationResult(
             scenario=sc,
             per_run={name: _mean_over_agents(v) for name, v in per_agent.items()},
             series=series,
             per_agent=per_agent,
             conflicts=sum(p[2] for p in parts),
+            extras=extras,
         ))
     return results
+
+
+def load_semantic_maps(sc: Scenario):
+    """(map, [query maps]) of a semantic scenario."""
+    if sc.semantic_map == "longmont" and not sc.semantic_queries:
+        from .data import longmont_maps
+
+        world_map, queries = longmont_maps(sc.rows, sc.cols)
+    else:
+        from .semantic_map import load_map
+
+        world_map = load_map(sc.semantic_map)
+        queries = [load_map(q) for q in sc.semantic_queries]
+    if (world_map.rows, world_map.cols) != (sc.rows, sc.cols):
+        from .config import ConfigError
+
+        raise ConfigError(f"key 'world.rows'/'world.cols' say {sc.rows}x{sc.cols} but the map is "
+                          f"{world_map.rows}x{world_map.cols}")
+    return world_map, list(queries)
 
 
 def descriptor_world_for(sc: Scenario):
@@ -196,21 +228,8 @@ def descriptor_world_for(sc: Scenario):
     key = (sc.semantic_map, sc.semantic_queries, sc.rows, sc.cols, sc.descriptor, sc.distance, sc.likelihood,
            sc.heading_aware, sc.tau)
     if key not in _WORLD_CACHE:
-        if sc.semantic_map == "longmont" and not sc.semantic_queries:
-            from .data import longmont_maps
-
-            world_map, queries = longmont_maps(sc.rows, sc.cols)
-        else:
-            from .semantic_map import load_map
-
-            world_map = load_map(sc.semantic_map)
-            queries = [load_map(q) for q in sc.semantic_queries]
-        if (world_map.rows, world_map.cols) != (sc.rows, sc.cols):
-            from .config import ConfigError
-
-            raise ConfigError(f"key 'world.rows'/'world.cols' say {sc.rows}x{sc.cols} but the map is "
-                              f"{world_map.rows}x{world_map.cols}")
-        _WORLD_CACHE[key] = build_descriptor_world(world_map, list(queries), sc.descriptor, sc.distance,
+        world_map, queries = load_semantic_maps(sc)
+        _WORLD_CACHE[key] = build_descriptor_world(world_map, queries, sc.descriptor, sc.distance,
                                                    sc.likelihood, sc.heading_aware, sc.tau)
     return _WORLD_CACHE[key]
 
