@@ -59,3 +59,25 @@ def test_demo_writes_report_plots_and_animation(tmp_path):
     assert (out / "plots_fig3_3" / "distance_error.png").exists()
     assert (out / "semantic_map.png").stat().st_size > 10000
     assert (out / "beliefs.gif").read_bytes()[:6] == b"GIF89a"
+    rows = json.loads((out / "ch6_real_10x10.json").read_text())["results"]
+    assert {"agents", "steps", "landing_distance", "landing_distance_floor"} <= set(rows[0])
+    assert (out / "landing_map.png").exists()
+
+
+def test_landing_choose_from_an_odometric_database(tmp_path, capsys):
+    import numpy as np
+
+    db = np.full((7, 7), np.nan)
+    db[3, 3], db[3, 5], db[0, 0] = 0.4, 0.9, 0.95
+    np.save(tmp_path / "db.npy", db)
+    rc = main(["landing", "choose", "--database", str(tmp_path / "db.npy"), "--position", "4,4", "--altitude", "80",
+               "--tile-m", "100", "--json", str(tmp_path / "d.json")])
+    assert rc == 0
+    d = json.loads((tmp_path / "d.json").read_text())
+    assert (d["site"]["row"], d["site"]["col"]) == (3, 5)  # (0, 0) is better but beyond the 240 m glide
+    assert "odometric" in capsys.readouterr().out
+    assert main(["landing", "choose", "--database", str(tmp_path / "db.npy"), "--position", "4,4", "--altitude", "-3"]) == 2
+    assert "altitude" in capsys.readouterr().err
+    np.save(tmp_path / "empty.npy", np.full((3, 3), np.nan))
+    assert main(["landing", "choose", "--database", str(tmp_path / "empty.npy"), "--position", "1,1", "--altitude", "50"]) == 2
+    assert "empty" in capsys.readouterr().err

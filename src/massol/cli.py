@@ -118,7 +118,23 @@ def cmd_demo(args) -> int:
             lines += [f"## {name}: {args.real_runs} runs x {sweep.base.steps} steps\n",
                       sweep.base.description.replace("\n", " ") + "\n",
                       format_table(payload["results"], payload["swept"], markdown=True), ""]
-        say("4/4 animation of four agents' beliefs ...")
+        say("4/5 chapter-6 landing experiment (Algorithm 2) and the landing map ...")
+        from .landing import goodness, load_weights
+        from .report import plot_landing_map
+
+        weights, _, _ = load_weights("imagenet1k").vector(world_map.categories)
+        plot_landing_map(goodness(world_map.probs, weights), out / "landing_map.png",
+                         title="landing goodness of the WorldView-3 map (10x10)")
+        raw = tomllib.loads((BUILTIN_CONFIGS / "ch6_real_10x10.toml").read_text())
+        raw["runs"] = args.real_runs
+        sweep = parse_sweep(raw)
+        payload = _run_and_report(sweep, out / "ch6_real_10x10.json", out / "plots_ch6_real_10x10", args.quiet,
+                                  "ch6_real_10x10")
+        lines += [f"## ch6_real_10x10: landing scores shared by Algorithm 2, {args.real_runs} runs\n",
+                  sweep.base.description.replace("\n", " ") + "\n",
+                  format_table(payload["results"], ["steps"], markdown=True,
+                               metrics=["landing_distance", "landing_distance_floor", "landing_coverage"]), ""]
+        say("5/5 animation of four agents' beliefs ...")
         sc = replace(parse_sweep(tomllib.loads((BUILTIN_CONFIGS / "ch5_real_10x10.toml").read_text())).base, agents=4,
                      steps=120)
         from .simulate import trace
@@ -135,7 +151,7 @@ def cmd_demo(args) -> int:
     lines += [f"## Figure 3-3 on synthetic set worlds: {args.runs} runs x {sweep.base.steps} steps\n",
               format_table(payload["results"], payload["swept"], markdown=True), ""]
     (out / "report.md").write_text("\n".join(lines))
-    print(f"\nwrote {out}/report.md, semantic_map.png, beliefs.gif, *.json and plots_*/ ")
+    print(f"\nwrote {out}/report.md, semantic_map.png, landing_map.png, beliefs.gif, *.json and plots_*/ ")
     return 0
 
 
@@ -270,6 +286,100 @@ def cmd_map_evaluate(args) -> int:
     return 0
 
 
+def cmd_landing_map(args) -> int:
+    import numpy as np
+
+    from .landing import goodness, load_weights
+    from .report import plot_landing_map
+    from .semantic_map import load_map
+
+    m = load_map(args.map)
+    table = load_weights(args.weights)
+    w, matched, unknown = table.vector(m.categories, strict=False)
+    print(f"weight table {table.name!r}: {len(matched)} categories matched, {len(unknown)} unknown"
+          + (f" ({', '.join(unknown[:10])}{' ...' if len(unknown) > 10 else ''})" if unknown else ""))
+    if not matched:
+        raise ConfigError(f"no category of weight table {table.name!r} matches the map's classifier ({m.classifier})")
+    g = goodness(m.probs, w)
+    plot_landing_map(g, args.out, title=f"landing goodness, {m.rows}x{m.cols}, {table.name}")
+    order = np.argsort(-g.ravel())[: args.top]
+    best = [{"row": int(i // m.cols), "col": int(i % m.cols), "goodness": float(g.ravel()[i]),
+             "top_categories": [m.categories[j] for j in np.argsort(-m.probs.reshape(-1, len(m.categories))[i])[:3]]}
+            for i in order]
+    result = {"map": str(args.map), "weights": table.name, "matched": matched, "unknown": unknown,
+              "goodness": g.tolist(), "best_sites": best}
+    if args.coarse:
+        coarse = load_map(args.coarse)
+        if coarse.rows % m.rows or coarse.cols % m.cols:
+            raise ConfigError(f"--coarse map {coarse.rows}x{coarse.cols} is not a refinement of {m.rows}x{m.cols}")
+        gc = goodness(coarse.probs, table.vector(coarse.categories, strict=False)[0])
+        fr, fc = coarse.rows // m.rows, coarse.cols // m.cols
+        averaged = gc.reshape(m.rows, fr, m.cols, fc).mean(axis=(1, 3))
+        from scipy.stats import spearmanr
+
+        rho = float(spearmanr(averaged.ravel(), g.ravel()).statistic)
+        result["averaged_from_finer"] = averaged.tolist()
+        result["rank_correlation_with_finer"] = rho
+        print(f"{coarse.rows}x{coarse.cols} averaged to {m.rows}x{m.cols}: Spearman rank correlation {rho:.3f} "
+              "with this map's goodness (figure 6-2)")
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=1))
+    for b in best:
+        print(f"tile ({b['row']}, {b['col']}): goodness {b['goodness']:.3f}  [{', '.join(b['top_categories'])}]")
+    return 0
+
+
+def cmd_landing_choose(args) -> int:
+    import numpy as np
+
+    from .landing import Parafoil, choose_site, goodness, load_weights
+    from .semantic_map import load_map
+
+    para = Parafoil(altitude=args.altitude, sink_rate=args.sink_rate, glide_ratio=args.glide_ratio)
+    probs = cats = w = None
+    if args.map:
+        m = load_map(args.map)
+        w, _, _ = load_weights(args.weights).vector(m.categories, strict=False)
+        probs, cats = m.probs, m.categories
+        g = goodness(m.probs, w)
+        tile_m = args.tile_m or m.tile_size_m or 100.0
+        if args.belief:
+            belief = np.load(args.belief)
+            if belief.ndim == 3:
+                belief = belief.sum(axis=-1)
+            if belief.shape != g.shape:
+                raise ConfigError(f"--belief has shape {belief.shape}, the map is {g.shape}")
+            from .semantic_map import check_probability_rows
+
+            check_probability_rows(belief.reshape(1, -1), "--belief")
+            pos = np.unravel_index(np.argmax(belief), belief.shape)
+            frame = f"map frame, localized at tile {tuple(int(x) for x in pos)} (P = {belief.max():.2f})"
+        else:
+            raise ConfigError("with --map give --belief FILE.npy (the agent's belief over the map)")
+    elif args.database:
+        db = np.load(args.database)
+        if db.ndim != 2:
+            raise ConfigError(f"--database must be a 2-D array of scores (NaN = unscored), got shape {db.shape}")
+        g = db.astype(float)
+        if args.position is None:
+            raise ConfigError("--database needs --position ROW,COL (the agent's tile in its own frame)")
+        pos = _parse_position(args.position, "--position")
+        tile_m = args.tile_m or 100.0
+        frame = "the agent's own odometric frame"
+    else:
+        raise ConfigError("give either --map and --belief (localized) or --database and --position (not localized)")
+    site, why = choose_site(g, tuple(int(x) for x in pos), tile_m, para, probs, cats, w)
+    out = {"frame": frame, "glide_distance_m": para.glide_distance_m, "decision": why,
+           "site": None if site is None else {**site.__dict__, "reasons": [list(r) for r in site.reasons]}}
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=1))
+    print(f"{frame}; glide range {para.glide_distance_m:.0f} m")
+    print(why)
+    if site is not None and site.reasons:
+        print("because: " + ", ".join(f"{n} {p:.2f}" for n, p in site.reasons))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="massol", description="GPS-denied multi-agent semantic localization (MASSOL).")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -318,6 +428,29 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("queries", help="a semantic map of the same grid from the in-flight imagery")
     ev.add_argument("--json", help="write the rows here")
     ev.set_defaults(func=cmd_map_evaluate)
+
+    land = sub.add_parser("landing", help="landing-site scores and decisions (chapter 6)")
+    lsub = land.add_subparsers(dest="landing_command", required=True)
+    lm = lsub.add_parser("map", help="landing goodness of every tile of a semantic map (figures 6-1, 6-2)")
+    lm.add_argument("map")
+    lm.add_argument("--out", required=True, help="PNG to write")
+    lm.add_argument("--weights", default="imagenet1k", help="built-in table (places205, places365, imagenet1k) or TOML file")
+    lm.add_argument("--json", help="write goodness, matched categories and the best sites here")
+    lm.add_argument("--top", type=int, default=5, help="how many best sites to list")
+    lm.add_argument("--coarse", help="a finer map (e.g. 20x20) to average down and compare (figure 6-2)")
+    lm.set_defaults(func=cmd_landing_map)
+    lc = lsub.add_parser("choose", help="best reachable landing site, localized or not")
+    lc.add_argument("--map", help="semantic map (localized case, with --belief)")
+    lc.add_argument("--belief", help=".npy belief over the map, (H, W) or (H, W, D)")
+    lc.add_argument("--database", help=".npy odometric score database, NaN for unscored tiles (not localized)")
+    lc.add_argument("--position", help="ROW,COL of the agent in its database, 1-based")
+    lc.add_argument("--altitude", type=float, required=True, help="metres above ground")
+    lc.add_argument("--sink-rate", type=float, default=4.0, help="m/s (default 4)")
+    lc.add_argument("--glide-ratio", type=float, default=3.0, help="horizontal/vertical (default 3)")
+    lc.add_argument("--tile-m", type=float, help="tile size in metres (default: the map's, else 100)")
+    lc.add_argument("--weights", default="imagenet1k")
+    lc.add_argument("--json", help="write the decision here")
+    lc.set_defaults(func=cmd_landing_choose)
 
     ent = sub.add_parser("entropy", help="chapter-4 entropy analysis of a set environment")
     ent.add_argument("--env", required=True, help="text grid of set labels, one row per line, labels separated by spaces")

@@ -211,3 +211,29 @@ def _belief_alpha(b):
     import numpy as np
 
     return np.clip(b / max(float(b.max()), 1e-300), 0.0, 1.0) * 0.85
+
+
+def plot_landing_map(g, path: str | Path, title: str = "") -> Path:
+    """Figure 6-1 analogue: lighter tiles are better landing sites; ranks written in."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    g = np.asarray(g)
+    ranks = np.empty(g.size, int)
+    ranks[np.argsort(-g.ravel())] = np.arange(1, g.size + 1)
+    fig, ax = plt.subplots(figsize=(6, 5.5))
+    im = ax.imshow(g, cmap="gray", interpolation="nearest")
+    if g.size <= 400:
+        for (r, c), v in np.ndenumerate(ranks.reshape(g.shape)):
+            ax.text(c, r, str(v), ha="center", va="center", fontsize=7, color="red")
+    fig.colorbar(im, ax=ax, label="goodness g (eq. 6.1)")
+    ax.set_title(title or "landing goodness (rank in red)")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
