@@ -301,3 +301,39 @@ def test_map_cli_build_show_evaluate(tmp_path, default_classifier, capsys):
     assert main(["map", "build", str(img), "--grid", "50x50", "--out", str(tmp_path / "x.npz")]) == 2
     assert "too small" in capsys.readouterr().err
     assert not (tmp_path / "x.npz").exists()
+
+
+def test_places365_checkpoint_of_the_csail_format_loads(tmp_path):
+    torch = pytest.importorskip("torch")
+    from massol.classifier import ClassifierError, Places365Classifier, _resnet18, places365_categories
+
+    model = _resnet18(365)
+    ckpt = {"epoch": 90, "arch": "resnet18",
+            "state_dict": {f"module.{k}": v for k, v in model.state_dict().items()}}  # DataParallel names
+    torch.save(ckpt, tmp_path / "resnet18_places365.pth.tar")
+    clf = Places365Classifier(tmp_path / "resnet18_places365.pth.tar")
+    rng = np.random.default_rng(10)
+    ims = [rng.integers(0, 255, (50, 60, 3), dtype=np.uint8) for _ in range(3)]
+    out = clf.classify(ims)
+    assert out.probs.shape == (3, 365) and out.embedding.shape == (3, 512)
+    # the loaded network is the saved one
+    x = np.stack([cv2.resize(im, (224, 224), interpolation=cv2.INTER_LINEAR) for im in ims]).astype(np.float32) / 255
+    x = (x - [0.485, 0.456, 0.406]) / [0.229, 0.224, 0.225]
+    model.eval()
+    with torch.no_grad():
+        ref = torch.softmax(model(torch.from_numpy(x.transpose(0, 3, 1, 2).astype(np.float32))), 1).numpy()
+    np.testing.assert_allclose(out.probs, ref, atol=1e-5)
+    assert places365_categories()[:2] == ("airfield", "airplane_cabin") and len(set(places365_categories())) == 365
+    torch.save({"state_dict": {"fc.weight": torch.zeros(10, 512)}}, tmp_path / "bad.pth.tar")
+    with pytest.raises(ClassifierError, match="365-way"):
+        Places365Classifier(tmp_path / "bad.pth.tar").classify(ims)
+    with pytest.raises(ClassifierError, match="never downloaded"):
+        Places365Classifier(tmp_path / "none.pth.tar").classify(ims)
+
+
+def test_places_weight_tables_name_real_places365_categories():
+    from massol.classifier import places365_categories
+    from massol.landing import load_weights
+
+    _, matched, unknown = load_weights("places365").vector(places365_categories(), strict=False)
+    assert unknown == [], unknown

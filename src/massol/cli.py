@@ -219,8 +219,10 @@ def _parse_grid(text: str) -> tuple[int, int]:
 
 
 def _classifier_from_args(args):
-    from .classifier import EfficientNetLite0Classifier, OnnxClassifier
+    from .classifier import EfficientNetLite0Classifier, OnnxClassifier, Places365Classifier
 
+    if getattr(args, "places365", None):
+        return Places365Classifier(args.places365)
     if getattr(args, "onnx", None):
         if not args.labels:
             raise ConfigError("--onnx needs --labels FILE (one category name per line)")
@@ -417,6 +419,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--no-headings", action="store_true", help="skip the 8 per-heading descriptors")
     b.add_argument("--onnx", help="classify with this ONNX model instead of the default")
     b.add_argument("--labels", help="labels file for --onnx, one category per line")
+    b.add_argument("--places365", help="classify with a CSAIL Places365 ResNet-18 checkpoint (.pth.tar)")
     b.set_defaults(func=cmd_map_build)
     sh = msub.add_parser("show", help="draw the top categories of every tile")
     sh.add_argument("map")
