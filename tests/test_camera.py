@@ -52,3 +52,22 @@ def test_bad_camera_inputs():
         intrinsics(10, 10, 200)
     with pytest.raises(ValueError, match="horizon"):
         footprint_metres(intrinsics(100, 100, 120), 100, 100, 100.0, pitch=1.2)
+
+
+def test_real_oblique_aerial_photo_projects_to_a_trapezoid_ahead(tmp_path):
+    """aero1.jpg from Debian's opencv-doc: a forward-tilted frame covers a
+    trapezoid ahead of the camera, wider at the far edge."""
+    from massol.data import DataError, aero_images
+
+    try:
+        path = aero_images()[0]
+    except DataError as e:
+        pytest.skip(str(e))
+    img = cv2.imread(str(path))
+    K = intrinsics(img.shape[1], img.shape[0], 60.0)
+    fp = footprint_metres(K, img.shape[1], img.shape[0], 300.0, pitch=np.radians(35))
+    assert (fp[:, 1] > 0).all()  # all ahead (north)
+    assert fp[1, 0] - fp[0, 0] > fp[2, 0] - fp[3, 0]  # far edge wider than near edge
+    ground = project_to_ground(img, K, 300.0, size=600, metres_per_pixel=2.0, pitch=np.radians(35), heading_up=0.0)
+    covered = ground.max(axis=2) > 0
+    assert 0.1 < covered.mean() < 0.6 and covered[:300].mean() > covered[300:].mean()

@@ -13,7 +13,8 @@ Frames: world is east-north-up (x east, y north, z up), the camera sits at
 ``(0, 0, altitude)``; camera axes are x right, y down (image rows), z along
 the optical axis.  A nadir camera at yaw 0 has the top of its image toward
 north.  Yaw is the heading, clockwise from north (radians); roll and pitch
-tilt the optical axis about the camera's y and x axes.
+tilt the optical axis about the camera's y and x axes; a positive pitch looks ahead (toward
+the top of the frame), a positive roll to the right.
 """
 
 from __future__ import annotations
