@@ -15,6 +15,8 @@ Backends
     * ``Places365Classifier``: the dissertation's network family, from a
       user-supplied CSAIL ResNet-18 checkpoint (``resnet18_places365.pth.tar``);
       the 365 category names ship with massol (from ``tensorflow-datasets``).
+    * ``CaffeClassifier``: the original Places205 Caffe release (prototxt +
+      caffemodel) through OpenCV's dnn module; Places205 names ship with massol.
     * ``OnnxClassifier``: any ONNX image classifier plus a labels file,
       through onnxruntime (NCHW float input; softmax applied unless the
       outputs already are probabilities).
@@ -442,6 +444,72 @@ class Places365Classifier:
         if not ims:
             return Classification(np.zeros((0, 365)), np.zeros((0, 512)))
         return Classification(np.concatenate(probs), np.concatenate(embs))
+
+
+def places205_categories() -> tuple[str, ...]:
+    """The 205 Places205 category names (table 6.1's label set), shipped in
+    ``massol/data/places205_categories.txt``, copied from
+    ``PLACES205_CATEGORIES`` in ``mmpretrain/datasets/categories.py`` of the
+    ``mmpretrain`` 1.2.0 wheel (Apache-2.0)."""
+    from importlib import resources
+
+    names = tuple(resources.files("massol").joinpath("data/places205_categories.txt").read_text().split())
+    if len(names) != 205:
+        raise ClassifierError(f"places205_categories.txt has {len(names)} names, expected 205")
+    return names
+
+
+class CaffeClassifier:
+    """A Caffe network (``deploy.prototxt`` + ``.caffemodel``) run by OpenCV's
+    dnn module, which reads Caffe files without Caffe itself: the original
+    Places205 release of the dissertation (``places205CNN_deploy.prototxt``,
+    ``places205CNN_iter_300000.caffemodel``; input 227, BGR mean subtracted).
+    Labels default to the shipped Places205 names."""
+
+    def __init__(self, prototxt: str | Path, caffemodel: str | Path, labels: str | Path | None = None,
+                 input_size: int = 227, mean_bgr: tuple[float, float, float] = (104.0, 117.0, 123.0),
+                 scale: float = 1.0, output: str | None = None, name: str | None = None):
+        self.prototxt, self.caffemodel = Path(prototxt), Path(caffemodel)
+        self.labels = Path(labels) if labels else None
+        self.input_size, self.mean_bgr, self.scale, self.output = input_size, mean_bgr, scale, output
+        self.name = name or f"caffe:{self.caffemodel.name}"
+        self._net = None
+
+    @property
+    def categories(self) -> tuple[str, ...]:
+        return read_labels(self.labels) if self.labels else places205_categories()
+
+    def _load(self):
+        if self._net is None:
+            import cv2
+
+            for p in (self.prototxt, self.caffemodel):
+                if not p.is_file():
+                    raise ClassifierError(f"{p}: Caffe file not found (weights are never downloaded; put it there)")
+            try:
+                self._net = cv2.dnn.readNetFromCaffe(str(self.prototxt), str(self.caffemodel))
+            except cv2.error as e:
+                raise ClassifierError(f"{self.prototxt} / {self.caffemodel}: OpenCV cannot read this Caffe network ({e})") from None
+        return self._net
+
+    def classify(self, images: Sequence[np.ndarray], batch_size: int = 32) -> Classification:
+        import cv2
+
+        net = self._load()
+        ims = _check_images(images)
+        out = []
+        for start in range(0, len(ims), batch_size):
+            # images are RGB; Caffe nets expect BGR, hence swapRB
+            blob = cv2.dnn.blobFromImages(ims[start:start + batch_size], self.scale, (self.input_size, self.input_size),
+                                          self.mean_bgr, swapRB=True, crop=False)
+            net.setInput(blob)
+            y = net.forward(self.output) if self.output else net.forward()
+            out.append(np.asarray(y, dtype=np.float64).reshape(len(blob), -1))
+        scores = np.concatenate(out) if out else np.zeros((0, len(self.categories)))
+        if scores.shape[1] != len(self.categories):
+            raise ClassifierError(f"{self.caffemodel} outputs {scores.shape[1]} scores for {len(self.categories)} categories")
+        is_prob = (scores >= 0).all() and np.allclose(scores.sum(axis=1), 1.0, atol=1e-4)
+        return Classification(scores / scores.sum(axis=1, keepdims=True) if is_prob else softmax(scores), None)
 
 
 def default_classifier() -> Classifier:

@@ -223,6 +223,11 @@ def _classifier_from_args(args):
 
     if getattr(args, "places365", None):
         return Places365Classifier(args.places365)
+    if getattr(args, "caffe", None):
+        from .classifier import CaffeClassifier
+
+        proto, model = args.caffe
+        return CaffeClassifier(proto, model, args.labels)
     if getattr(args, "onnx", None):
         if not args.labels:
             raise ConfigError("--onnx needs --labels FILE (one category name per line)")
@@ -443,6 +448,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--onnx", help="classify with this ONNX model instead of the default")
     b.add_argument("--labels", help="labels file for --onnx, one category per line")
     b.add_argument("--places365", help="classify with a CSAIL Places365 ResNet-18 checkpoint (.pth.tar)")
+    b.add_argument("--caffe", nargs=2, metavar=("PROTOTXT", "CAFFEMODEL"),
+                   help="classify with a Caffe network through OpenCV (e.g. the Places205 release)")
     b.set_defaults(func=cmd_map_build)
     sh = msub.add_parser("show", help="draw the top categories of every tile")
     sh.add_argument("map")
