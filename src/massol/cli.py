@@ -315,10 +315,10 @@ def cmd_landing_map(args) -> int:
             for i in order]
     result = {"map": str(args.map), "weights": table.name, "matched": matched, "unknown": unknown,
               "goodness": g.tolist(), "best_sites": best}
-    if args.coarse:
-        coarse = load_map(args.coarse)
+    if args.finer:
+        coarse = load_map(args.finer)
         if coarse.rows % m.rows or coarse.cols % m.cols:
-            raise ConfigError(f"--coarse map {coarse.rows}x{coarse.cols} is not a refinement of {m.rows}x{m.cols}")
+            raise ConfigError(f"--finer map {coarse.rows}x{coarse.cols} is not a refinement of {m.rows}x{m.cols}")
         gc = goodness(coarse.probs, table.vector(coarse.categories, strict=False)[0])
         fr, fc = coarse.rows // m.rows, coarse.cols // m.cols
         averaged = gc.reshape(m.rows, fr, m.cols, fc).mean(axis=(1, 3))
@@ -470,7 +470,7 @@ def build_parser() -> argparse.ArgumentParser:
     lm.add_argument("--weights", default="imagenet1k", help="built-in table (places205, places365, imagenet1k) or TOML file")
     lm.add_argument("--json", help="write goodness, matched categories and the best sites here")
     lm.add_argument("--top", type=int, default=5, help="how many best sites to list")
-    lm.add_argument("--coarse", help="a finer map (e.g. 20x20) to average down and compare (figure 6-2)")
+    lm.add_argument("--finer", help="a finer map of the same ground (e.g. 20x20) to average down and compare (figure 6-2)")
     lm.set_defaults(func=cmd_landing_map)
     lc = lsub.add_parser("choose", help="best reachable landing site, localized or not")
     lc.add_argument("--map", help="semantic map (localized case, with --belief)")
