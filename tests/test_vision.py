@@ -429,3 +429,15 @@ def test_table_6_1_names_are_places205_categories():
 
     _, matched, unknown = load_weights("places205").vector(places205_categories(), strict=False)
     assert unknown == [] and len(matched) == 53  # all 53 weighted categories of table 6.1
+
+
+@pytest.mark.parametrize("metric", ["euclidean", "hellinger", "cosine"])
+def test_neighbour_index_agrees_with_exact_on_the_nearest(metric):
+    rng = np.random.default_rng(12)
+    ref = rng.dirichlet(np.full(30, 0.2), size=500)
+    q = ref[rng.choice(500, 20)] + 0.002 * rng.random((20, 30))
+    exact = dsc.distances(q, ref, metric)
+    approx = dsc.NeighbourIndex(ref, metric, dims=12, candidates=40).distances(q)
+    assert (approx.argmin(1) == exact.argmin(1)).mean() >= 0.95
+    np.testing.assert_allclose(approx.min(1), exact.min(1), rtol=1e-9)  # candidates get exact distances
+    assert (approx >= exact.min(1, keepdims=True) - 1e-12).all()

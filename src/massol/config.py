@@ -70,6 +70,7 @@ class Scenario:
     likelihood: str = "inverse"
     heading_aware: bool = False
     tau: float | None = None
+    ann_candidates: int = 0
     # [cooperation]
     broadcast: str = "sets"
     ranging_noise: str = "bounded"
@@ -119,6 +120,7 @@ _KEYS: dict[str, tuple[str, str, str]] = {
     "sensing.likelihood": ("likelihood", "str", f"one of {LIKELIHOOD_CHOICES}"),
     "sensing.heading_aware": ("heading_aware", "bool", "true or false"),
     "sensing.tau": ("tau", "float", "a number > 0; omit to fit it on the map's own rotated tiles"),
+    "sensing.ann_candidates": ("ann_candidates", "int", "0 (exact distances) or the candidates per query of the approximate index"),
     "cooperation.broadcast": ("broadcast", "str", f"one of {BROADCAST_MODES}"),
     "cooperation.ranging_noise": ("ranging_noise", "str", f"one of {NOISE_MODELS}"),
     "cooperation.epsilon": ("epsilon", "float", "a number >= 0 (tiles)"),
@@ -297,6 +299,8 @@ def validate_scenario(sc: Scenario) -> Scenario:
             _fail(key, getattr(sc, attr))
     if sc.distance == "hellinger" and sc.descriptor != "probs":
         raise ConfigError("key 'sensing.distance' = 'hellinger' needs sensing.descriptor = 'probs' (probability vectors)")
+    if sc.ann_candidates < 0:
+        _fail("sensing.ann_candidates", sc.ann_candidates)
     if sc.tau is not None and not sc.tau > 0:
         _fail("sensing.tau", sc.tau)
     if sc.world_kind == "homogeneous" and sc.sets != 1:

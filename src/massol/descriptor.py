@@ -13,6 +13,13 @@ Likelihoods:
   fit by :func:`fit_temperature` on data the user has (held-out pairs or
   augmentations of the map itself), never on the test flight.
 
+:class:`NeighbourIndex` is the optional approximate-nearest-neighbour route
+for very large maps: descriptors projected by PCA to a few dimensions, a
+k-d tree (scipy) proposes candidate tiles, exact distances are computed for
+those only and every other tile gets the largest candidate distance.  It only
+pays when a map has tens of thousands of tiles or more; on a 400-tile map the
+exact route costs under a millisecond (``bench/run.py``), so exact is the default.
+
 :func:`evaluate` reports recall@k, the median rank of the true tile and the
 mean ``P(true) / uniform`` so a user can judge a map before flying.
 """
@@ -102,3 +109,50 @@ def evaluate(p: np.ndarray, true_index: np.ndarray) -> dict[str, float]:
         "median_rank": float(np.median(ranks)),
         "p_true_over_uniform": float(np.mean(p[np.arange(len(p)), np.asarray(true_index)]) * n),
     }
+
+
+class NeighbourIndex:
+    """Approximate nearest neighbours over map descriptors (see the module docstring).
+
+    Parameters
+    ----------
+    reference : (N, E) map descriptors.
+    metric : one of DISTANCES (hellinger and cosine are turned into Euclidean
+        geometry first: square roots, unit vectors).
+    dims : PCA dimensions of the k-d tree (<= E).
+    candidates : how many tiles the tree proposes per query.
+    """
+
+    def __init__(self, reference: np.ndarray, metric: str = "euclidean", dims: int = 16, candidates: int = 64):
+        from scipy.spatial import cKDTree
+
+        if metric not in DISTANCES:
+            raise ValueError(f"distance must be one of {DISTANCES}, got {metric!r}")
+        self.reference = np.asarray(reference, dtype=np.float64)
+        self.metric = metric
+        x = self._geometry(self.reference)
+        self.mean = x.mean(axis=0)
+        _, _, vt = np.linalg.svd(x - self.mean, full_matrices=False)
+        self.basis = vt[: max(1, min(dims, vt.shape[0]))].T
+        self.tree = cKDTree((x - self.mean) @ self.basis)
+        self.candidates = max(1, min(candidates, len(self.reference)))
+
+    def _geometry(self, a: np.ndarray) -> np.ndarray:
+        if self.metric == "hellinger":
+            return np.sqrt(np.maximum(a, 0.0))
+        if self.metric == "cosine":
+            return a / np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-300)
+        return a
+
+    def distances(self, query: np.ndarray) -> np.ndarray:
+        """``(Q, N)`` distances: exact for the proposed candidates, the largest
+        candidate distance elsewhere (an upper-bound stand-in)."""
+        q = np.asarray(query, dtype=np.float64)
+        _, idx = self.tree.query((self._geometry(q) - self.mean) @ self.basis, k=self.candidates)
+        idx = np.asarray(idx).reshape(len(q), -1)
+        out = np.empty((len(q), len(self.reference)))
+        for i in range(len(q)):  # per query: a handful of candidates, exact distances
+            d = distances(q[i:i + 1], self.reference[idx[i]], self.metric)[0]
+            out[i] = d.max()
+            out[i, idx[i]] = d
+        return out

@@ -54,7 +54,7 @@ class DescriptorWorld:
 
 def build_descriptor_world(world_map: SemanticMap, queries: list[SemanticMap], descriptor: str = "probs",
                            distance: str = "euclidean", likelihood: str = "inverse", heading_aware: bool = False,
-                           tau: float | None = None) -> DescriptorWorld:
+                           tau: float | None = None, ann_candidates: int = 0) -> DescriptorWorld:
     if descriptor not in DESCRIPTORS:
         raise ValueError(f"descriptor must be one of {DESCRIPTORS}, got {descriptor!r}")
     if not queries:
@@ -75,7 +75,11 @@ def build_descriptor_world(world_map: SemanticMap, queries: list[SemanticMap], d
     table = np.empty((N, len(queries), 8, H, W, Dm))
     for v, q in enumerate(queries):
         qd = q.descriptor(descriptor, per_heading=True).reshape(N * 8, -1)  # (tile, heading) rows
-        p = dsc.likelihood(dsc.distances(qd, ref, distance), likelihood, tau=tau)
+        if ann_candidates:
+            d = dsc.NeighbourIndex(ref, distance, candidates=ann_candidates).distances(qd)
+        else:
+            d = dsc.distances(qd, ref, distance)
+        p = dsc.likelihood(d, likelihood, tau=tau)
         table[:, v] = p.reshape(N, 8, H, W, Dm)
     peak = table.max(axis=(3, 4, 5), keepdims=True)
     table /= peak

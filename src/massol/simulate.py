@@ -226,11 +226,11 @@ def descriptor_world_for(sc: Scenario):
     from .semantic_world import build_descriptor_world
 
     key = (sc.semantic_map, sc.semantic_queries, sc.rows, sc.cols, sc.descriptor, sc.distance, sc.likelihood,
-           sc.heading_aware, sc.tau)
+           sc.heading_aware, sc.tau, sc.ann_candidates)
     if key not in _WORLD_CACHE:
         world_map, queries = load_semantic_maps(sc)
         _WORLD_CACHE[key] = build_descriptor_world(world_map, queries, sc.descriptor, sc.distance,
-                                                   sc.likelihood, sc.heading_aware, sc.tau)
+                                                   sc.likelihood, sc.heading_aware, sc.tau, sc.ann_candidates)
     return _WORLD_CACHE[key]
 
 
