@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from massol import landing
-from massol.landing import LandingError, Parafoil, WeightTable
+from massol.landing import LandingError, Parafoil
 
 
 @settings(max_examples=60, deadline=None)

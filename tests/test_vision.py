@@ -1,6 +1,5 @@
 """Imagery, classifiers, semantic maps and the descriptor sensor (issue: real imagery in, position out)."""
 
-from pathlib import Path
 
 import numpy as np
 import pytest

@@ -94,7 +94,7 @@ def cmd_demo(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     say = (lambda *a: None) if args.quiet else print
-    lines = [f"# massol demo\n"]
+    lines = ["# massol demo\n"]
     try:
         from .data import longmont_maps, longmont_pair
         from .mapping import evaluate_queries

@@ -119,7 +119,6 @@ class RingGeometry:
     def offset_distance(self) -> np.ndarray:
         """``(2H-1, 2W-1)`` distance of offset ``(dr, dc)`` stored at
         ``[dr % (2H-1), dc % (2W-1)]`` (circular layout for the FFT)."""
-        L1, L2 = 2 * self.rows - 1, 2 * self.cols - 1
         dr = np.fft.ifftshift(np.arange(-(self.rows - 1), self.rows))
         dc = np.fft.ifftshift(np.arange(-(self.cols - 1), self.cols))
         out = np.hypot(dr[:, None], dc[None, :])

@@ -18,13 +18,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import grid, landing, motion, sensing
+from . import landing, sensing
 from .config import Scenario
 
 
 def landing_tables(sc: Scenario):
     """(satellite scores L (H, W), camera scores (N, V, 8), floor)."""
-    from .simulate import descriptor_world_for, load_semantic_maps
+    from .simulate import load_semantic_maps
 
     world_map, queries = load_semantic_maps(sc)
     weights, _, _ = landing.load_weights(sc.landing_weights).vector(world_map.categories)
@@ -35,47 +35,35 @@ def landing_tables(sc: Scenario):
     N = sc.rows * sc.cols
     draws = cam[np.arange(N)[None], rng.integers(0, cam.shape[1], (256, N)), rng.integers(0, 8, (256, N))]
     floor = float(np.mean(landing.normalized_distance(draws.reshape(256, sc.rows, sc.cols), L)))
-    del descriptor_world_for
     return L, cam, floor
 
 
 def landing_chunk(sc: Scenario, run_ids: np.ndarray, tables) -> tuple[dict, dict, int]:
-    from .simulate import _run_streams, transmit_schedule
+    from .simulate import start_flight, true_step
 
     L, cam, _ = tables
     R, K, T = len(run_ids), sc.agents, sc.steps
     H, W = sc.rows, sc.cols
-    model = motion.MotionModel(H, W, sc.motion, sc.moves)
-    D = model.headings
-    region = grid.region_mask(H, W, sc.inner)
-    truth_legal = model.legal(region)
-    r0, r1, c0, c1 = grid.inner_region(H, W, sc.inner)
-    _, starts, mot_u, sen_u, rng_u, rng_n, drop_u = _run_streams(sc, run_ids)
-    schedule = sensing.depth_schedule(T, sc.adjacent_depth, sc.adjacent_schedule)
-    tx = transmit_schedule(sc)
-    pos_r = r0 + np.minimum((starts[..., 0] * (r1 - r0)).astype(np.int64), r1 - r0 - 1)
-    pos_c = c0 + np.minimum((starts[..., 1] * (c1 - c0)).astype(np.int64), c1 - c0 - 1)
-    head = np.minimum((starts[..., 2] * D).astype(np.int64), D - 1)
+    fl = start_flight(sc, run_ids)
+    pos_r, pos_c, head = fl.pos_r, fl.pos_c, fl.head
     db = np.full((R, K, H, W), np.nan)
     V = cam.shape[1]
     for t in range(T):
-        moves = motion.sample_moves(truth_legal[pos_r, pos_c, head], mot_u[:, :, t, 0])
-        pos_r, pos_c, head = motion.apply_moves(model, pos_r, pos_c, head, moves)
-        depth = int(schedule[t])
+        _, (pos_r, pos_c, head) = true_step(fl, pos_r, pos_c, head, t)
+        depth = int(fl.schedule[t])
         sr, sc_, on_map = sensing.seen_tiles(H, W, pos_r, pos_c, head, depth)
         flat = np.clip(sr, 0, H - 1) * W + np.clip(sc_, 0, W - 1)
-        variant = np.minimum((sen_u[:, :, t, :sr.shape[-1], 0] * V).astype(np.int64), V - 1)
+        variant = np.minimum((fl.sen_u[:, :, t, :sr.shape[-1], 0] * V).astype(np.int64), V - 1)
         scores = cam[flat, variant, np.broadcast_to(head[..., None], flat.shape)]
         db = landing.observe_scores(db, sr, sc_, scores, on_map)  # own observations overwrite
         if K > 1:
             own_score = scores[..., 0]  # broadcast: the score of the agent's current tile
             d_true = np.hypot(pos_r[:, :, None] - pos_r[:, None, :], pos_c[:, :, None] - pos_c[:, None, :])
-            d_meas = d_true + (2.0 * rng_u[:, :, t, :] - 1.0) * sc.epsilon
+            d_meas = d_true + (2.0 * fl.rng_u[:, :, t, :] - 1.0) * sc.epsilon
             for h in range(K):  # in agent order, so the first value wins deterministically
-                received = (drop_u[:, :, t, h] >= sc.drop_rate) & tx[t, h] & (np.arange(K) != h)[None, :]
+                received = (fl.drop_u[:, :, t, h] >= sc.drop_rate) & fl.tx[t, h] & (np.arange(K) != h)[None, :]
                 db = landing.fill_from_broadcast(db, pos_r, pos_c, d_meas[:, :, h],
                                                  np.broadcast_to(own_score[:, h, None], (R, K)), sc.epsilon, received)
     per_agent = {"landing_distance": landing.normalized_distance(db, L),
                  "landing_coverage": np.isfinite(db).mean(axis=(-2, -1))}
-    series = {}
-    return per_agent, series, 0
+    return per_agent, {}, 0

@@ -172,7 +172,6 @@ def belief_animation(trace: dict, path: str | Path, background=None, every: int 
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
     from matplotlib.animation import FuncAnimation, PillowWriter
 
     belief, pos = trace["belief"], trace["position"]

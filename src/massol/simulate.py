@@ -27,14 +27,14 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import numpy as np
 
 from . import cooperation, grid, motion, semantic_world, sensing
 from .config import Scenario
 from .filter import map_margin, uniform_belief, update_scaled
-from .metrics import METRIC_NAMES, entropy_bits
+from .metrics import entropy_bits
 
 # uniforms per agent per step: move, odometry ok, odometry which
 _N_MOTION_U = 3
@@ -167,19 +167,14 @@ def simulate_many(
     worlds = {i: (landing_tables(sc) if sc.task == "landing" else descriptor_world_for(sc))
               for i, sc in enumerate(scenarios) if sc.world_kind == "semantic"}
 
-    def job(i, ids):
-        if scenarios[i].task == "landing":
-            return delayed_call(landing_chunk, scenarios[i], ids, worlds[i])
-        return delayed_call(_simulate_chunk, scenarios[i], ids, ring_method, worlds.get(i))
-
+    calls = [(landing_chunk, (scenarios[i], ids, worlds[i])) if scenarios[i].task == "landing"
+             else (_simulate_chunk, (scenarios[i], ids, ring_method, worlds.get(i))) for i, ids in tasks]
     if n_workers == 1:
-        delayed_call = lambda f, *a: f(*a)  # noqa: E731
-        outputs = (job(i, ids) for i, ids in tasks)
+        outputs = (f(*args) for f, args in calls)
     else:
         from joblib import Parallel, delayed
 
-        delayed_call = lambda f, *a: delayed(f)(*a)  # noqa: E731
-        outputs = Parallel(n_jobs=n_workers, return_as="generator")(job(i, ids) for i, ids in tasks)
+        outputs = Parallel(n_jobs=n_workers, return_as="generator")(delayed(f)(*args) for f, args in calls)
     collected: list[list] = [[] for _ in scenarios]
     for (i, ids), out in zip(tasks, outputs):
         collected[i].append(out)
@@ -245,18 +240,57 @@ def trace(sc: Scenario, run: int = 0) -> dict[str, np.ndarray]:
     return _simulate_chunk(sc, np.array([run]), "auto", world, record=True)[3]
 
 
+class Flight(NamedTuple):
+    """Everything about the true flights of a batch of runs that does not
+    depend on what the agents estimate: the model, the legal moves of the
+    true walk (inside the inner region), every random stream, the adjacent
+    schedule, who transmits when, and the starting states ``(R, K)``."""
+
+    model: motion.MotionModel
+    truth_legal: np.ndarray
+    worlds: np.ndarray
+    mot_u: np.ndarray
+    sen_u: np.ndarray
+    rng_u: np.ndarray
+    rng_n: np.ndarray
+    drop_u: np.ndarray
+    schedule: np.ndarray
+    tx: np.ndarray
+    pos_r: np.ndarray
+    pos_c: np.ndarray
+    head: np.ndarray
+
+
+def start_flight(sc: Scenario, run_ids: np.ndarray) -> Flight:
+    model = motion.MotionModel(sc.rows, sc.cols, sc.motion, sc.moves)
+    r0, r1, c0, c1 = grid.inner_region(sc.rows, sc.cols, sc.inner)
+    worlds, starts, mot_u, sen_u, rng_u, rng_n, drop_u = _run_streams(sc, run_ids)
+    D = model.headings
+    return Flight(
+        model=model, truth_legal=model.legal(grid.region_mask(sc.rows, sc.cols, sc.inner)), worlds=worlds,
+        mot_u=mot_u, sen_u=sen_u, rng_u=rng_u, rng_n=rng_n, drop_u=drop_u,
+        schedule=sensing.depth_schedule(sc.steps, sc.adjacent_depth, sc.adjacent_schedule), tx=transmit_schedule(sc),
+        pos_r=r0 + np.minimum((starts[..., 0] * (r1 - r0)).astype(np.int64), r1 - r0 - 1),
+        pos_c=c0 + np.minimum((starts[..., 1] * (c1 - c0)).astype(np.int64), c1 - c0 - 1),
+        head=np.minimum((starts[..., 2] * D).astype(np.int64), D - 1),
+    )
+
+
+def true_step(fl: Flight, pos_r, pos_c, head, t: int):
+    """Every walker takes a uniformly random legal move: (moves, new state)."""
+    moves = motion.sample_moves(fl.truth_legal[pos_r, pos_c, head], fl.mot_u[:, :, t, 0])
+    return moves, motion.apply_moves(fl.model, pos_r, pos_c, head, moves)
+
+
 def _simulate_chunk(sc: Scenario, run_ids: np.ndarray, ring_method: str, descriptor_world=None, record: bool = False):
     R, K, T = len(run_ids), sc.agents, sc.steps
     H, W = sc.rows, sc.cols
-    model = motion.MotionModel(H, W, sc.motion, sc.moves)
-    D = model.headings
-    region = grid.region_mask(H, W, sc.inner)
-    truth_legal = model.legal(region)
-    r0, r1, c0, c1 = grid.inner_region(H, W, sc.inner)
-    worlds, starts, mot_u, sen_u, rng_u, rng_n, drop_u = _run_streams(sc, run_ids)
+    fl = start_flight(sc, run_ids)
+    model, D = fl.model, fl.model.headings
+    worlds, mot_u, sen_u, rng_u, rng_n, drop_u = fl.worlds, fl.mot_u, fl.sen_u, fl.rng_u, fl.rng_n, fl.drop_u
+    schedule, tx = fl.schedule, fl.tx
+    pos_r, pos_c, head = fl.pos_r, fl.pos_c, fl.head
     table = sensing.likelihood_table(worlds, sc.sets, sc.p)  # (R, M, H, W), max 1
-    schedule = sensing.depth_schedule(T, sc.adjacent_depth, sc.adjacent_schedule)
-    tx = transmit_schedule(sc)
     geometry = cooperation.RingGeometry(H, W)
     dmax = grid.max_tile_distance(H, W)
     run_ix = np.arange(R)[:, None]
@@ -264,9 +298,6 @@ def _simulate_chunk(sc: Scenario, run_ids: np.ndarray, ring_method: str, descrip
     sizes = onehot.sum(axis=1, keepdims=True)  # (R, 1, M)
     inv_sizes = np.divide(1.0, sizes, out=np.zeros_like(sizes), where=sizes > 0)
 
-    pos_r = r0 + np.minimum((starts[..., 0] * (r1 - r0)).astype(np.int64), r1 - r0 - 1)
-    pos_c = c0 + np.minimum((starts[..., 1] * (c1 - c0)).astype(np.int64), c1 - c0 - 1)
-    head = np.minimum((starts[..., 2] * D).astype(np.int64), D - 1)
     belief = uniform_belief((R, K, H, W, D))
     h_max = np.log2(H * W * D)
 
@@ -278,9 +309,7 @@ def _simulate_chunk(sc: Scenario, run_ids: np.ndarray, ring_method: str, descrip
 
     for t in range(T):
         # --- truth moves and odometry --------------------------------------
-        legal_here = truth_legal[pos_r, pos_c, head]
-        moves = motion.sample_moves(legal_here, mot_u[:, :, t, 0])
-        pos_r, pos_c, head = motion.apply_moves(model, pos_r, pos_c, head, moves)
+        moves, (pos_r, pos_c, head) = true_step(fl, pos_r, pos_c, head, t)
         odo = None
         if sc.odometry_accuracy is not None:
             reported = motion.report_odometry(moves, model.n_moves, sc.odometry_accuracy, mot_u[:, :, t, 1], mot_u[:, :, t, 2])
