@@ -78,3 +78,30 @@ def test_bad_sensing_arguments():
         sensing.depth_schedule(10, 2, "random")
     with pytest.raises(ValueError, match="8-heading"):
         sensing.observation_loglik(np.zeros((1, 2, 3, 3)), np.zeros((1, 1, 4), int), 1, 1)
+
+
+@pytest.mark.parametrize("Dm", [1, 8])
+def test_combine_observations_equals_loop_reference(Dm):
+    """Per-heading geometric constraints for descriptor maps (heading-free and heading-aware)."""
+    rng = np.random.default_rng(Dm)
+    R, K, depth, H, W = 2, 2, 2, 5, 6
+    n = 1 + 3 * depth
+    maps = rng.random((R, K, n, H, W, Dm))
+    seen = rng.random((R, K, n)) > 0.3
+    seen[..., 0] = True
+    neutral = rng.random((R, K, n))
+    out = sensing.combine_observations(maps, seen, neutral, depth, 8)
+    off = sensing.adjacent_offsets(depth)
+    for r in range(R):
+        for k in range(K):
+            for y in range(H):
+                for x in range(W):
+                    for h in range(8):
+                        d = h if Dm > 1 else 0
+                        v = maps[r, k, 0, y, x, d]
+                        for j in range(1, n):
+                            if not seen[r, k, j]:
+                                continue
+                            yy, xx = y + off[h, j - 1, 0], x + off[h, j - 1, 1]
+                            v *= maps[r, k, j, yy, xx, d] if (0 <= yy < H and 0 <= xx < W) else neutral[r, k, j]
+                        assert out[r, k, y, x, h] == pytest.approx(v, rel=1e-12)

@@ -166,19 +166,25 @@ def combine_observations(maps: np.ndarray, seen: np.ndarray, neutral: np.ndarray
     out = np.array(np.broadcast_to(np.moveaxis(own, -1, 2), (R, K, headings, H, W)))  # heading-major
     if depth == 0:
         return np.moveaxis(out, 2, -1)
-    # Work heading-major so each adjacent tile is one slice-add per heading,
-    # read from the observation map padded with its neutral value.
+    # Work heading-major so each adjacent tile is one slice-multiply per
+    # heading, read from the observation maps padded with their neutral value
+    # (all observations padded in one go).
     pad = depth
     offsets = adjacent_offsets(depth)
-    for j in range(1, n):
-        if not seen[:, :, j].any():
+    adj = maps[:, :, 1:]
+    padded = np.empty((R, K, n - 1, H + 2 * pad, W + 2 * pad, Dm))
+    padded[:] = neutral[:, :, 1:, None, None, None]
+    padded[:, :, :, pad:pad + H, pad:pad + W] = adj
+    padded[~seen[:, :, 1:]] = 1.0  # unseen tiles contribute nothing
+    if Dm == 1:
+        padded = padded[..., 0]
+    for j in range(n - 1):
+        if not seen[:, :, 1 + j].any():
             continue
-        padded = np.empty((R, K, H + 2 * pad, W + 2 * pad, Dm))
-        padded[:] = neutral[:, :, j, None, None, None]
-        padded[:, :, pad:pad + H, pad:pad + W] = maps[:, :, j]
-        padded[~seen[:, :, j]] = 1.0  # unseen tiles contribute nothing
+        pj = padded[:, :, j]
         for h in range(headings):
-            dr, dc = offsets[h, j - 1]
+            dr, dc = offsets[h, j]
             # value at the tile (r + dr, c + dc) predicted by hypothesis (r, c, h)
-            out[:, :, h] *= padded[:, :, pad + dr:pad + dr + H, pad + dc:pad + dc + W, h if Dm > 1 else 0]
+            window = pj[:, :, pad + dr:pad + dr + H, pad + dc:pad + dc + W]
+            out[:, :, h] *= window if Dm == 1 else window[..., h]
     return np.moveaxis(out, 2, -1)
