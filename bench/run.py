@@ -8,7 +8,8 @@ filterpy_ratio >= 20, fig3_3_sweep_s <= 60, ch5_sweep_s <= 180, big_map_step_s <
 
 * filterpy_ratio: time per run-step of single-agent, heading-free 10x10 filtering done run by run
   with filterpy.discrete_bayes.predict/update, over the same work through massol's batched engine
-  (same transition kernel, same random observations; outputs checked equal to 1e-9 here).
+  (same transition kernel, same random observations; outputs checked equal to 1e-9 here), over the
+  1000 runs x 100 steps of one figure 3-3 point.
 * fig3_3_sweep_s: the full figure 3-3 sweep, configs/fig3_3.toml (3 p x 4 agent counts x 1000 runs x 100 steps).
 * ch5_sweep_s: configs/ch5_synthetic.toml (1000 runs x 400 steps x 1-4 agents, 10x10 x 8 headings).
 * classify_ms_per_image: the default classifier (EfficientNet-Lite0 through onnxruntime), batches of 32
@@ -34,7 +35,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def bench_filterpy(runs: int = 500, steps: int = 100) -> dict:
+def bench_filterpy(runs: int = 1000, steps: int = 100) -> dict:
     from filterpy import discrete_bayes as fp
 
     from massol import grid, sensing

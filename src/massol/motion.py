@@ -204,13 +204,15 @@ def _apply_moves(scaled: np.ndarray, model: MotionModel, odometry: np.ndarray | 
     """``sum_m odometry[m] * shift_m(scaled)``; odometry None means weight 1."""
     H, W, D = model.shape
     if model.kind == "free":
-        out = np.zeros(scaled.shape)
-        spatial = np.moveaxis(out, -1, -3)  # a view: (..., D, H, W)
-        src = np.moveaxis(scaled, -1, -3)
-        for m in range(model.n_moves):
-            dr, dc = FREE_STEPS[m]
-            add_shifted(spatial, src, int(dr), int(dc))
-        return out
+        # The 9 moves (stay + 8 neighbours) form a 3x3 box: two separable passes.
+        src = np.moveaxis(scaled, -1, -3)  # a view: (..., D, H, W)
+        rows = src.copy()
+        add_shifted(rows, src, 1, 0)
+        add_shifted(rows, src, -1, 0)
+        out = rows.copy()
+        add_shifted(out, rows, 0, 1)
+        add_shifted(out, rows, 0, -1)
+        return np.moveaxis(out, -3, -1)
     # Turning is a circular convolution along the heading axis; with per-batch
     # odometry weights it is one batched product with a (D, 2D) matrix whose
     # first D columns collect the staying moves and the last D the advancing.
