@@ -54,10 +54,7 @@ def format_table(rows: Sequence[dict[str, Any]], swept: Sequence[str], metrics: 
 def plot_metrics(rows: Sequence[dict[str, Any]], swept: Sequence[str], out_dir: str | Path, title: str = "",
                  metrics: Sequence[str] = TABLE_METRICS) -> list[Path]:
     """One grouped bar chart per metric; returns the PNG paths written."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
     import numpy as np
 
     out_dir = Path(out_dir)
@@ -90,20 +87,13 @@ def plot_metrics(rows: Sequence[dict[str, Any]], swept: Sequence[str], out_dir: 
         ax.set_title(f"{title}: {metric}" if title else metric)
         ax.legend(fontsize="small")
         ax.grid(axis="y", alpha=0.3)
-        fig.tight_layout()
-        path = out_dir / f"{metric}.png"
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        written.append(path)
+        written.append(_save(fig, out_dir / f"{metric}.png", dpi=110))
     return written
 
 
 def plot_entropy(curves: dict, path: str | Path, title: str = "") -> Path:
     """Figures 4-2 / 4-4: entropies against p, the eq. 4.33 difference and the MAP margin."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
     import numpy as np
 
     p = np.asarray(curves["p"])
@@ -120,22 +110,14 @@ def plot_entropy(curves: dict, path: str | Path, title: str = "") -> Path:
     a2.axhline(0, color="k", lw=0.5)
     a2.set_xlabel("p"); a2.legend(fontsize="small"); a2.grid(alpha=0.3)
     fig.suptitle(title)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path, dpi=110)
 
 
 def plot_semantic_map(m, path: str | Path, top: int = 1) -> Path:
     """Figures 5-1/5-2 analogue: each tile coloured by its top category,
     labelled with its ``top`` categories and their probabilities, beside the
     map-wide mean of the most present categories."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
     import numpy as np
 
     probs = m.probs
@@ -156,22 +138,14 @@ def plot_semantic_map(m, path: str | Path, top: int = 1) -> Path:
     a2.barh(range(len(order))[::-1], mean[order])
     a2.set_yticks(range(len(order))[::-1]); a2.set_yticklabels([m.categories[i] for i in order], fontsize=7)
     a2.set_title("mean probability over the map (top 25)")
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return _save(fig, path, dpi=100)
 
 
 def belief_animation(trace: dict, path: str | Path, background=None, every: int = 4, fps: int = 8,
                      title: str = "") -> Path:
     """Animated GIF of each agent's tile belief over the map (one panel per
     agent), its true tile marked; ``background`` an optional RGB map image."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
     from matplotlib.animation import FuncAnimation, PillowWriter
 
     belief, pos = trace["belief"], trace["position"]
@@ -214,10 +188,7 @@ def _belief_alpha(b):
 
 def plot_landing_map(g, path: str | Path, title: str = "") -> Path:
     """Figure 6-1 analogue: lighter tiles are better landing sites; ranks written in."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
     import numpy as np
 
     g = np.asarray(g)
@@ -230,9 +201,23 @@ def plot_landing_map(g, path: str | Path, title: str = "") -> Path:
             ax.text(c, r, str(v), ha="center", va="center", fontsize=7, color="red")
     fig.colorbar(im, ax=ax, label="goodness g (eq. 6.1)")
     ax.set_title(title or "landing goodness (rank in red)")
+    return _save(fig, path, dpi=100)
+
+
+def _pyplot():
+    """matplotlib.pyplot on the file-only Agg backend, imported on first use."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: str | Path, dpi: int) -> Path:
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    fig.savefig(path, dpi=dpi)
+    _pyplot().close(fig)
     return path
