@@ -38,9 +38,11 @@ ROOT = Path(__file__).resolve().parents[1]
 def bench_filterpy(runs: int = 1000, steps: int = 100) -> dict:
     from filterpy import discrete_bayes as fp
 
-    from massol import grid, sensing
-    from massol.filter import update_scaled, uniform_belief
-    from massol.motion import MotionModel, predict
+    from massol.core import grid
+
+    from massol.sensors import sets as sensing
+    from massol.core.filter import update_scaled, uniform_belief
+    from massol.core.motion import MotionModel, predict
 
     rng = np.random.default_rng(0)
     model = MotionModel(10, 10, "free")
@@ -75,8 +77,8 @@ def bench_filterpy(runs: int = 1000, steps: int = 100) -> dict:
 
 
 def bench_sweep(name: str, runs: int | None) -> float:
-    from massol.config import load_sweep
-    from massol.experiment import run_sweep
+    from massol.sim.scenario import load_sweep
+    from massol.sim.sweep import run_sweep
 
     overrides = {"runs": runs} if runs else None
     sweep = load_sweep(ROOT / "configs" / f"{name}.toml", overrides)
@@ -86,9 +88,11 @@ def bench_sweep(name: str, runs: int | None) -> float:
 
 
 def bench_big_map(repeats: int = 3) -> float:
-    from massol import cooperation, motion, sensing
-    from massol.filter import uniform_belief, update_scaled
-    from massol.grid import correlated_world
+    from massol.cooperation import rings as cooperation
+    from massol.core import motion
+    from massol.sensors import sets as sensing
+    from massol.core.filter import uniform_belief, update_scaled
+    from massol.core.grid import correlated_world
 
     rng = np.random.default_rng(1)
     H = W = 200
@@ -122,9 +126,9 @@ def bench_big_map(repeats: int = 3) -> float:
 
 
 def bench_classifier(n: int = 256) -> dict:
-    from massol.classifier import EfficientNetLite0Classifier
-    from massol.data import longmont_pair
-    from massol.imagery import cut_tiles
+    from massol.vision.classifier import EfficientNetLite0Classifier
+    from massol.vision.datasets import longmont_pair
+    from massol.vision.imagery import cut_tiles
 
     tiles = cut_tiles(longmont_pair().satellite.rgb, 16, 16)
     images = list(tiles.reshape(-1, *tiles.shape[2:])[:n])
@@ -142,7 +146,7 @@ def bench_classifier(n: int = 256) -> dict:
 
 
 def bench_likelihood(repeats: int = 200) -> float:
-    from massol import descriptor as dsc
+    from massol.sensors import descriptor as dsc
 
     rng = np.random.default_rng(2)
     ref = rng.dirichlet(np.full(1000, 0.05), size=400)

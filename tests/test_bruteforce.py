@@ -5,8 +5,8 @@ import itertools
 import numpy as np
 import pytest
 
-from massol.filter import uniform_belief, update
-from massol.motion import MotionModel, dense_transition, odometry_likelihood, predict
+from massol.core.filter import uniform_belief, update
+from massol.core.motion import MotionModel, dense_transition, odometry_likelihood, predict
 
 
 @pytest.mark.parametrize("kind,rows,cols,steps", [("free", 2, 2, 3), ("nonholonomic", 1, 2, 3), ("free", 1, 3, 4)])

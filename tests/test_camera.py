@@ -5,7 +5,7 @@ import pytest
 
 cv2 = pytest.importorskip("cv2")
 
-from massol.camera import footprint_metres, ground_to_image, intrinsics, project_to_ground  # noqa: E402
+from massol.vision.camera import footprint_metres, ground_to_image, intrinsics, project_to_ground  # noqa: E402
 
 
 def test_nadir_footprint_scale_and_orientation():
@@ -26,7 +26,7 @@ def test_yaw_turns_the_footprint_clockwise():
 
 def _render(ground, K, size, altitude, mpp, **att):
     """Synthesise the camera frame of a ground image (the forward model)."""
-    from massol.camera import ground_pixels_to_metres
+    from massol.vision.camera import ground_pixels_to_metres
 
     H = ground_to_image(K, altitude, **att) @ ground_pixels_to_metres(ground.shape[0], mpp, 0.0)
     return cv2.warpPerspective(ground, H, size, flags=cv2.INTER_LINEAR)
@@ -57,7 +57,7 @@ def test_bad_camera_inputs():
 def test_real_oblique_aerial_photo_projects_to_a_trapezoid_ahead(tmp_path):
     """aero1.jpg from Debian's opencv-doc: a forward-tilted frame covers a
     trapezoid ahead of the camera, wider at the far edge."""
-    from massol.data import DataError, aero_images
+    from massol.vision.datasets import DataError, aero_images
 
     try:
         path = aero_images()[0]

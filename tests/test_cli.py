@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from massol.cli import main
+from massol.cli.main import main
 
 REQUIRED = ["agents", "fraction_correct", "distance_error", "heading_error", "steps_to_first_match",
             "entropy_remaining", "map_confidence"]

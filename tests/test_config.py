@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from massol.config import ConfigError, load_sweep, parse_sweep
+from massol.sim.scenario import ConfigError, load_sweep, parse_sweep
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 BASE = {"p": 0.8, "agents": 2, "runs": 3, "steps": 5, "world": {"rows": 6, "cols": 6, "sets": 3}}

@@ -5,9 +5,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from massol import cooperation
-from massol.cooperation import RingGeometry, dense_ring_weights, ring_weights
-from massol.grid import uniform_world
+from massol.cooperation import rings as cooperation
+from massol.cooperation.rings import RingGeometry, dense_ring_weights, ring_weights
+from massol.core.grid import uniform_world
 
 
 def _messages(rng, n, H, W):
@@ -87,7 +87,7 @@ def _algorithm1_loop(prior, lik, world, sets, set_probs, d, eps):
 
 
 def test_vectorised_massol_update_equals_algorithm_1_loop():
-    from massol.filter import update
+    from massol.core.filter import update
 
     rng = np.random.default_rng(3)
     world = uniform_world(5, 5, 3, rng)

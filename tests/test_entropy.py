@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from massol import entropy as ent
-from massol.cli import main
+from massol.analysis import entropy as ent
+from massol.cli.main import main
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 

@@ -6,8 +6,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from massol.filter import BeliefConflictError, check_belief, map_margin, map_state, uniform_belief, update
-from massol.motion import MotionModel, predict
+from massol.core.filter import BeliefConflictError, check_belief, map_margin, map_state, uniform_belief, update
+from massol.core.motion import MotionModel, predict
 
 beliefs = arrays(np.float64, (2, 3, 1), elements=st.floats(0.01, 1.0)).map(lambda a: a / a.sum())
 logliks = arrays(np.float64, (2, 3, 1), elements=st.floats(-50, 0))

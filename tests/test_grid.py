@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from massol import grid
+from massol.core import grid
 
 
 def test_shift2d_moves_mass():

@@ -5,9 +5,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from massol import motion
-from massol.grid import region_mask
-from massol.motion import MOVE_SETS, MotionModel, dense_transition, odometry_likelihood, predict
+from massol.core import motion
+from massol.core.grid import region_mask
+from massol.core.motion import MOVE_SETS, MotionModel, dense_transition, odometry_likelihood, predict
 
 
 def _random_belief(rng, shape):

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from massol import sensing
-from massol.grid import HEADING_STEPS, uniform_world
+from massol.sensors import sets as sensing
+from massol.core.grid import HEADING_STEPS, uniform_world
 
 
 def test_loglik_table_is_eq_4_2():

@@ -5,8 +5,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from massol.config import Scenario
-from massol.simulate import simulate, transmit_schedule
+from massol.sim.scenario import Scenario
+from massol.sim.harness import simulate, transmit_schedule
 
 SMALL = Scenario(p=0.8, agents=3, runs=24, steps=30, seed=5)
 CH5 = Scenario(p=0.6, agents=2, runs=12, steps=24, motion="nonholonomic", odometry_accuracy=0.9,
@@ -73,8 +73,8 @@ def test_in_the_one_set_world_more_agents_bring_nothing():
     does worse than the blind guess: with a uniform belief its MAP is tile 0,
     outside the inner region; a ring message from any agent makes tiles far
     from the map's edge more likely, the geometry of a finite map.)"""
-    from massol.grid import region_mask
-    from massol.motion import MotionModel
+    from massol.core.grid import region_mask
+    from massol.core.motion import MotionModel
 
     base = Scenario(p=1.0, runs=300, steps=40, world_kind="homogeneous", sets=1, rows=20, cols=20, inner=(6, 6))
     n_legal = MotionModel(20, 20, "free").legal(region_mask(20, 20, (6, 6))).sum(axis=-1)[..., 0]

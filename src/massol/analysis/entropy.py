@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .cooperation import RingGeometry, ring_weights, set_message, spread_set_message
+from massol.cooperation.rings import RingGeometry, ring_weights, set_message, spread_set_message
 
 
 def shannon_entropy(p: np.ndarray, axis=None) -> np.ndarray:

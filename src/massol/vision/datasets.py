@@ -16,7 +16,7 @@ import importlib.util
 from dataclasses import dataclass
 from pathlib import Path
 
-from .imagery import ImageError, Raster, common_bounds, read_raster
+from massol.vision.imagery import ImageError, Raster, common_bounds, read_raster
 
 LONGMONT_FILES = {
     "wv3_mul": "wv3_longmont_1k/055516443010_01_P001_MUL/14OCT06175136-M2AS-055516443010_01_P001.TIF",
@@ -90,7 +90,7 @@ def landsat_path(fetch: bool = False) -> Path:
     import tarfile
     import tempfile
 
-    from .classifier import cache_dir
+    from massol.vision.classifier import cache_dir
 
     target = cache_dir() / "landsat8_LC08_224078_20200518_rgb.tif"
     if target.is_file():
@@ -157,9 +157,9 @@ def longmont_maps(rows: int, cols: int, classifier=None, refresh: bool = False):
     per-heading descriptors: (WorldView-3 map, [WorldView-2 MUL, WorldView-2
     PAN] queries).  Each image is classified once and cached in
     :func:`massol.classifier.cache_dir` (keyed by grid and classifier)."""
-    from .classifier import cache_dir, default_classifier
-    from .mapping import build_map
-    from .semantic_map import MapError, load_map
+    from massol.vision.classifier import cache_dir, default_classifier
+    from massol.vision.mapping import build_map
+    from massol.world.semantic_map import MapError, load_map
 
     clf = classifier or default_classifier()
     names = [("wv3_mul", "map"), ("wv2_mul", "query-mul"), ("wv2_pan", "query-pan")]

@@ -10,7 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Sequence
 
-from .metrics import TABLE_METRICS
+from massol.core.metrics import TABLE_METRICS
 
 LABELS = {
     "fraction_correct": "fraction correct (↑)",

@@ -53,7 +53,7 @@ from functools import cached_property
 import numpy as np
 import scipy.fft
 
-from .grid import add_shifted, max_tile_distance
+from massol.core.grid import add_shifted, max_tile_distance
 
 BROADCAST_MODES = ("sets", "raw")
 NOISE_MODELS = ("bounded", "gaussian")

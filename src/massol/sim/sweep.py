@@ -5,8 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Callable
 
-from .config import Sweep
-from .simulate import simulate_many
+from massol.sim.scenario import Sweep
+from massol.sim.harness import simulate_many
 
 
 @dataclass(frozen=True)

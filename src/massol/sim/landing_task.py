@@ -18,13 +18,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import landing, sensing
-from .config import Scenario
+from massol.landing import sites as landing
+
+from massol.sensors import sets as sensing
+from massol.sim.scenario import Scenario
 
 
 def landing_tables(sc: Scenario):
     """(satellite scores L (H, W), camera scores (N, V, 8), floor)."""
-    from .simulate import load_semantic_maps
+    from massol.sim.harness import load_semantic_maps
 
     world_map, queries = load_semantic_maps(sc)
     weights, _, _ = landing.load_weights(sc.landing_weights).vector(world_map.categories)
@@ -39,7 +41,7 @@ def landing_tables(sc: Scenario):
 
 
 def landing_chunk(sc: Scenario, run_ids: np.ndarray, tables) -> tuple[dict, dict, int]:
-    from .simulate import start_flight, true_step
+    from massol.sim.harness import start_flight, true_step
 
     L, cam, _ = tables
     R, K, T = len(run_ids), sc.agents, sc.steps

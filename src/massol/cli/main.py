@@ -9,7 +9,7 @@ import time
 from importlib import resources
 from pathlib import Path
 
-from .config import ConfigError, load_sweep, parse_sweep
+from massol.sim.scenario import ConfigError, load_sweep, parse_sweep
 
 BUILTIN_CONFIGS = resources.files("massol") / "data" / "configs"
 
@@ -39,9 +39,9 @@ def _run_and_report(sweep, json_out: Path | None, plot_dir: Path | None, quiet: 
                     workers: int | None = None) -> dict:
     from tqdm import tqdm
 
-    from .experiment import run_sweep, total_work
-    from .metrics import TABLE_METRICS
-    from .report import format_table, plot_metrics
+    from massol.sim.sweep import run_sweep, total_work
+    from massol.core.metrics import TABLE_METRICS
+    from massol.report.plots import format_table, plot_metrics
 
     started = time.perf_counter()
     with tqdm(total=total_work(sweep), unit="run-step", unit_scale=True, disable=quiet or None,
@@ -89,16 +89,16 @@ def cmd_demo(args) -> int:
     import tomllib
     from dataclasses import replace
 
-    from .report import format_table
+    from massol.report.plots import format_table
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     say = (lambda *a: None) if args.quiet else print
     lines = ["# massol demo\n"]
     try:
-        from .data import longmont_maps, longmont_pair
-        from .mapping import evaluate_queries
-        from .report import belief_animation, plot_semantic_map
+        from massol.vision.datasets import longmont_maps, longmont_pair
+        from massol.vision.mapping import evaluate_queries
+        from massol.report.plots import belief_animation, plot_semantic_map
 
         say("1/4 semantic maps of Longmont, CO (WorldView-3 map, WorldView-2 flight views), EfficientNet-Lite0 ...")
         world_map, queries = longmont_maps(10, 10)
@@ -119,8 +119,8 @@ def cmd_demo(args) -> int:
                       sweep.base.description.replace("\n", " ") + "\n",
                       format_table(payload["results"], payload["swept"], markdown=True), ""]
         say("4/5 chapter-6 landing experiment (Algorithm 2) and the landing map ...")
-        from .landing import goodness, load_weights
-        from .report import plot_landing_map
+        from massol.landing.sites import goodness, load_weights
+        from massol.report.plots import plot_landing_map
 
         weights, _, _ = load_weights("imagenet1k").vector(world_map.categories)
         plot_landing_map(goodness(world_map.probs, weights), out / "landing_map.png",
@@ -137,7 +137,7 @@ def cmd_demo(args) -> int:
         say("5/5 animation of four agents' beliefs ...")
         sc = replace(parse_sweep(tomllib.loads((BUILTIN_CONFIGS / "ch5_real_10x10.toml").read_text())).base, agents=4,
                      steps=120)
-        from .simulate import trace
+        from massol.sim.harness import trace
 
         belief_animation(trace(sc), out / "beliefs.gif", background=longmont_pair().satellite.rgb, every=3,
                          title="ch5_real_10x10, 4 agents")
@@ -168,7 +168,7 @@ def _parse_position(text: str, flag: str) -> tuple[int, int]:
 def cmd_entropy(args) -> int:
     import numpy as np
 
-    from .entropy import p_curves, read_environment, summarize_curves
+    from massol.analysis.entropy import p_curves, read_environment, summarize_curves
 
     path = Path(args.env)
     try:
@@ -202,7 +202,7 @@ def cmd_entropy(args) -> int:
           + (f"{sp:.3f}" if sp is not None else "none in (0.5, 1]"))
     print("multi-agent MAP is agent k's true tile over the whole range: " + ("yes" if summary["map_correct_everywhere"] else "no"))
     if args.plot:
-        from .report import plot_entropy
+        from massol.report.plots import plot_entropy
 
         plot_entropy(curves, args.plot, title=path.stem)
     return 0
@@ -219,12 +219,12 @@ def _parse_grid(text: str) -> tuple[int, int]:
 
 
 def _classifier_from_args(args):
-    from .classifier import EfficientNetLite0Classifier, OnnxClassifier, Places365Classifier
+    from massol.vision.classifier import EfficientNetLite0Classifier, OnnxClassifier, Places365Classifier
 
     if getattr(args, "places365", None):
         return Places365Classifier(args.places365)
     if getattr(args, "caffe", None):
-        from .classifier import CaffeClassifier
+        from massol.vision.classifier import CaffeClassifier
 
         proto, model = args.caffe
         return CaffeClassifier(proto, model, args.labels)
@@ -236,7 +236,7 @@ def _classifier_from_args(args):
 
 
 def cmd_data(args) -> int:
-    from .data import check_data, longmont_maps
+    from massol.vision.datasets import check_data, longmont_maps
 
     rows = check_data(fetch=args.fetch)
     for name, status, detail in rows:
@@ -250,9 +250,9 @@ def cmd_data(args) -> int:
 
 
 def cmd_map_build(args) -> int:
-    from .imagery import read_raster
-    from .mapping import build_map
-    from .semantic_map import load_map
+    from massol.vision.imagery import read_raster
+    from massol.vision.mapping import build_map
+    from massol.world.semantic_map import load_map
 
     rows, cols = _parse_grid(args.grid)
     bounds = None
@@ -271,8 +271,8 @@ def cmd_map_build(args) -> int:
 
 
 def cmd_map_show(args) -> int:
-    from .report import plot_semantic_map
-    from .semantic_map import load_map
+    from massol.report.plots import plot_semantic_map
+    from massol.world.semantic_map import load_map
 
     m = load_map(args.map)
     plot_semantic_map(m, args.out, top=args.top)
@@ -281,9 +281,9 @@ def cmd_map_show(args) -> int:
 
 
 def cmd_map_evaluate(args) -> int:
-    from .mapping import evaluate_queries
-    from .report import format_table
-    from .semantic_map import load_map
+    from massol.vision.mapping import evaluate_queries
+    from massol.report.plots import format_table
+    from massol.world.semantic_map import load_map
 
     rows = evaluate_queries(load_map(args.map), load_map(args.queries))
     if args.json:
@@ -296,9 +296,9 @@ def cmd_map_evaluate(args) -> int:
 def cmd_landing_map(args) -> int:
     import numpy as np
 
-    from .landing import goodness, load_weights
-    from .report import plot_landing_map
-    from .semantic_map import load_map
+    from massol.landing.sites import goodness, load_weights
+    from massol.report.plots import plot_landing_map
+    from massol.world.semantic_map import load_map
 
     m = load_map(args.map)
     table = load_weights(args.weights)
@@ -339,8 +339,8 @@ def cmd_landing_map(args) -> int:
 def cmd_landing_choose(args) -> int:
     import numpy as np
 
-    from .landing import Parafoil, choose_site, goodness, load_weights
-    from .semantic_map import load_map
+    from massol.landing.sites import Parafoil, choose_site, goodness, load_weights
+    from massol.world.semantic_map import load_map
 
     para = Parafoil(altitude=args.altitude, sink_rate=args.sink_rate, glide_ratio=args.glide_ratio)
     probs = cats = w = None
@@ -356,7 +356,7 @@ def cmd_landing_choose(args) -> int:
                 belief = belief.sum(axis=-1)
             if belief.shape != g.shape:
                 raise ConfigError(f"--belief has shape {belief.shape}, the map is {g.shape}")
-            from .semantic_map import check_probability_rows
+            from massol.world.semantic_map import check_probability_rows
 
             check_probability_rows(belief.reshape(1, -1), "--belief")
             pos = np.unravel_index(np.argmax(belief), belief.shape)
@@ -392,7 +392,7 @@ def cmd_camera_project(args) -> int:
 
     import cv2
 
-    from .camera import footprint_metres, intrinsics, project_to_ground
+    from massol.vision.camera import footprint_metres, intrinsics, project_to_ground
 
     img = cv2.imread(args.image, cv2.IMREAD_COLOR)
     if img is None:

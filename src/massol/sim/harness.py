@@ -31,10 +31,18 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
-from . import cooperation, grid, motion, semantic_world, sensing
-from .config import Scenario
-from .filter import map_margin, uniform_belief, update_scaled
-from .metrics import entropy_bits
+from massol.cooperation import rings as cooperation
+
+from massol.core import grid
+
+from massol.core import motion
+
+from massol.sensors import descriptor_world as semantic_world
+
+from massol.sensors import sets as sensing
+from massol.sim.scenario import Scenario
+from massol.core.filter import map_margin, uniform_belief, update_scaled
+from massol.core.metrics import entropy_bits
 
 # uniforms per agent per step: move, odometry ok, odometry which
 _N_MOTION_U = 3
@@ -162,7 +170,7 @@ def simulate_many(
             tasks.append((i, np.arange(start, min(sc.runs, start + size))))
     n_workers = (os.cpu_count() or 1) if workers is None else max(1, int(workers))
     n_workers = min(n_workers, len(tasks))
-    from .landing_sim import landing_chunk, landing_tables
+    from massol.sim.landing_task import landing_chunk, landing_tables
 
     worlds = {i: (landing_tables(sc) if sc.task == "landing" else descriptor_world_for(sc))
               for i, sc in enumerate(scenarios) if sc.world_kind == "semantic"}
@@ -200,16 +208,16 @@ def simulate_many(
 def load_semantic_maps(sc: Scenario):
     """(map, [query maps]) of a semantic scenario."""
     if sc.semantic_map == "longmont" and not sc.semantic_queries:
-        from .data import longmont_maps
+        from massol.vision.datasets import longmont_maps
 
         world_map, queries = longmont_maps(sc.rows, sc.cols)
     else:
-        from .semantic_map import load_map
+        from massol.world.semantic_map import load_map
 
         world_map = load_map(sc.semantic_map)
         queries = [load_map(q) for q in sc.semantic_queries]
     if (world_map.rows, world_map.cols) != (sc.rows, sc.cols):
-        from .config import ConfigError
+        from massol.sim.scenario import ConfigError
 
         raise ConfigError(f"key 'world.rows'/'world.cols' say {sc.rows}x{sc.cols} but the map is "
                           f"{world_map.rows}x{world_map.cols}")
@@ -218,7 +226,7 @@ def load_semantic_maps(sc: Scenario):
 
 def descriptor_world_for(sc: Scenario):
     """The precomputed descriptor sensor of a semantic scenario (cached per process)."""
-    from .semantic_world import build_descriptor_world
+    from massol.sensors.descriptor_world import build_descriptor_world
 
     key = (sc.semantic_map, sc.semantic_queries, sc.rows, sc.cols, sc.descriptor, sc.distance, sc.likelihood,
            sc.heading_aware, sc.tau, sc.ann_candidates)

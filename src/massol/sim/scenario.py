@@ -20,10 +20,10 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-from .cooperation import BROADCAST_MODES, NOISE_MODELS
-from .filter import CONFLICT_POLICIES
-from .motion import MOTION_KINDS, MOVE_SETS
-from .sensing import MAX_ADJACENT_DEPTH, SCHEDULES
+from massol.cooperation.rings import BROADCAST_MODES, NOISE_MODELS
+from massol.core.filter import CONFLICT_POLICIES
+from massol.core.motion import MOTION_KINDS, MOVE_SETS
+from massol.sensors.sets import MAX_ADJACENT_DEPTH, SCHEDULES
 
 WORLD_KINDS = ("uniform", "correlated", "homogeneous", "semantic")
 DESCRIPTOR_CHOICES = ("probs", "embedding")

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .grid import HEADING_STEPS, N_HEADINGS
+from massol.core.grid import HEADING_STEPS, N_HEADINGS
 
 MAX_ADJACENT_DEPTH = 3
 SCHEDULES = ("descending", "constant")

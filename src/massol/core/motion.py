@@ -34,7 +34,7 @@ from functools import cached_property
 
 import numpy as np
 
-from .grid import FREE_STEPS, HEADING_STEPS, N_HEADINGS, add_shifted
+from massol.core.grid import FREE_STEPS, HEADING_STEPS, N_HEADINGS, add_shifted
 
 MOVE_SETS: dict[str, tuple[tuple[int, int], ...]] = {
     "unicycle6": ((0, 0), (-1, 0), (1, 0), (0, 1), (-1, 1), (1, 1)),

@@ -21,8 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import descriptor as dsc
-from .semantic_map import MapError, SemanticMap, check_compatible
+from massol.sensors import descriptor as dsc
+from massol.world.semantic_map import MapError, SemanticMap, check_compatible
 
 DESCRIPTORS = ("probs", "embedding")
 
@@ -68,7 +68,7 @@ def build_descriptor_world(world_map: SemanticMap, queries: list[SemanticMap], d
     ref = world_map.descriptor(descriptor, per_heading=heading_aware)
     ref = ref.reshape(N * (8 if heading_aware else 1), -1)
     if likelihood == "exponential" and tau is None:
-        from .mapping import calibrate_temperature
+        from massol.vision.mapping import calibrate_temperature
 
         tau = calibrate_temperature(world_map, descriptor, distance)  # the map's own augmentations, never the flight
     Dm = 8 if heading_aware else 1

@@ -17,10 +17,10 @@ from typing import Any
 
 import numpy as np
 
-from . import descriptor as dsc
-from .classifier import Classifier
-from .imagery import Raster, cut_tiles, rotate_to_heading
-from .semantic_map import SemanticMap, check_compatible
+from massol.sensors import descriptor as dsc
+from massol.vision.classifier import Classifier
+from massol.vision.imagery import Raster, cut_tiles, rotate_to_heading
+from massol.world.semantic_map import SemanticMap, check_compatible
 
 HEADING_MARGIN = 0.25  # context around a tile so a 45-degree rotation stays inside the image
 
