@@ -29,6 +29,8 @@ the policy.
 
 from __future__ import annotations
 
+from massol.errors import MassolError
+
 from typing import NamedTuple
 
 import numpy as np
@@ -37,7 +39,7 @@ CONFLICT_POLICIES = ("reset", "keep", "raise")
 STATE_AXES = (-3, -2, -1)
 
 
-class BeliefConflictError(ValueError):
+class BeliefConflictError(MassolError):
     """The evidence contradicts the belief everywhere."""
 
 

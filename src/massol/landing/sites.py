@@ -29,6 +29,8 @@ agent's scores (unscored tiles count as 0) with the satellite map's.
 
 from __future__ import annotations
 
+from massol.errors import MassolError
+
 import tomllib
 from dataclasses import dataclass
 from importlib import resources
@@ -39,7 +41,7 @@ import numpy as np
 BUILTIN_TABLES = ("places205", "places365", "imagenet1k")
 
 
-class LandingError(ValueError):
+class LandingError(MassolError):
     """Bad landing weights, parafoil parameters or database."""
 
 

@@ -159,6 +159,7 @@ def simulate_many(
     progress: Callable[[int], None] | None = None,
     ring_method: str = "auto",
     workers: int | None = 1,
+    engine: str = "batched",
 ) -> list[SimulationResult]:
     """Run several scenario points, their run chunks spread over ``workers``
     processes (joblib/loky; None = every core).  Per-run seeding makes the

@@ -14,6 +14,8 @@ values, before any simulation starts.
 
 from __future__ import annotations
 
+from massol.errors import MassolError
+
 import itertools
 import tomllib
 from dataclasses import dataclass, field, fields, replace
@@ -31,7 +33,7 @@ DISTANCE_CHOICES = ("euclidean", "hellinger", "cosine")
 LIKELIHOOD_CHOICES = ("inverse", "exponential")
 
 
-class ConfigError(ValueError):
+class ConfigError(MassolError):
     """A scenario file or option is malformed."""
 
 

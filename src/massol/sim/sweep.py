@@ -29,11 +29,16 @@ def total_work(sweep: Sweep) -> int:
     return sum(sc.runs * sc.steps for _, sc in sweep.points())
 
 
-def run_sweep(sweep: Sweep, progress: Callable[[int], None] | None = None, workers: int | None = None) -> SweepResult:
-    """Run every point of a sweep; ``workers`` processes (None = every core)."""
+def run_sweep(sweep: Sweep, progress: Callable[[int], None] | None = None, workers: int | None = None,
+              engine: str = "batched") -> SweepResult:
+    """Run every point of a sweep; ``workers`` processes (None = every core).
+
+    ``engine`` is ``"batched"`` (runs and agents as leading array axes) or
+    ``"online"`` (every run through :class:`massol.Agent`, one agent and one
+    step at a time); both give the same results."""
     swept = tuple(k for k in sweep.axes if k != "agents")
     points = sweep.points()
-    results = simulate_many([sc for _, sc in points], progress=progress, workers=workers)
+    results = simulate_many([sc for _, sc in points], progress=progress, workers=workers, engine=engine)
     rows, series = [], []
     for (values, sc), res in zip(points, results):
         summary = res.summary()

@@ -28,6 +28,8 @@ of massol works without the ``vision`` extra.
 
 from __future__ import annotations
 
+from massol.errors import MassolError
+
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol, Sequence
@@ -35,7 +37,7 @@ from typing import Protocol, Sequence
 import numpy as np
 
 
-class ClassifierError(ValueError):
+class ClassifierError(MassolError):
     """A classifier cannot be built or fed."""
 
 

@@ -11,6 +11,8 @@ An edge module: reads files, never writes them.
 
 from __future__ import annotations
 
+from massol.errors import MassolError
+
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,7 +24,7 @@ WORLDVIEW8_RGB = (5, 3, 2)
 MIN_TILE_PIXELS = 16
 
 
-class ImageError(ValueError):
+class ImageError(MassolError):
     """An image file is missing, unreadable or unusable."""
 
 

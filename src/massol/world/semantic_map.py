@@ -14,6 +14,8 @@ refuses to compare maps built with different category sets.
 
 from __future__ import annotations
 
+from massol.errors import MassolError
+
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,7 +25,7 @@ import numpy as np
 FORMAT = "massol-semantic-map/1"
 
 
-class MapError(ValueError):
+class MapError(MassolError):
     """A semantic map is malformed or incompatible."""
 
 
