@@ -38,18 +38,19 @@ ROOT = Path(__file__).resolve().parents[1]
 def bench_filterpy(runs: int = 1000, steps: int = 100) -> dict:
     from filterpy import discrete_bayes as fp
 
+    from massol.agent import steps as agent_steps
     from massol.core import grid
-
+    from massol.core.filter import uniform_belief, update
+    from massol.core.motion import MotionModel
     from massol.sensors import sets as sensing
-    from massol.core.filter import update_scaled, uniform_belief
-    from massol.core.motion import MotionModel, predict
 
     rng = np.random.default_rng(0)
     model = MotionModel(10, 10, "free")
     world = grid.uniform_world(10, 10, 5, rng)
-    table = sensing.likelihood_table(world, 5, 0.8)  # (5, 10, 10)
+    log_table = sensing.set_loglik_table(world, 5, 0.8)  # (5, 10, 10), what the set sensor hands the filter
     obs = rng.integers(0, 5, size=(runs, steps))
-    liks = table[obs]  # (runs, steps, 10, 10): the same random observations for both
+    log_liks = log_table[obs]  # (runs, steps, 10, 10): the same random observations for both
+    liks = np.exp(log_liks)
     n_legal = model.legal_table.sum(axis=-1)[..., 0]
     kernel = np.ones((3, 3))
 
@@ -66,8 +67,8 @@ def bench_filterpy(runs: int = 1000, steps: int = 100) -> dict:
     t0 = time.perf_counter()
     b = uniform_belief((runs, 10, 10, 1))
     for t in range(steps):
-        b = predict(b, model)
-        b = update_scaled(b, liks[:, t, :, :, None]).posterior
+        b = agent_steps.predict(b, model)  # the agent's own step functions
+        b = update(b, log_liks[:, t, :, :, None]).posterior
     t_massol = time.perf_counter() - t0
     err = float(np.abs(b[..., 0] - ref).max())
     if err > 1e-9:
@@ -88,39 +89,41 @@ def bench_sweep(name: str, runs: int | None) -> float:
 
 
 def bench_big_map(repeats: int = 3) -> float:
-    from massol.cooperation import rings as cooperation
+    """One agent step of the harness (massol.agent.steps) for 4 agents on a
+    200x200 x 8 map: predict with odometry, depth-3 set sensing, 3 raw messages each."""
+    from massol.agent import steps as agent_steps
+    from massol.cooperation import RawBroadcast, RingGeometry
+    from massol.cooperation.ranging import BoundedRanging
     from massol.core import motion
-    from massol.sensors import sets as sensing
-    from massol.core.filter import uniform_belief, update_scaled
+    from massol.core.filter import uniform_belief
     from massol.core.grid import correlated_world
+    from massol.sensors.base import SetObservation
+    from massol.sensors.sets import SetSensor
 
     rng = np.random.default_rng(1)
     H = W = 200
     K = 4
     world = correlated_world(H, W, 8, 6.0, rng)
-    table = sensing.likelihood_table(world[None], 8, 0.7)
+    sensor = SetSensor(world[None, None], 8, 0.7)
+    broadcast = RawBroadcast()
+    ranging = BoundedRanging(0.1)
     model = motion.MotionModel(H, W, "nonholonomic")
-    geometry = cooperation.RingGeometry(H, W)
+    geometry = RingGeometry(H, W)
     belief = uniform_belief((1, K, H, W, 8))
     pos = rng.integers(50, 150, size=(K, 2))
     times = []
     for _ in range(repeats + 1):
         t0 = time.perf_counter()
-        odo = motion.odometry_likelihood(rng.integers(0, model.n_moves, size=(1, K)), model.n_moves, 0.9)
-        belief = motion.predict(belief, model, odo)
-        observed = rng.integers(0, 8, size=(1, K, 10))
-        lik = sensing.observation_likelihood(table, observed, 3, 8)
-        belief = update_scaled(belief, lik).posterior
-        tile = lik.sum(axis=-1)[0]
-        q = tile / tile.sum(axis=(-2, -1), keepdims=True)
+        belief = agent_steps.predict(belief, model, rng.integers(0, model.n_moves, size=(1, K)), 0.9)
+        sensed = agent_steps.sense(belief, sensor, SetObservation(rng.integers(0, 8, size=(1, K, 10)), 3))
+        belief = sensed.posterior
+        q = broadcast.tile_distribution(broadcast.build(belief, sensed.log_likelihood))[0]  # (K, H, W)
         kk, hh = np.nonzero(~np.eye(K, dtype=bool))
         d = np.hypot(*(pos[kk] - pos[hh]).T) + rng.uniform(-0.1, 0.1, len(kk))
-        w = cooperation.ring_weights(q, d, geometry, epsilon=0.1, source=hh)
-        w = w / w.max(axis=(-2, -1), keepdims=True)
-        total = np.ones((K, H, W))
-        for k in range(K):
-            total[k] = w[kk == k].prod(axis=0)
-        belief = update_scaled(belief, total[None, ..., None]).posterior
+        log_w = agent_steps.ring_log_likelihood(q, d, ranging, geometry, source=hh)
+        per_pair = np.zeros((1, K, K, H, W))
+        per_pair[0, kk, hh] = log_w
+        belief = agent_steps.fuse_rings(belief, per_pair.sum(axis=2)).posterior
         times.append(time.perf_counter() - t0)
     return float(np.median(times[1:]))
 

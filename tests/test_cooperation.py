@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from massol.cooperation import rings as cooperation
+from massol import cooperation
 from massol.cooperation.rings import RingGeometry, dense_ring_weights, ring_weights
 from massol.core.grid import uniform_world
 

@@ -3,8 +3,10 @@
 import numpy as np
 import pytest
 
-from massol.sensors import sets as sensing
 from massol.core.grid import HEADING_STEPS, uniform_world
+from massol.sensors import adjacent
+from massol.sensors import sets as sensing
+from massol.sensors.base import SetObservation
 
 
 def test_loglik_table_is_eq_4_2():
@@ -24,7 +26,7 @@ def test_observed_sets_have_fidelity_p_and_uniform_errors():
 
 
 def test_adjacent_offsets_match_figure_5_6():
-    off = sensing.adjacent_offsets(3)
+    off = adjacent.adjacent_offsets(3)
     north = {tuple(o) for o in off[0]}
     assert north == {(-k, dc) for k in (1, 2, 3) for dc in (-1, 0, 1)}
     # depth 1 is exactly the three tiles reachable next (headings h-1, h, h+1)
@@ -33,20 +35,21 @@ def test_adjacent_offsets_match_figure_5_6():
 
 
 def test_descending_schedule_quarters():
-    s = sensing.depth_schedule(400, 3)
+    s = adjacent.depth_schedule(400, 3)
     assert [int((s == d).sum()) for d in (3, 2, 1, 0)] == [100, 100, 100, 100]
     assert s[0] == 3 and s[-1] == 0 and np.all(np.diff(s) <= 0)
 
 
-def test_observation_loglik_equals_loop_reference():
+def test_set_sensor_loglik_equals_loop_reference():
     rng = np.random.default_rng(1)
     H, W, M, p, depth = 5, 6, 3, 0.7, 2
     world = uniform_world(H, W, M, rng)
-    table = sensing.set_loglik_table(world[None], M, p)
     observed = rng.integers(-1, M, size=(1, 2, 1 + 3 * depth))
     observed[..., 0] = rng.integers(0, M, size=(1, 2))
-    ll = sensing.observation_loglik(table, observed, depth, 8)
-    off = sensing.adjacent_offsets(depth)
+    ll = sensing.SetSensor(world[None, None], M, p).log_likelihood(SetObservation(observed, depth), 8)
+    ll = ll - ll.max(axis=(-3, -2, -1), keepdims=True)
+    off = adjacent.adjacent_offsets(depth)
+    refs = np.zeros((2, H, W, 8))
     for k in range(2):
         for r in range(H):
             for c in range(W):
@@ -61,11 +64,15 @@ def test_observation_loglik_equals_loop_reference():
                             ref += np.log(p if world[r2, c2] == z else (1 - p) / (M - 1))
                         else:
                             ref += np.log(1 / M)
-                    assert ll[0, k, r, c, h] == pytest.approx(ref)
+                    refs[k, r, c, h] = ref
+    np.testing.assert_allclose(ll, refs[None] - refs.max(axis=(1, 2, 3), keepdims=True)[None], rtol=1e-12, atol=1e-12)
+    # one agent alone (no leading axes) computes the same
+    single = sensing.SetSensor(world, M, p).log_likelihood(SetObservation(observed[0, 1], depth), 8)
+    np.testing.assert_allclose(single - single.max(), ll[0, 1], rtol=0, atol=1e-12)
 
 
 def test_seen_tiles_mark_off_map():
-    r, c, on = sensing.seen_tiles(4, 4, np.array([0]), np.array([0]), np.array([0]), 1)
+    r, c, on = adjacent.seen_tiles(4, 4, np.array([0]), np.array([0]), np.array([0]), 1)
     assert on.tolist() == [[True, False, False, False]]
 
 
@@ -73,15 +80,15 @@ def test_bad_sensing_arguments():
     with pytest.raises(ValueError, match="fidelity"):
         sensing.set_loglik_table(np.zeros((2, 2), int), 2, 1.2)
     with pytest.raises(ValueError, match="depth"):
-        sensing.adjacent_offsets(4)
+        adjacent.adjacent_offsets(4)
     with pytest.raises(ValueError, match="schedule"):
-        sensing.depth_schedule(10, 2, "random")
+        adjacent.depth_schedule(10, 2, "random")
     with pytest.raises(ValueError, match="8-heading"):
-        sensing.observation_loglik(np.zeros((1, 2, 3, 3)), np.zeros((1, 1, 4), int), 1, 1)
+        sensing.SetSensor(np.zeros((3, 3), int), 2, 0.8).log_likelihood(SetObservation(np.zeros(4, int), 1), 1)
 
 
 @pytest.mark.parametrize("Dm", [1, 8])
-def test_combine_observations_equals_loop_reference(Dm):
+def test_combine_log_observations_equals_loop_reference(Dm):
     """Per-heading geometric constraints for descriptor maps (heading-free and heading-aware)."""
     rng = np.random.default_rng(Dm)
     R, K, depth, H, W = 2, 2, 2, 5, 6
@@ -90,8 +97,8 @@ def test_combine_observations_equals_loop_reference(Dm):
     seen = rng.random((R, K, n)) > 0.3
     seen[..., 0] = True
     neutral = rng.random((R, K, n))
-    out = sensing.combine_observations(maps, seen, neutral, depth, 8)
-    off = sensing.adjacent_offsets(depth)
+    out = np.exp(adjacent.combine_log_observations(np.log(maps), seen, np.log(neutral), depth, 8))
+    off = adjacent.adjacent_offsets(depth)
     for r in range(R):
         for k in range(K):
             for y in range(H):

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from massol.sim.scenario import Scenario
-from massol.sim.harness import simulate, transmit_schedule
+from massol.sim.flight import transmit_schedule
+from massol.sim.harness import simulate
 
 SMALL = Scenario(p=0.8, agents=3, runs=24, steps=30, seed=5)
 CH5 = Scenario(p=0.6, agents=2, runs=12, steps=24, motion="nonholonomic", odometry_accuracy=0.9,

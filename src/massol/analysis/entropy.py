@@ -23,7 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from massol.cooperation.rings import RingGeometry, ring_weights, set_message, spread_set_message
+from massol.cooperation.messages import set_message, spread_set_message
+from massol.cooperation.rings import RingGeometry, ring_weights
 
 
 def shannon_entropy(p: np.ndarray, axis=None) -> np.ndarray:

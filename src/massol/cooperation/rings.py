@@ -1,22 +1,15 @@
-"""MASSOL cooperation: messages and ring weights (Algorithm 1, eqs. 3.12-3.14, section 5.7).
+"""Ring weights of MASSOL (eq. 3.13).
 
-An agent ``h`` broadcasts a tiny message; a listener ``k`` measures only the
-scalar distance ``d_kh`` to it (RF ranging) and multiplies its belief at each
-tile ``i`` by the broadcaster's probability mass on the ring of radius
-``d_kh`` around ``i`` (eq. 3.13):
+A listener ``k`` measures only the scalar distance ``d_kh`` to a
+broadcaster ``h`` (RF ranging) and multiplies its belief at each tile ``i``
+by the broadcaster's probability mass on the ring of radius ``d_kh`` around
+``i`` (eq. 3.13):
 
     w(i) = sum_j  K(d_kh - dist(i, j))  q_h(j)
 
 where ``q_h`` is the broadcaster's distribution over tiles implied by its
-message and ``K`` is the ranging-noise kernel.
-
-Messages
-    * ``"sets"`` (eq. 3.12): the set probabilities ``P(S(x_h) = S_m)`` of the
-      broadcaster's running estimate; the listener spreads each set's mass
-      uniformly over its tiles, ``q_h(j) = P_m / |S_m|`` (eq. 3.13).
-    * ``"raw"`` (section 5.7): the broadcaster's latest raw-measurement
-      distribution over tiles, ``P(x_h | z_h)``, never passed through its own
-      filter, so successive messages are independent evidence.
+message (:mod:`massol.cooperation.messages`) and ``K`` is the ranging-noise
+kernel (:mod:`massol.cooperation.ranging`).
 
 Ranging noise
     * ``"bounded"``: ``|noise| <= epsilon``, ``K`` the indicator of
@@ -53,59 +46,10 @@ from functools import cached_property
 import numpy as np
 import scipy.fft
 
-from massol.core.grid import add_shifted, max_tile_distance
+from massol.core.grid import DIST_TOL, add_shifted, max_tile_distance
 
-BROADCAST_MODES = ("sets", "raw")
 NOISE_MODELS = ("bounded", "gaussian")
 RING_METHODS = ("auto", "table", "shift", "fft")
-# Exact-equality slack for distances that are square roots of integers.
-_DIST_TOL = 1e-9
-
-
-def set_message(belief: np.ndarray, world: np.ndarray, sets: int) -> np.ndarray:
-    """Set probabilities of a belief (eq. 3.12).
-
-    Parameters
-    ----------
-    belief : (..., H, W, D)
-    world : (..., H, W) int labels (broadcast against the belief's batch axes).
-
-    Returns
-    -------
-    (..., sets), sums to one.
-    """
-    tile = belief.sum(axis=-1)
-    onehot = world[..., None] == np.arange(sets)
-    return np.einsum("...hw,...hwm->...m", tile, onehot)
-
-
-def spread_set_message(set_probs: np.ndarray, world: np.ndarray, sets: int) -> np.ndarray:
-    """Tile distribution ``q(j) = P_m / |S_m|`` implied by a set message (eq. 3.13).
-
-    ``set_probs`` is ``(..., sets)``, ``world`` ``(..., H, W)``; returns ``(..., H, W)``.
-    Empty sets carry no tiles; their probability is dropped and q renormalised.
-    """
-    onehot = world[..., None] == np.arange(sets)
-    sizes = onehot.sum(axis=(-3, -2))
-    per_tile = np.divide(set_probs, sizes, out=np.zeros(np.broadcast_shapes(set_probs.shape, sizes.shape)), where=sizes > 0)
-    q = np.take_along_axis(per_tile[..., None, None, :], world[..., None].astype(np.int64), axis=-1)[..., 0]
-    q = np.broadcast_to(q, np.broadcast_shapes(q.shape, world.shape))
-    total = q.sum(axis=(-2, -1), keepdims=True)
-    return q / np.where(total > 0, total, 1.0)
-
-
-def raw_message(log_likelihood: np.ndarray) -> np.ndarray:
-    """Raw-measurement message (section 5.7): ``P(x | z)`` of the latest
-    observation under a uniform prior, marginalised over headings.
-
-    ``log_likelihood`` is ``(..., H, W, D)``; returns ``(..., H, W)``.
-    """
-    ll = np.asarray(log_likelihood, dtype=float)
-    shift = ll.max(axis=(-3, -2, -1), keepdims=True)
-    if not np.isfinite(shift).all():
-        raise ValueError("a raw-measurement message needs a finite log-likelihood somewhere")
-    tile = np.exp(ll - shift).sum(axis=-1)
-    return tile / tile.sum(axis=(-2, -1), keepdims=True)
 
 
 @dataclass(frozen=True)
@@ -150,8 +94,8 @@ class RingGeometry:
     def ring_bounds(self, distance: np.ndarray, epsilon: float) -> tuple[np.ndarray, np.ndarray]:
         """Class interval ``[lo, hi)`` of ``|class_distance - distance| <= epsilon``."""
         d = np.asarray(distance, dtype=float)
-        lo = np.searchsorted(self.class_distance, d - epsilon - _DIST_TOL, side="left")
-        hi = np.searchsorted(self.class_distance, d + epsilon + _DIST_TOL, side="right")
+        lo = np.searchsorted(self.class_distance, d - epsilon - DIST_TOL, side="left")
+        hi = np.searchsorted(self.class_distance, d + epsilon + DIST_TOL, side="right")
         return lo, np.maximum(hi, lo)
 
     @cached_property
@@ -231,8 +175,8 @@ def ring_weights(
     sigma, outlier : Gaussian noise standard deviation (tile units, > 0) and
         outlier weight in [0, 1).
     method : {"auto", "table", "shift", "fft"}; "auto" uses "table" for
-        bounded noise on maps of at most ``max_table_tiles`` tiles, else the
-        cheaper of "shift" and "fft" by an operation count.
+        bounded noise on maps of at most ``max_table_tiles`` tiles, else, for
+        each message, the cheaper of "shift" and "fft" by an operation count.
     source : (B,) int or None
         Row of ``q`` each message uses (messages that share a broadcaster
         share its FFT); None means ``q`` has one row per message.
@@ -275,10 +219,19 @@ def ring_weights(
         if H * W <= max_table_tiles:
             method = "table"
         else:
+            # Per message, so a message's ring never depends on what else is in the batch.
             L1, L2 = geometry.fft_shape
-            shift_ops = float(geometry.class_offset_counts_prefix[hi].sum() - geometry.class_offset_counts_prefix[lo].sum()) * H * W
-            fft_ops = 8.0 * B * L1 * L2 * np.log2(L1 * L2)
-            method = "shift" if shift_ops < fft_ops else "fft"
+            prefix = geometry.class_offset_counts_prefix
+            shift_ops = (prefix[hi] - prefix[lo]).astype(float) * H * W
+            by_shift = shift_ops < 8.0 * L1 * L2 * np.log2(L1 * L2)
+            if by_shift.all() or not by_shift.any():
+                method = "shift" if by_shift.all() else "fft"
+            else:
+                out = np.empty((B, H, W))
+                kw = dict(noise=noise, epsilon=epsilon, fft_tolerance=fft_tolerance, max_spectra_bytes=max_spectra_bytes)
+                out[by_shift] = ring_weights(q, distance[by_shift], geometry, method="shift", source=source[by_shift], **kw)
+                out[~by_shift] = ring_weights(q, distance[~by_shift], geometry, method="fft", source=source[~by_shift], **kw)
+                return out
     if method == "table":
         return _table_ring(q[source], geometry, lo, hi)
     if method == "shift":
@@ -288,7 +241,7 @@ def ring_weights(
         ks = spectra[hi] - spectra[lo]
     else:
         d = geometry.offset_distance
-        kernel = (np.abs(d[None] - distance[:, None, None]) <= epsilon + _DIST_TOL).astype(float)
+        kernel = (np.abs(d[None] - distance[:, None, None]) <= epsilon + DIST_TOL).astype(float)
         ks = geometry_kernel_spectra(geometry, kernel)
     w = _fft_ring(q, source, geometry, ks)
     return np.where(w > fft_tolerance, w, 0.0)
@@ -358,6 +311,6 @@ def dense_ring_weights(q: np.ndarray, distance: float, epsilon: float) -> np.nda
         for c in range(W):
             for r2 in range(H):
                 for c2 in range(W):
-                    if abs(np.hypot(r - r2, c - c2) - distance) <= epsilon + _DIST_TOL:
+                    if abs(np.hypot(r - r2, c - c2) - distance) <= epsilon + DIST_TOL:
                         w[r, c] += q[r2, c2]
     return w

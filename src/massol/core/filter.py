@@ -5,16 +5,19 @@ three axes; leading axes batch Monte Carlo runs and agents.  Sensors hand the
 filter log-likelihoods of the same shape (or ``(..., H, W, 1)``, broadcast
 over headings).
 
-Underflow is handled in exactly one place, :func:`update`: the
-log-likelihood is shifted by its maximum over states before exponentiating,
-so a sharply peaked likelihood over thousands of steps never turns the belief
-into all zeros or NaN.  :func:`update_scaled` is the same update for
-likelihoods a sensor already produced on a linear scale with maximum one
-(products of a few bounded factors), which saves the exponential.
+The filter works in the log domain, and underflow is handled in exactly one
+place, :func:`update`: the posterior is ``exp(log b + log L - m)`` normalised,
+with ``m`` the maximum of ``log b + log L`` over states.  A batch element
+whose linear-scale product is comfortably representable (the common case)
+takes the same arithmetic without the logarithm of the prior; one whose
+product would underflow is redone in the log domain.  A sharply peaked
+likelihood over thousands of steps therefore never turns the belief into all
+zeros or NaN, and evidence that is merely very small (``log L = -746``) is
+never mistaken for a contradiction.
 
-Conflict policy.  If the evidence gives zero probability to every state the
-belief gives mass to (a contradiction, e.g. a hard ranging constraint that
-the noise broke), the product is all zero.  ``on_conflict`` decides:
+Conflict policy.  Evidence contradicts the belief only when it is exactly
+zero (``log L = -inf``) on the whole support of the prior.  ``on_conflict``
+decides:
 
 * ``"reset"`` (default): restart from the evidence alone, i.e. the posterior
   of a uniform prior, ``posterior ∝ likelihood`` (a kidnapped-robot restart);
@@ -37,6 +40,8 @@ import numpy as np
 
 CONFLICT_POLICIES = ("reset", "keep", "raise")
 STATE_AXES = (-3, -2, -1)
+# Relative slack under which two probabilities count as a MAP tie.
+MAP_TIE_RTOL = 1e-9
 
 
 class BeliefConflictError(MassolError):
@@ -82,73 +87,112 @@ def update(belief: np.ndarray, log_likelihood: np.ndarray, on_conflict: str = "r
     ----------
     belief : (..., H, W, D) float array, a distribution over states.
     log_likelihood : array broadcastable to ``belief``
-        ``log P(z | x)`` (natural log; ``-inf`` allowed for impossible
-        states, NaN and ``+inf`` rejected).
+        ``log P(z | x)`` (natural log, up to an additive constant per batch
+        element; ``-inf`` allowed for impossible states, NaN and ``+inf``
+        rejected).
     on_conflict : {"reset", "keep", "raise"}
         See the module docstring.
 
     Returns
     -------
     UpdateResult(posterior, log_evidence, conflict); nothing is mutated.
+    ``log_evidence`` is ``log sum_x b(x) L(x)`` for the ``L`` given (``-inf``
+    on a conflict).
     """
+    if on_conflict not in CONFLICT_POLICIES:
+        raise ValueError(f"on_conflict must be one of {CONFLICT_POLICIES}, got {on_conflict!r}")
+    belief = np.asarray(belief, dtype=float)
     log_likelihood = np.asarray(log_likelihood, dtype=float)
-    # The one underflow guard: shift by the max over states, exponentiate.
     shift = np.max(log_likelihood, axis=STATE_AXES, keepdims=True)
     if np.isnan(shift).any() or np.isposinf(shift).any():  # max propagates NaN and +inf
         raise ValueError("log-likelihood contains NaN or +inf")
     finite_shift = np.where(np.isfinite(shift), shift, 0.0)
-    res = update_scaled(belief, np.exp(log_likelihood - finite_shift), on_conflict)
-    return res._replace(log_evidence=res.log_evidence + finite_shift[..., 0, 0, 0])
-
-
-def update_scaled(belief: np.ndarray, likelihood: np.ndarray, on_conflict: str = "reset") -> UpdateResult:
-    """Measurement update with a likelihood given on a linear scale.
-
-    ``likelihood`` is ``c * P(z | x)`` for an unknown constant ``c > 0`` per
-    batch element, finite and non-negative, with its maximum over states
-    near one (as :func:`update` and the sensors produce it) so the product
-    with the belief cannot underflow.  ``log_evidence`` is then
-    ``log(c P(z))``.
-    """
-    if on_conflict not in CONFLICT_POLICIES:
-        raise ValueError(f"on_conflict must be one of {CONFLICT_POLICIES}, got {on_conflict!r}")
+    likelihood = np.exp(log_likelihood - finite_shift)  # max one per batch element
     product = belief * likelihood
     total = product.sum(axis=STATE_AXES, keepdims=True)
     if not np.isfinite(total).all():
-        raise ValueError("belief or likelihood contains NaN or infinite values")
-    conflict = total <= 0.0
+        raise ValueError("belief contains NaN or infinite values")
     with np.errstate(divide="ignore"):
-        log_evidence = np.log(total)[..., 0, 0, 0]
-    if not conflict.any():
+        log_evidence = np.log(total) + finite_shift
+    small = total < _LINEAR_FLOOR
+    if not small.any():
         product /= total
-        return UpdateResult(product, log_evidence, conflict[..., 0, 0, 0])
-    if (np.asarray(likelihood) < 0).any():
-        raise ValueError("likelihood has negative entries")
+        return UpdateResult(product, log_evidence[..., 0, 0, 0], np.zeros(total.shape[:-3], dtype=bool))
+    # The product underflows for some batch elements: redo those in the log
+    # domain, shifting by the maximum of log prior + log likelihood (eq. 3.6).
+    shape = np.broadcast_shapes(belief.shape, log_likelihood.shape)
+    lead = shape[:-3]
+    small = np.broadcast_to(small[..., 0, 0, 0], lead)
+    with np.errstate(divide="ignore"):
+        log_joint = np.log(np.broadcast_to(belief, shape)[small]) + np.broadcast_to(log_likelihood, shape)[small]
+    m = np.max(log_joint, axis=STATE_AXES, keepdims=True)
+    conflict_small = ~np.isfinite(m)  # -inf: zero evidence on the whole support of the prior
+    m = np.where(conflict_small, 0.0, m)
+    joint = np.exp(log_joint - m)
+    joint_total = joint.sum(axis=STATE_AXES, keepdims=True)
+    posterior = np.array(np.broadcast_to(product, shape))
+    posterior[~small] /= np.broadcast_to(total, lead + (1, 1, 1))[~small]
+    posterior[small] = joint / np.where(conflict_small, 1.0, joint_total)
+    log_ev = np.array(np.broadcast_to(log_evidence[..., 0, 0, 0], lead))
+    with np.errstate(divide="ignore"):
+        log_ev[small] = np.where(conflict_small, -np.inf, m + np.log(joint_total))[..., 0, 0, 0]
+    conflict = np.zeros(lead, dtype=bool)
+    conflict[small] = conflict_small[..., 0, 0, 0]
+    if not conflict.any():
+        return UpdateResult(posterior, log_ev, conflict)
     if on_conflict == "raise":
         raise BeliefConflictError(f"evidence contradicts the belief in {int(conflict.sum())} batch element(s)")
-    lik = np.broadcast_to(likelihood, product.shape)
+    lik = np.broadcast_to(likelihood, shape)[conflict]
     lik_total = lik.sum(axis=STATE_AXES, keepdims=True)
-    keep = conflict & ((on_conflict == "keep") | (lik_total <= 0.0))
-    reset = conflict & ~keep
-    safe_total = np.where(conflict, 1.0, total)
-    safe_lik_total = np.where(lik_total > 0, lik_total, 1.0)
-    posterior = np.where(
-        reset, lik / safe_lik_total, np.where(keep, np.broadcast_to(belief, product.shape), product / safe_total)
-    )
-    return UpdateResult(posterior, log_evidence, conflict[..., 0, 0, 0])
+    keep = (on_conflict == "keep") | (lik_total <= 0.0)
+    posterior[conflict] = np.where(keep, np.broadcast_to(belief, shape)[conflict],
+                                   lik / np.where(lik_total > 0, lik_total, 1.0))
+    return UpdateResult(posterior, log_ev, conflict)
 
 
-def normalized_likelihood(log_likelihood: np.ndarray) -> np.ndarray:
+# Below this total the linear-scale product may have lost states to
+# underflow (denormals start at 2.2e-308); such batch elements are redone in
+# the log domain.  Above it, any state lost to underflow held less than
+# 1e-108 of the posterior.
+_LINEAR_FLOOR = 1e-200
+
+
+def likelihood_distribution(log_likelihood: np.ndarray) -> np.ndarray:
     """``P(x | z)`` under a uniform prior: the likelihood normalised over
-    states (the raw-measurement distribution of section 5.7)."""
-    shape = log_likelihood.shape
-    return update(np.full(shape, 1.0), log_likelihood, on_conflict="keep").posterior
+    states, ``(..., H, W, D)`` (the raw-measurement distribution of section 5.7)."""
+    ll = np.asarray(log_likelihood, dtype=float)
+    return update(np.full(ll.shape, 1.0 / np.prod(ll.shape[-3:])), ll, on_conflict="keep").posterior
 
 
-def map_state(belief: np.ndarray) -> np.ndarray:
-    """Flat index ``(row * W + col) * D + heading`` of the MAP state; ties go
-    to the lowest index.  Shape ``(...)``."""
-    return np.argmax(belief.reshape(belief.shape[:-3] + (-1,)), axis=-1)
+def map_state(belief: np.ndarray, rtol: float = MAP_TIE_RTOL) -> np.ndarray:
+    """Flat index ``(row * W + col) * D + heading`` of the MAP state.  Shape ``(...)``.
+
+    States within a relative ``rtol`` of the maximum are ties (so two
+    computations of the same belief that differ by round-off decode the
+    same); ties go to the lowest index.
+    """
+    flat = belief.reshape(belief.shape[:-3] + (-1,))
+    peak = flat.max(axis=-1, keepdims=True)
+    return np.argmax(flat >= peak * (1.0 - rtol), axis=-1)
+
+
+def credible_tiles(belief: np.ndarray, mass: float = 0.9) -> np.ndarray:
+    """The smallest set of tiles holding at least ``mass`` of the belief.
+
+    ``belief`` is ``(..., H, W, D)``; returns an ``(..., H, W)`` bool mask
+    (tiles taken in order of decreasing marginal probability).
+    """
+    if not 0 < mass <= 1:
+        raise ValueError(f"credible mass must lie in (0, 1], got {mass}")
+    tile = belief.sum(axis=-1)
+    flat = tile.reshape(tile.shape[:-2] + (-1,))
+    order = np.argsort(-flat, axis=-1, kind="stable")
+    ranked = np.take_along_axis(flat, order, axis=-1)
+    before = np.cumsum(ranked, axis=-1) - ranked  # mass of the better tiles
+    keep_ranked = before < mass * (1.0 - 1e-12)
+    keep = np.zeros_like(keep_ranked)
+    np.put_along_axis(keep, order, keep_ranked, axis=-1)
+    return keep.reshape(tile.shape)
 
 
 def map_margin(belief: np.ndarray) -> np.ndarray:

@@ -24,6 +24,9 @@ HEADING_NAMES = ("N", "NE", "E", "SE", "S", "SW", "W", "NW")
 HEADING_STEPS = np.array(
     [(-1, 0), (-1, 1), (0, 1), (1, 1), (1, 0), (1, -1), (0, -1), (-1, -1)], dtype=np.int64
 )
+# Slack for comparing tile distances, which are square roots of integers,
+# with a measured range (a ring's edge is inclusive).
+DIST_TOL = 1e-9
 # The 9 moves of the free model of section 3.6.1: stay, or one of the 8 neighbours.
 FREE_STEPS = np.vstack([np.zeros((1, 2), dtype=np.int64), HEADING_STEPS])
 

@@ -34,6 +34,7 @@ from functools import cached_property
 
 import numpy as np
 
+from massol.core import confusion
 from massol.core.grid import FREE_STEPS, HEADING_STEPS, N_HEADINGS, add_shifted
 
 MOVE_SETS: dict[str, tuple[tuple[int, int], ...]] = {
@@ -134,7 +135,7 @@ class MotionModel:
 
 
 def odometry_likelihood(reported: np.ndarray, n_moves: int, accuracy: float) -> np.ndarray:
-    """``P(m_obs | m)`` for every true move ``m``.
+    """``P(m_obs | m)`` for every true move ``m`` (section 5.6).
 
     Parameters
     ----------
@@ -142,7 +143,7 @@ def odometry_likelihood(reported: np.ndarray, n_moves: int, accuracy: float) -> 
         Reported body-frame move index.
     accuracy : float in (0, 1]
         Probability the report is the true move; errors are uniform over the
-        other ``n_moves - 1`` moves.
+        other ``n_moves - 1`` moves (the channel of :mod:`massol.core.confusion`).
 
     Returns
     -------
@@ -150,11 +151,7 @@ def odometry_likelihood(reported: np.ndarray, n_moves: int, accuracy: float) -> 
     """
     if not 0 < accuracy <= 1:
         raise ValueError(f"odometry accuracy must lie in (0, 1], got {accuracy}")
-    reported = np.asarray(reported)
-    wrong = (1.0 - accuracy) / (n_moves - 1) if n_moves > 1 else 0.0
-    out = np.full(reported.shape + (n_moves,), wrong)
-    np.put_along_axis(out, reported[..., None], accuracy, axis=-1)
-    return out
+    return confusion.confusion_matrix(n_moves, accuracy)[np.asarray(reported)]
 
 
 def predict(belief: np.ndarray, model: MotionModel, odometry: np.ndarray | None = None) -> np.ndarray:
@@ -293,8 +290,4 @@ def apply_moves(model: MotionModel, rows, cols, headings, moves):
 def report_odometry(true_moves: np.ndarray, n_moves: int, accuracy: float, u_ok: np.ndarray, u_which: np.ndarray):
     """Noisy odometry reports: the true move with probability ``accuracy``,
     else uniformly one of the other moves.  ``u_ok``, ``u_which`` uniforms."""
-    true_moves = np.asarray(true_moves)
-    if n_moves == 1:
-        return true_moves.copy()
-    other = (true_moves + 1 + (u_which * (n_moves - 1)).astype(np.int64)) % n_moves
-    return np.where(u_ok < accuracy, true_moves, other)
+    return confusion.draw(true_moves, n_moves, accuracy, u_ok, u_which)

@@ -29,6 +29,7 @@ agent's scores (unscored tiles count as 0) with the satellite map's.
 
 from __future__ import annotations
 
+from massol.core.grid import DIST_TOL
 from massol.errors import MassolError
 
 import tomllib
@@ -211,7 +212,7 @@ def fill_from_broadcast(db: np.ndarray, own_r: np.ndarray, own_c: np.ndarray, di
     H, W = db.shape[-2:]
     rr, cc = np.meshgrid(np.arange(H), np.arange(W), indexing="ij")
     d = np.hypot(rr - np.asarray(own_r)[..., None, None], cc - np.asarray(own_c)[..., None, None])
-    ring = np.abs(d - np.asarray(distance)[..., None, None]) <= epsilon + 1e-9
+    ring = np.abs(d - np.asarray(distance)[..., None, None]) <= epsilon + DIST_TOL
     if received is not None:
         ring &= np.asarray(received)[..., None, None]
     return np.where(ring & np.isnan(db), np.asarray(score, dtype=float)[..., None, None], db)

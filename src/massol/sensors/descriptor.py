@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.optimize import minimize_scalar
+from scipy.special import logsumexp
 
 DISTANCES = ("euclidean", "hellinger", "cosine")
 LIKELIHOODS = ("inverse", "exponential")
@@ -56,24 +57,31 @@ def distances(query: np.ndarray, reference: np.ndarray, metric: str = "euclidean
     raise ValueError(f"distance must be one of {DISTANCES}, got {metric!r}")
 
 
-def likelihood(d: np.ndarray, kind: str = "inverse", delta: float = 1e-6, tau: float | None = None) -> np.ndarray:
-    """``P(x | z)`` rows (each sums to one) from ``(Q, N)`` distances."""
+def log_likelihood(d: np.ndarray, kind: str = "inverse", delta: float = 1e-6, tau: float | None = None) -> np.ndarray:
+    """``log P(x | z)`` rows (each a normalised log-distribution) from ``(Q, N)`` distances.
+
+    Computed in the log domain, so a small temperature never underflows to
+    a row of zeros.
+    """
     d = np.asarray(d, dtype=np.float64)
     if not np.isfinite(d).all() or (d < 0).any():
         raise ValueError("distances must be finite and non-negative")
     if kind == "inverse":
         if not delta > 0:
             raise ValueError(f"delta must be > 0 (eq. 5.1 keeps d + delta positive), got {delta}")
-        inv = 1.0 / (d + delta)  # eq. 5.1
-        return inv / inv.sum(axis=-1, keepdims=True)  # eq. 5.2
-    if kind == "exponential":
+        z = -np.log(d + delta)  # eq. 5.1: P ∝ 1 / (d + delta)
+    elif kind == "exponential":
         if tau is None or not tau > 0:
             raise ValueError(f"the exponential likelihood needs a temperature tau > 0, got {tau}")
         z = -d / tau
-        z -= z.max(axis=-1, keepdims=True)
-        e = np.exp(z)
-        return e / e.sum(axis=-1, keepdims=True)
-    raise ValueError(f"likelihood must be one of {LIKELIHOODS}, got {kind!r}")
+    else:
+        raise ValueError(f"likelihood must be one of {LIKELIHOODS}, got {kind!r}")
+    return z - logsumexp(z, axis=-1, keepdims=True)  # eq. 5.2: normalise over tiles
+
+
+def likelihood(d: np.ndarray, kind: str = "inverse", delta: float = 1e-6, tau: float | None = None) -> np.ndarray:
+    """``P(x | z)`` rows (each sums to one) from ``(Q, N)`` distances (eqs. 5.1-5.2)."""
+    return np.exp(log_likelihood(d, kind, delta, tau))
 
 
 def fit_temperature(d: np.ndarray, true_index: np.ndarray) -> float:
@@ -84,8 +92,8 @@ def fit_temperature(d: np.ndarray, true_index: np.ndarray) -> float:
     scale = float(np.median(d)) or 1.0
 
     def loss(log_tau):
-        p = likelihood(d, "exponential", tau=float(np.exp(log_tau)))
-        return -np.mean(np.log(np.maximum(p[np.arange(len(t)), t], 1e-300)))
+        log_p = log_likelihood(d, "exponential", tau=float(np.exp(log_tau)))
+        return -np.mean(log_p[np.arange(len(t)), t])
 
     res = minimize_scalar(loss, bounds=(np.log(scale) - 12, np.log(scale) + 4), method="bounded")
     return float(np.exp(res.x))

@@ -12,7 +12,8 @@ variants; the sensor turns it into ``P(x | z)`` over map tiles (eqs. 5.1-5.2,
 or the calibrated exponential), or over map tiles x headings when the map
 holds per-heading descriptors (heading-aware matching).  All of it is
 precomputed once per scenario into a table, so the filter's hot loop only
-gathers rows.
+gathers rows.  The table holds log-likelihoods (a small temperature never
+underflows).
 """
 
 from __future__ import annotations
@@ -21,7 +22,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from scipy.special import logsumexp
+
 from massol.sensors import descriptor as dsc
+from massol.sensors.adjacent import combine_log_observations
+from massol.sensors.base import ViewObservation
 from massol.world.semantic_map import MapError, SemanticMap, check_compatible
 
 DESCRIPTORS = ("probs", "embedding")
@@ -31,16 +36,17 @@ DESCRIPTORS = ("probs", "embedding")
 class DescriptorWorld:
     """Precomputed sensor table.
 
-    ``likelihood`` is ``(N, V, 8, H, W, Dm)``: for a query of tile ``n``
-    (flat index), variant ``v``, camera heading ``h``, the likelihood over the
-    hypothesis tile (and heading, ``Dm = 8``; ``Dm = 1`` when matching is
-    heading-free), scaled to maximum one.  ``neutral`` ``(N, V, 8)`` is the
-    mean over hypotheses (the factor for a hypothesis whose predicted tile is
-    off the map).  ``tau`` is the exponential likelihood's temperature.
+    ``log_likelihood`` is ``(N, V, 8, H, W, Dm)``: for a query of tile ``n``
+    (flat index), variant ``v``, camera heading ``h``, the log-likelihood
+    over the hypothesis tile (and heading, ``Dm = 8``; ``Dm = 1`` when
+    matching is heading-free), shifted to maximum zero.  ``log_neutral``
+    ``(N, V, 8)`` is the log of the mean likelihood over hypotheses (the
+    factor for a hypothesis whose predicted tile is off the map).  ``tau``
+    is the exponential likelihood's temperature.
     """
 
-    likelihood: np.ndarray
-    neutral: np.ndarray
+    log_likelihood: np.ndarray
+    log_neutral: np.ndarray
     rows: int
     cols: int
     heading_aware: bool
@@ -49,12 +55,36 @@ class DescriptorWorld:
 
     @property
     def variants(self) -> int:
-        return self.likelihood.shape[1]
+        return self.log_likelihood.shape[1]
+
+    def view_index(self, tile: np.ndarray, variant: np.ndarray, heading: np.ndarray) -> np.ndarray:
+        """Flat row of the view table for (tile, variant, camera heading); broadcasts."""
+        return (np.asarray(tile) * self.variants + np.asarray(variant)) * 8 + np.asarray(heading)
+
+
+def calibrate_temperature(m: SemanticMap, kind: str, metric: str) -> float:
+    """Fit the exponential likelihood's temperature on the map alone: its
+    tiles rotated to the other headings (augmentations) against its
+    north-up descriptors.  Never uses the queries."""
+    if m.descriptor(kind, True) is None:
+        raise MapError("calibration needs per-heading descriptors; rebuild the map with headings")
+    ref = m.descriptor(kind).reshape(m.rows * m.cols, -1)
+    aug = m.descriptor(kind, True)[:, :, 1:]  # headings 1..7
+    n = m.rows * m.cols
+    q = aug.transpose(2, 0, 1, 3).reshape(7 * n, -1)
+    truth = np.tile(np.arange(n), 7)
+    return dsc.fit_temperature(dsc.distances(q, ref, metric), truth)
 
 
 def build_descriptor_world(world_map: SemanticMap, queries: list[SemanticMap], descriptor: str = "probs",
                            distance: str = "euclidean", likelihood: str = "inverse", heading_aware: bool = False,
                            tau: float | None = None, ann_candidates: int = 0) -> DescriptorWorld:
+    """Precompute the descriptor sensor of a map and its in-flight query maps.
+
+    Every query tile at every camera heading is matched against the map
+    (eqs. 5.1-5.2 or the calibrated exponential); ``tau`` is fit on the
+    map's own rotated tiles when the exponential likelihood has none.
+    """
     if descriptor not in DESCRIPTORS:
         raise ValueError(f"descriptor must be one of {DESCRIPTORS}, got {descriptor!r}")
     if not queries:
@@ -68,8 +98,6 @@ def build_descriptor_world(world_map: SemanticMap, queries: list[SemanticMap], d
     ref = world_map.descriptor(descriptor, per_heading=heading_aware)
     ref = ref.reshape(N * (8 if heading_aware else 1), -1)
     if likelihood == "exponential" and tau is None:
-        from massol.vision.mapping import calibrate_temperature
-
         tau = calibrate_temperature(world_map, descriptor, distance)  # the map's own augmentations, never the flight
     Dm = 8 if heading_aware else 1
     table = np.empty((N, len(queries), 8, H, W, Dm))
@@ -79,25 +107,51 @@ def build_descriptor_world(world_map: SemanticMap, queries: list[SemanticMap], d
             d = dsc.NeighbourIndex(ref, distance, candidates=ann_candidates).distances(qd)
         else:
             d = dsc.distances(qd, ref, distance)
-        p = dsc.likelihood(d, likelihood, tau=tau)
-        table[:, v] = p.reshape(N, 8, H, W, Dm)
-    peak = table.max(axis=(3, 4, 5), keepdims=True)
-    table /= peak
-    neutral = table.mean(axis=(3, 4, 5))
+        table[:, v] = dsc.log_likelihood(d, likelihood, tau=tau).reshape(N, 8, H, W, Dm)
+    table -= table.max(axis=(3, 4, 5), keepdims=True)
+    log_neutral = logsumexp(table, axis=(3, 4, 5)) - np.log(H * W * Dm)
     desc = f"{descriptor}/{distance}/{likelihood}" + ("/heading-aware" if heading_aware else "")
-    return DescriptorWorld(table, neutral, H, W, heading_aware, tau, desc)
+    return DescriptorWorld(table, log_neutral, H, W, heading_aware, tau, desc)
 
 
-def observe(world: DescriptorWorld, tiles_r: np.ndarray, tiles_c: np.ndarray, on_map: np.ndarray,
-            heading: np.ndarray, u_variant: np.ndarray):
-    """Gather the likelihood maps of the seen tiles.
+@dataclass(frozen=True)
+class DescriptorSensor:
+    """The descriptor sensor of a :class:`DescriptorWorld` (sections 5.4, 5.8).
 
-    ``tiles_r``, ``tiles_c``, ``on_map``, ``u_variant`` are ``(R, K, n)``;
-    ``heading`` ``(R, K)`` is the camera heading.  Returns ``(maps (R, K, n,
-    H, W, Dm), neutral (R, K, n))``; entries off the map are placeholders
-    (the caller marks them unseen).
+    An observation is a :class:`~massol.sensors.base.ViewObservation`: the
+    rows of the view table the agent's camera produced (the image of the
+    tile it looks at, from one in-flight variant, rotated to its heading).
+    """
+
+    world: DescriptorWorld
+
+    @property
+    def rows(self) -> int:
+        return self.world.rows
+
+    @property
+    def cols(self) -> int:
+        return self.world.cols
+
+    def log_likelihood(self, observation: ViewObservation, headings: int) -> np.ndarray:
+        """``log P(z | x)``, ``(..., H, W, headings)``; see :func:`combine_log_observations`."""
+        N, V, C = self.world.log_likelihood.shape[:3]
+        flat_table = self.world.log_likelihood.reshape((N * V * C,) + self.world.log_likelihood.shape[3:])
+        view = np.asarray(observation.view)
+        log_maps = flat_table[view]
+        log_neutral = self.world.log_neutral.reshape(-1)[view]
+        return combine_log_observations(log_maps, np.asarray(observation.seen), log_neutral, observation.depth,
+                                        headings)
+
+
+def view_of(world: DescriptorWorld, tiles_r: np.ndarray, tiles_c: np.ndarray, heading: np.ndarray,
+            u_variant: np.ndarray) -> np.ndarray:
+    """The view-table rows a camera produces (truth side of the simulator).
+
+    ``tiles_r``, ``tiles_c``, ``u_variant`` ``(..., n)``; ``heading``
+    ``(...)`` the camera heading.  Tiles off the map are clipped (the
+    observation marks them unseen).  Each variant is equally likely.
     """
     flat = np.clip(tiles_r, 0, world.rows - 1) * world.cols + np.clip(tiles_c, 0, world.cols - 1)
-    v = np.minimum((u_variant * world.variants).astype(np.int64), world.variants - 1)
-    h = np.broadcast_to(heading[..., None], flat.shape)
-    return world.likelihood[flat, v, h], world.neutral[flat, v, h]
+    v = np.minimum((np.asarray(u_variant) * world.variants).astype(np.int64), world.variants - 1)
+    return world.view_index(flat, v, np.broadcast_to(np.asarray(heading)[..., None], flat.shape))

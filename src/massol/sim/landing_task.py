@@ -16,18 +16,27 @@ heading, averaged over 256 draws) and the satellite scores.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from massol.landing import sites as landing
-
-from massol.sensors import sets as sensing
+from massol.sim.flight import Flight
+from massol.sim.localization import ChunkResult
 from massol.sim.scenario import Scenario
+from massol.sim.worlds import load_semantic_maps
 
 
-def landing_tables(sc: Scenario):
-    """(satellite scores L (H, W), camera scores (N, V, 8), floor)."""
-    from massol.sim.harness import load_semantic_maps
+class LandingTables(NamedTuple):
+    """Satellite scores ``L`` ``(H, W)``, camera scores ``(N, V, 8)`` and the eq. 6.2 floor."""
 
+    satellite: np.ndarray
+    camera: np.ndarray
+    floor: float
+
+
+def landing_tables(sc: Scenario) -> LandingTables:
+    """Score the map and the in-flight views with the scenario's weight table (eq. 6.1)."""
     world_map, queries = load_semantic_maps(sc)
     weights, _, _ = landing.load_weights(sc.landing_weights).vector(world_map.categories)
     L = landing.goodness(world_map.probs, weights)
@@ -37,35 +46,33 @@ def landing_tables(sc: Scenario):
     N = sc.rows * sc.cols
     draws = cam[np.arange(N)[None], rng.integers(0, cam.shape[1], (256, N)), rng.integers(0, 8, (256, N))]
     floor = float(np.mean(landing.normalized_distance(draws.reshape(256, sc.rows, sc.cols), L)))
-    return L, cam, floor
+    return LandingTables(L, cam, floor)
 
 
-def landing_chunk(sc: Scenario, run_ids: np.ndarray, tables) -> tuple[dict, dict, int]:
-    from massol.sim.harness import start_flight, true_step
-
-    L, cam, _ = tables
+def run_landing(sc: Scenario, run_ids: np.ndarray, tables: LandingTables) -> ChunkResult:
+    """Algorithm 2 for a chunk of runs (batched over runs and agents)."""
+    L, cam = tables.satellite, tables.camera
     R, K, T = len(run_ids), sc.agents, sc.steps
     H, W = sc.rows, sc.cols
-    fl = start_flight(sc, run_ids)
-    pos_r, pos_c, head = fl.pos_r, fl.pos_c, fl.head
+    fl = Flight(sc, run_ids)
     db = np.full((R, K, H, W), np.nan)
     V = cam.shape[1]
     for t in range(T):
-        _, (pos_r, pos_c, head) = true_step(fl, pos_r, pos_c, head, t)
-        depth = int(fl.schedule[t])
-        sr, sc_, on_map = sensing.seen_tiles(H, W, pos_r, pos_c, head, depth)
+        fl.move(t)
+        _, sr, sc_, on_map, u = fl.seen(t)
+        s = fl.state
         flat = np.clip(sr, 0, H - 1) * W + np.clip(sc_, 0, W - 1)
-        variant = np.minimum((fl.sen_u[:, :, t, :sr.shape[-1], 0] * V).astype(np.int64), V - 1)
-        scores = cam[flat, variant, np.broadcast_to(head[..., None], flat.shape)]
+        variant = np.minimum((u[..., 0] * V).astype(np.int64), V - 1)
+        scores = cam[flat, variant, np.broadcast_to(s.heading[..., None], flat.shape)]
         db = landing.observe_scores(db, sr, sc_, scores, on_map)  # own observations overwrite
         if K > 1:
             own_score = scores[..., 0]  # broadcast: the score of the agent's current tile
-            d_true = np.hypot(pos_r[:, :, None] - pos_r[:, None, :], pos_c[:, :, None] - pos_c[:, None, :])
-            d_meas = d_true + (2.0 * fl.rng_u[:, :, t, :] - 1.0) * sc.epsilon
+            d_meas = fl.ranges(t)
+            received = fl.received(t)
             for h in range(K):  # in agent order, so the first value wins deterministically
-                received = (fl.drop_u[:, :, t, h] >= sc.drop_rate) & fl.tx[t, h] & (np.arange(K) != h)[None, :]
-                db = landing.fill_from_broadcast(db, pos_r, pos_c, d_meas[:, :, h],
-                                                 np.broadcast_to(own_score[:, h, None], (R, K)), sc.epsilon, received)
+                db = landing.fill_from_broadcast(db, s.row, s.col, d_meas[:, :, h],
+                                                 np.broadcast_to(own_score[:, h, None], (R, K)), sc.epsilon,
+                                                 received[:, :, h])
     per_agent = {"landing_distance": landing.normalized_distance(db, L),
                  "landing_coverage": np.isfinite(db).mean(axis=(-2, -1))}
-    return per_agent, {}, 0
+    return ChunkResult(per_agent, {}, 0)

@@ -22,10 +22,11 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-from massol.cooperation.rings import BROADCAST_MODES, NOISE_MODELS
+from massol.cooperation.messages import BROADCAST_MODES
+from massol.cooperation.rings import NOISE_MODELS
 from massol.core.filter import CONFLICT_POLICIES
 from massol.core.motion import MOTION_KINDS, MOVE_SETS
-from massol.sensors.sets import MAX_ADJACENT_DEPTH, SCHEDULES
+from massol.sensors.adjacent import MAX_ADJACENT_DEPTH, SCHEDULES
 
 WORLD_KINDS = ("uniform", "correlated", "homogeneous", "semantic")
 DESCRIPTOR_CHOICES = ("probs", "embedding")

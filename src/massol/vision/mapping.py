@@ -20,6 +20,7 @@ import numpy as np
 from massol.sensors import descriptor as dsc
 from massol.vision.classifier import Classifier
 from massol.vision.imagery import Raster, cut_tiles, rotate_to_heading
+from massol.sensors.descriptor_world import calibrate_temperature  # noqa: F401  (re-exported)
 from massol.world.semantic_map import SemanticMap, check_compatible
 
 HEADING_MARGIN = 0.25  # context around a tile so a 45-degree rotation stays inside the image
@@ -57,20 +58,6 @@ def build_map(raster: Raster, rows: int, cols: int, classifier: Classifier, head
 
 def _flat(a: np.ndarray) -> np.ndarray:
     return a.reshape(-1, a.shape[-1])
-
-
-def calibrate_temperature(m: SemanticMap, kind: str, metric: str) -> float:
-    """Fit the exponential likelihood's temperature on the map alone: its
-    tiles rotated to the other headings (augmentations) against its
-    north-up descriptors.  Never uses the queries."""
-    if m.descriptor(kind, True) is None:
-        raise ValueError("calibration needs per-heading descriptors")
-    ref = _flat(m.descriptor(kind))
-    aug = m.descriptor(kind, True)[:, :, 1:]  # headings 1..7
-    n = m.rows * m.cols
-    q = aug.transpose(2, 0, 1, 3).reshape(7 * n, -1)
-    truth = np.tile(np.arange(n), 7)
-    return dsc.fit_temperature(dsc.distances(q, ref, metric), truth)
 
 
 def evaluate_queries(m: SemanticMap, queries: SemanticMap) -> list[dict[str, Any]]:

@@ -1,0 +1,161 @@
+"""One agent's online estimator: the belief over tile x heading and its step.
+
+:class:`Agent` is what runs on a parafoil (or as one process of a live
+swarm): it predicts with its odometry, updates on each observation, builds
+its broadcast, and folds in every message it hears with the range its radio
+measured.  Each method calls the batched step functions of
+:mod:`massol.agent.steps` with no leading axes, so the agent computes
+exactly what the simulator computes for it.
+
+Messages received during a step are buffered and fused together in one
+update (eq. 3.14) by :meth:`Agent.fuse`, which :meth:`Agent.predict` and
+:meth:`Agent.estimate` call first when messages are pending.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from massol.agent import steps
+from massol.cooperation.messages import Message, MessageKind
+from massol.cooperation.ranging import Ranging
+from massol.cooperation.rings import RingGeometry
+from massol.core.filter import CONFLICT_POLICIES, check_belief, credible_tiles, map_state, uniform_belief
+from massol.core.motion import MotionModel
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """An agent's position estimate.
+
+    ``row``, ``col``, ``heading``: the MAP state (0-based; heading 0..7 =
+    N..NW, 0 for the heading-free model); ``probability``: its posterior
+    probability; ``tile_probability``: the MAP tile's marginal;
+    ``credible_tiles`` ``(H, W)`` bool: the smallest set of tiles holding at
+    least ``credible_mass`` of the belief.
+    """
+
+    row: int
+    col: int
+    heading: int
+    probability: float
+    tile_probability: float
+    credible_tiles: np.ndarray
+    credible_mass: float
+
+    @property
+    def credible_size(self) -> int:
+        """Number of tiles in the credible set."""
+        return int(self.credible_tiles.sum())
+
+
+class Agent:
+    """One agent's estimator (Algorithm 1).
+
+    Parameters
+    ----------
+    motion : MotionModel
+        The grid and the motion model (free or nonholonomic).
+    sensor : a sensor model (:class:`massol.sensors.base.Sensor`) whose
+        ``log_likelihood(observation, D)`` explains what :meth:`observe` is given.
+    broadcast : a message kind (:class:`massol.cooperation.messages.SetBroadcast`
+        or ``RawBroadcast``), the same for every agent of the swarm.
+    ranging : the ranging model of the filter
+        (:class:`massol.cooperation.ranging.BoundedRanging` or ``GaussianRanging``).
+    odometry_accuracy : float in (0, 1] or None
+        Accuracy of the body-frame odometry reports given to :meth:`predict`.
+    on_conflict : {"reset", "keep", "raise"}
+        The filter's conflict policy (:mod:`massol.core.filter`).
+    ring_method : ring-weight method (:func:`massol.cooperation.rings.ring_weights`).
+    belief : optional starting belief ``(H, W, D)``; uniform by default.
+    """
+
+    def __init__(self, motion: MotionModel, sensor, broadcast: MessageKind, ranging: Ranging, *,
+                 odometry_accuracy: float | None = None, on_conflict: str = "reset", ring_method: str = "auto",
+                 belief: np.ndarray | None = None, geometry: RingGeometry | None = None):
+        if on_conflict not in CONFLICT_POLICIES:
+            raise ValueError(f"on_conflict must be one of {CONFLICT_POLICIES}, got {on_conflict!r}")
+        if (sensor.rows, sensor.cols) != (motion.rows, motion.cols):
+            raise ValueError(f"the sensor's map is {sensor.rows}x{sensor.cols}, the motion model's "
+                             f"{motion.rows}x{motion.cols}")
+        self.motion = motion
+        self.sensor = sensor
+        self.broadcast = broadcast
+        self.ranging = ranging
+        self.odometry_accuracy = odometry_accuracy
+        self.on_conflict = on_conflict
+        self.ring_method = ring_method
+        self.geometry = geometry if geometry is not None else RingGeometry(motion.rows, motion.cols)
+        if belief is None:
+            self._belief = uniform_belief(motion.shape)
+        else:
+            b = check_belief(belief)
+            if b.shape != motion.shape:
+                raise ValueError(f"belief has shape {b.shape}, the motion model needs {motion.shape}")
+            self._belief = b.copy()
+        self._last_log_likelihood: np.ndarray | None = None
+        self._inbox: list[tuple[np.ndarray, float]] = []
+        self.conflicts = 0
+
+    @property
+    def belief(self) -> np.ndarray:
+        """The current belief ``(H, W, D)`` (read-only view; pending messages not yet fused)."""
+        view = self._belief.view()
+        view.flags.writeable = False
+        return view
+
+    def predict(self, odometry: int | None = None) -> None:
+        """Move the belief by the motion model (eq. 3.7); ``odometry`` is the
+        reported body-frame move index (section 5.6), or None for none."""
+        self.fuse()
+        report = None if odometry is None else np.asarray(odometry)
+        self._belief = steps.predict(self._belief, self.motion, report, self.odometry_accuracy)
+
+    def observe(self, observation) -> None:
+        """Update on one observation of this agent's sensor (eq. 3.6)."""
+        res = steps.sense(self._belief, self.sensor, observation, self.on_conflict)
+        self._belief = res.posterior
+        self._last_log_likelihood = res.log_likelihood
+        self.conflicts += int(res.conflict)
+
+    def message(self) -> Message:
+        """This agent's broadcast: set probabilities of its belief (eq. 3.12)
+        or its latest measurement (section 5.7)."""
+        if self.broadcast.name == "raw" and self._last_log_likelihood is None:
+            raise ValueError("a raw-measurement message needs an observation first")
+        return self.broadcast.build(self._belief, self._last_log_likelihood)
+
+    def receive(self, message: Message, distance: float) -> None:
+        """Queue another agent's message with the range measured to it (tile units)."""
+        d = float(distance)
+        if not np.isfinite(d):
+            raise ValueError(f"a measured range must be finite, got {distance}")
+        self._inbox.append((self.broadcast.tile_distribution(message), d))
+
+    def fuse(self) -> None:
+        """Fold every queued message into the belief in one update (eqs. 3.13, 3.14)."""
+        if not self._inbox:
+            return
+        q = np.stack([m for m, _ in self._inbox])
+        d = np.array([d for _, d in self._inbox])
+        self._inbox = []
+        log_w = steps.ring_log_likelihood(q, d, self.ranging, self.geometry, self.ring_method)
+        total = np.zeros(log_w.shape[1:])
+        for row in log_w:  # in arrival order, as the simulator adds them
+            total = total + row
+        res = steps.fuse_rings(self._belief, total, self.on_conflict)
+        self._belief = res.posterior
+        self.conflicts += int(res.conflict)
+
+    def estimate(self, mass: float = 0.9) -> Estimate:
+        """MAP state, its probability and the ``mass`` credible set of tiles."""
+        self.fuse()
+        b = self._belief
+        H, W, D = b.shape
+        s = int(map_state(b))
+        tile, heading = divmod(s, D)
+        row, col = divmod(tile, W)
+        return Estimate(row, col, heading, float(b.reshape(-1)[s]), float(b[row, col].sum()),
+                        credible_tiles(b, mass), mass)

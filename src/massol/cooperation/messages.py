@@ -1,0 +1,137 @@
+"""MASSOL messages: what an agent broadcasts and the tile distribution a listener reads from it.
+
+Two message kinds (Algorithm 1):
+
+* **sets** (eq. 3.12): the set probabilities ``P(S(x_h) = S_m)`` of the
+  broadcaster's running estimate, ``M`` numbers; the listener spreads each
+  set's mass uniformly over its tiles, ``q_h(j) = P_m / |S_m|`` (eq. 3.13).
+* **raw** (section 5.7): the broadcaster's latest raw-measurement
+  distribution ``P(x_h | z_h)`` over tiles, never passed through its own
+  filter, so successive messages are independent evidence.
+
+A message kind (:class:`SetBroadcast`, :class:`RawBroadcast`) holds what
+building and reading a message needs (the map's labels) and is shared by
+the broadcaster and every listener, since all fly the same map.  Messages
+are frozen dataclasses of small arrays whose leading axes batch runs and
+agents in the simulator and are empty for one live agent.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, Union
+
+import numpy as np
+
+from massol.core.filter import likelihood_distribution
+
+BROADCAST_MODES = ("sets", "raw")
+
+
+def set_message(belief: np.ndarray, world: np.ndarray, sets: int) -> np.ndarray:
+    """Set probabilities of a belief (eq. 3.12).
+
+    Parameters
+    ----------
+    belief : (..., H, W, D)
+    world : (..., H, W) int labels (broadcast against the belief's batch axes).
+
+    Returns
+    -------
+    (..., sets), sums to one.
+    """
+    tile = belief.sum(axis=-1)
+    onehot = (world[..., None] == np.arange(sets)).astype(float)
+    H, W = tile.shape[-2:]
+    flat_tile = tile.reshape(tile.shape[:-2] + (1, H * W))
+    flat_onehot = onehot.reshape(onehot.shape[:-3] + (H * W, sets))
+    return (flat_tile @ flat_onehot)[..., 0, :]
+
+
+def spread_set_message(set_probs: np.ndarray, world: np.ndarray, sets: int) -> np.ndarray:
+    """Tile distribution ``q(j) = P_m / |S_m|`` implied by a set message (eq. 3.13).
+
+    ``set_probs`` is ``(..., sets)``, ``world`` ``(..., H, W)``; returns ``(..., H, W)``.
+    Empty sets carry no tiles; their probability is dropped and q renormalised.
+    """
+    onehot = world[..., None] == np.arange(sets)
+    sizes = onehot.sum(axis=(-3, -2))
+    per_tile = np.divide(set_probs, sizes, out=np.zeros(np.broadcast_shapes(set_probs.shape, sizes.shape)), where=sizes > 0)
+    q = np.take_along_axis(per_tile[..., None, None, :], world[..., None].astype(np.int64), axis=-1)[..., 0]
+    q = np.broadcast_to(q, np.broadcast_shapes(q.shape, world.shape))
+    total = q.sum(axis=(-2, -1), keepdims=True)
+    return q / np.where(total > 0, total, 1.0)
+
+
+def raw_message(log_likelihood: np.ndarray) -> np.ndarray:
+    """Raw-measurement message (section 5.7): ``P(x | z)`` of the latest
+    observation under a uniform prior, marginalised over headings.
+
+    ``log_likelihood`` is ``(..., H, W, D)``; returns ``(..., H, W)``.
+    """
+    ll = np.asarray(log_likelihood, dtype=float)
+    if not np.isfinite(ll.max(axis=(-3, -2, -1))).all():
+        raise ValueError("a raw-measurement message needs a finite log-likelihood somewhere")
+    return likelihood_distribution(ll).sum(axis=-1)
+
+
+@dataclass(frozen=True)
+class SetMessage:
+    """Eq. 3.12: ``set_probs`` ``(..., M)``, the broadcaster's set probabilities."""
+
+    set_probs: np.ndarray
+
+
+@dataclass(frozen=True)
+class RawMessage:
+    """Section 5.7: ``tile_probs`` ``(..., H, W)``, the latest measurement's ``P(x | z)``."""
+
+    tile_probs: np.ndarray
+
+
+Message = Union[SetMessage, RawMessage]
+
+
+class MessageKind(Protocol):
+    """How a message is built by its broadcaster and read by a listener."""
+
+    name: str
+
+    def build(self, belief: np.ndarray, log_likelihood: np.ndarray) -> Message:
+        """The message of an agent whose belief (after its own update) is
+        ``belief`` ``(..., H, W, D)`` and whose latest observation had
+        ``log_likelihood`` ``(..., H, W, D)``."""
+        ...
+
+    def tile_distribution(self, message: Message) -> np.ndarray:
+        """``q_h`` ``(..., H, W)``, the broadcaster's distribution over tiles (eq. 3.13)."""
+        ...
+
+
+@dataclass(frozen=True)
+class SetBroadcast:
+    """Set messages over a labelled map; ``labels`` ``(..., H, W)`` broadcast
+    against the batch axes of beliefs and messages."""
+
+    labels: np.ndarray
+    sets: int
+    name: str = "sets"
+
+    def build(self, belief: np.ndarray, log_likelihood: np.ndarray | None = None) -> SetMessage:
+        return SetMessage(set_message(belief, self.labels, self.sets))
+
+    def tile_distribution(self, message: SetMessage) -> np.ndarray:
+        return spread_set_message(message.set_probs, self.labels, self.sets)
+
+
+@dataclass(frozen=True)
+class RawBroadcast:
+    """Raw-measurement messages (needs no map to read)."""
+
+    name: str = "raw"
+
+    def build(self, belief: np.ndarray | None, log_likelihood: np.ndarray) -> RawMessage:
+        return RawMessage(raw_message(log_likelihood))
+
+    def tile_distribution(self, message: RawMessage) -> np.ndarray:
+        return message.tile_probs

@@ -1,0 +1,31 @@
+"""Where chunks of runs are computed: in this process, or spread over worker processes.
+
+An executor maps ``(function, args)`` calls to their outputs, in order, as a
+generator.  Per-run seeding makes the results independent of the executor
+and of the worker count.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any, Callable, Iterable, Iterator
+
+
+def serial(calls: Iterable[tuple[Callable, tuple]]) -> Iterator[Any]:
+    """Run every call here, one after the other."""
+    for f, args in calls:
+        yield f(*args)
+
+
+def processes(calls: list[tuple[Callable, tuple]], workers: int) -> Iterator[Any]:
+    """Spread the calls over ``workers`` processes (joblib/loky), outputs in order."""
+    from joblib import Parallel, delayed
+
+    return Parallel(n_jobs=workers, return_as="generator")(delayed(f)(*args) for f, args in calls)
+
+
+def execute(calls: list[tuple[Callable, tuple]], workers: int | None = 1) -> Iterator[Any]:
+    """Run ``calls`` on ``workers`` processes (None = every core; 1 = this process)."""
+    n = (os.cpu_count() or 1) if workers is None else max(1, int(workers))
+    n = min(n, len(calls))
+    return serial(calls) if n <= 1 else processes(calls, n)

@@ -1,0 +1,124 @@
+"""The truth of a batch of flights: where the agents really are, what they report and who hears whom.
+
+Everything here is the world's side of the simulation, shared by the
+localization and landing experiments and by both engines: start states,
+the guidance policy flying the true walk (inside the inner region of the
+edge-free setup), odometry reports, the adjacent-sensing schedule, who
+transmits when, true and measured ranges, and message loss.  Random numbers
+come from :mod:`massol.sim.streams`, a block of steps at a time.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from massol.agent.guidance import Guidance, guidance_policy
+from massol.cooperation.ranging import Ranging, ranging_model
+from massol.core import grid, motion
+from massol.sensors import adjacent
+from massol.sim.scenario import Scenario
+from massol.sim.streams import DEFAULT_BLOCK, BlockStream, draw_once
+
+
+def transmit_schedule(sc: Scenario) -> np.ndarray:
+    """``(steps, agents)`` bool: does agent k transmit at step t.
+
+    ``silent_agents`` (the highest agent indices) stop transmitting after
+    ``silent_after`` of the flight; ``late_agents`` (the next highest) only
+    start after ``join_after`` of it.
+    """
+    K, T = sc.agents, sc.steps
+    tx = np.ones((T, K), dtype=bool)
+    t = np.arange(T)[:, None]
+    silent = np.arange(K) >= K - sc.silent_agents
+    late = (np.arange(K) >= K - sc.silent_agents - sc.late_agents) & ~silent
+    tx &= ~(silent[None, :] & (t >= sc.silent_after * T))
+    tx &= ~(late[None, :] & (t < sc.join_after * T))
+    return tx
+
+
+def filter_ranging(sc: Scenario) -> Ranging:
+    """The ranging model the agents' filters assume."""
+    return ranging_model(sc.ranging_noise, sc.epsilon, sc.sigma, sc.outlier)
+
+
+@dataclass
+class TrueState:
+    """True positions ``(R, K)`` int: row, column, heading."""
+
+    row: np.ndarray
+    col: np.ndarray
+    heading: np.ndarray
+
+
+class Flight:
+    """The true flights of a batch of runs (``run_ids``), step by step.
+
+    ``block`` is how many steps of random numbers are drawn at once (results
+    do not depend on it).
+    """
+
+    def __init__(self, sc: Scenario, run_ids: np.ndarray, guidance: Guidance | None = None,
+                 block: int = DEFAULT_BLOCK):
+        self.sc = sc
+        self.run_ids = np.asarray(run_ids)
+        self.model = motion.MotionModel(sc.rows, sc.cols, sc.motion, sc.moves)
+        self.guidance = guidance if guidance is not None else guidance_policy("random")
+        self.ranging = filter_ranging(sc)  # the truth's ranging noise is the model's
+        self.truth_legal = self.model.legal(grid.region_mask(sc.rows, sc.cols, sc.inner))
+        self.schedule = adjacent.depth_schedule(sc.steps, sc.adjacent_depth, sc.adjacent_schedule)
+        self.tx = transmit_schedule(sc)
+        K = sc.agents
+        n_seen = 1 + 3 * adjacent.MAX_ADJACENT_DEPTH
+        self._walk = BlockStream(sc.seed, self.run_ids, K, "walk", (), block=block)
+        self._odometry = BlockStream(sc.seed, self.run_ids, K, "odometry", (2,), block=block)
+        self._sensing = BlockStream(sc.seed, self.run_ids, K, "sensing", (n_seen, 2), block=block)
+        self._ranging = BlockStream(sc.seed, self.run_ids, K, "ranging", (K,), draw=self.ranging.draw, block=block)
+        self._loss = BlockStream(sc.seed, self.run_ids, K, "loss", (K,), block=block)
+        r0, r1, c0, c1 = grid.inner_region(sc.rows, sc.cols, sc.inner)
+        u = draw_once(sc.seed, self.run_ids, K, "start", (3,))
+        D = self.model.headings
+        self.state = TrueState(
+            row=r0 + np.minimum((u[..., 0] * (r1 - r0)).astype(np.int64), r1 - r0 - 1),
+            col=c0 + np.minimum((u[..., 1] * (c1 - c0)).astype(np.int64), c1 - c0 - 1),
+            heading=np.minimum((u[..., 2] * D).astype(np.int64), D - 1),
+        )
+
+    def move(self, t: int) -> np.ndarray:
+        """Every agent flies the move its guidance chooses at step ``t``; returns the moves ``(R, K)``."""
+        s = self.state
+        moves = self.guidance.choose(self.truth_legal[s.row, s.col, s.heading], self._walk.at(t))
+        row, col, heading = motion.apply_moves(self.model, s.row, s.col, s.heading, moves)
+        self.state = TrueState(row, col, heading)
+        return moves
+
+    def odometry(self, moves: np.ndarray, t: int) -> np.ndarray | None:
+        """Reported body-frame moves ``(R, K)`` (section 5.6), or None without odometry."""
+        if self.sc.odometry_accuracy is None:
+            return None
+        u = self._odometry.at(t)
+        return motion.report_odometry(moves, self.model.n_moves, self.sc.odometry_accuracy, u[..., 0], u[..., 1])
+
+    def seen(self, t: int):
+        """(depth, tiles_r, tiles_c, on_map ``(R, K, n)``, uniforms ``(R, K, n, 2)``) of step ``t``."""
+        depth = int(self.schedule[t])
+        s = self.state
+        r, c, on_map = adjacent.seen_tiles(self.sc.rows, self.sc.cols, s.row, s.col, s.heading, depth)
+        return depth, r, c, on_map, self._sensing.at(t)[:, :, :r.shape[-1]]
+
+    def true_ranges(self) -> np.ndarray:
+        """``(R, K, K)`` true distances between agents (tile units)."""
+        s = self.state
+        return np.hypot(s.row[:, :, None] - s.row[:, None, :], s.col[:, :, None] - s.col[:, None, :])
+
+    def ranges(self, t: int) -> np.ndarray:
+        """``(R, K, K)`` ranges measured by listener k to broadcaster h at step ``t``."""
+        return self.ranging.measure(self.true_ranges(), self._ranging.at(t))
+
+    def received(self, t: int) -> np.ndarray:
+        """``(R, K, K)`` bool: listener k hears broadcaster h at step ``t``
+        (h transmits, the message is not lost, h is not k)."""
+        K = self.sc.agents
+        return (self._loss.at(t) >= self.sc.drop_rate) & self.tx[t][None, None, :] & ~np.eye(K, dtype=bool)[None]

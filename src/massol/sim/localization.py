@@ -1,0 +1,127 @@
+"""The localization experiment (sections 3.6.2, 5.9): two engines, one step.
+
+* ``batched``: every array carries leading axes ``(runs, agents)``; one
+  step of the whole batch is a handful of array operations.
+* ``online``: every run through :class:`massol.agent.Agent`, one agent and
+  one step at a time, with the same random streams.
+
+Both call the step functions of :mod:`massol.agent.steps` and score with
+:class:`massol.sim.metrics.LocalizationMetrics`, so they compute the same
+thing (the tests check the JSON is equal to 1e-9).
+
+One step: every agent flies its guidance's move, predicts with its
+odometry, senses (own tile plus adjacent tiles per the schedule), updates,
+builds its message, then folds in the ring weights of every message it
+received in one update (eq. 3.14).  Messages are lost independently with
+``drop_rate``; silent and late agents follow :func:`transmit_schedule`.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from massol.agent import steps
+from massol.agent.agent import Agent
+from massol.cooperation.rings import RingGeometry
+from massol.core.filter import uniform_belief
+from massol.sim.flight import Flight
+from massol.sim.metrics import LocalizationMetrics
+from massol.sim.scenario import Scenario
+
+ENGINES = ("batched", "online")
+
+
+class ChunkResult(NamedTuple):
+    """Per-agent metrics ``(R, K)``, per-step series averaged over the chunk,
+    conflict count, and (when recorded) a trace of run 0."""
+
+    per_agent: dict
+    series: dict
+    conflicts: int
+    trace: dict | None = None
+
+
+def run_batched(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str = "auto",
+                record: bool = False) -> ChunkResult:
+    """All runs and agents of the chunk as leading array axes."""
+    R, K, T = len(run_ids), sc.agents, sc.steps
+    fl = Flight(sc, run_ids)
+    model, D = fl.model, fl.model.headings
+    runs = world_model.runs(run_ids)
+    sensor, broadcast = runs.sensor(), runs.broadcast()
+    geometry = RingGeometry(sc.rows, sc.cols)
+    belief = uniform_belief((R, K) + model.shape)
+    metrics = LocalizationMetrics(R, K, T, sc.rows, sc.cols, D)
+    conflicts = 0
+    recorded = {"belief": [], "position": [], "heading": []} if record else None
+    for t in range(T):
+        moves = fl.move(t)
+        belief = steps.predict(belief, model, fl.odometry(moves, t), sc.odometry_accuracy)
+        depth, tr, tc, on_map, u = fl.seen(t)
+        observation = runs.observe(tr, tc, on_map, fl.state.heading, u, depth)
+        sensed = steps.sense(belief, sensor, observation, sc.on_conflict)
+        belief, conflicts = sensed.posterior, conflicts + int(sensed.conflict.sum())
+        if K > 1:
+            q = broadcast.tile_distribution(broadcast.build(belief, sensed.log_likelihood))  # (R, K, H, W)
+            distances = fl.ranges(t)
+            rr, kk, hh = np.nonzero(fl.received(t))
+            if len(rr):
+                log_w = steps.ring_log_likelihood(q.reshape((R * K,) + q.shape[2:]), distances[rr, kk, hh],
+                                                  fl.ranging, geometry, ring_method, source=rr * K + hh)
+                per_pair = np.zeros((R, K, K) + q.shape[2:])
+                per_pair[rr, kk, hh] = log_w
+                fused = steps.fuse_rings(belief, per_pair.sum(axis=2), sc.on_conflict)
+                belief, conflicts = fused.posterior, conflicts + int(fused.conflict.sum())
+        s = fl.state
+        metrics.add(t, belief, s.row, s.col, s.heading)
+        if record:
+            recorded["belief"].append(belief[0].sum(axis=-1))
+            recorded["position"].append(np.stack([s.row[0], s.col[0]], axis=-1))
+            recorded["heading"].append(s.heading[0].copy())
+    trace = {k: np.stack(v) for k, v in recorded.items()} if record else None
+    return ChunkResult(metrics.per_agent(), metrics.series, conflicts, trace)
+
+
+def run_online(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str = "auto") -> ChunkResult:
+    """Every run through :class:`Agent`, one agent and one step at a time."""
+    K, T = sc.agents, sc.steps
+    parts, series, conflicts = [], [], 0
+    geometry = RingGeometry(sc.rows, sc.cols)
+    for run in run_ids:
+        fl = Flight(sc, np.array([run]), block=1)  # step-by-step draws: the same numbers as the batched blocks
+        world = world_model.runs(np.array([run]))
+        agents = [Agent(fl.model, world.sensor(0), world.broadcast(0), fl.ranging,
+                        odometry_accuracy=sc.odometry_accuracy, on_conflict=sc.on_conflict,
+                        ring_method=ring_method, geometry=geometry) for _ in range(K)]
+        metrics = LocalizationMetrics(1, K, T, sc.rows, sc.cols, fl.model.headings)
+        for t in range(T):
+            moves = fl.move(t)
+            reported = fl.odometry(moves, t)
+            depth, tr, tc, on_map, u = fl.seen(t)
+            observation = world.observe(tr, tc, on_map, fl.state.heading, u, depth)
+            for k, agent in enumerate(agents):
+                agent.predict(None if reported is None else int(reported[0, k]))
+                agent.observe(_one_agent(observation, k))
+            if K > 1:
+                messages = [agent.message() for agent in agents]
+                distances, received = fl.ranges(t), fl.received(t)
+                for k, agent in enumerate(agents):
+                    for h in range(K):
+                        if received[0, k, h]:
+                            agent.receive(messages[h], distances[0, k, h])
+                    agent.fuse()
+            s = fl.state
+            metrics.add(t, np.stack([a.belief for a in agents])[None], s.row, s.col, s.heading)
+        parts.append(metrics.per_agent())
+        series.append(metrics.series)
+        conflicts += sum(a.conflicts for a in agents)
+    per_agent = {name: np.concatenate([p[name] for p in parts]) for name in parts[0]}
+    mean_series = {name: np.mean([s[name] for s in series], axis=0) for name in series[0]}
+    return ChunkResult(per_agent, mean_series, conflicts)
+
+
+def _one_agent(observation, k: int):
+    """Agent ``k``'s part of a batch-of-one observation (array fields lose their ``(1, K)`` axes)."""
+    return type(observation)(*(f[0, k] if isinstance(f, np.ndarray) else f for f in observation))

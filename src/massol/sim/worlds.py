@@ -1,0 +1,147 @@
+"""The world of a scenario: what the tiles are, built in one place and passed in.
+
+A world model knows, for a batch of runs, (a) the truth side: what an
+agent at a tile sees (set labels through the sensor channel, or an image of
+the in-flight imagery), and (b) the model side: the sensor and the message
+kind the agents' filters use.  Set worlds are drawn per run (or fixed by
+``world.seed``); a semantic world is one map with its in-flight views for
+every run.  Nothing is cached globally: :func:`world_model` builds the world
+from a scenario, and the harness hands it to every chunk.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from massol.cooperation.messages import RawBroadcast, SetBroadcast
+from massol.core import grid
+from massol.sensors.base import SetObservation, ViewObservation
+from massol.sensors.descriptor_world import DescriptorSensor, DescriptorWorld, view_of
+from massol.sensors.sets import SetSensor, observe_sets
+from massol.sim.scenario import ConfigError, Scenario
+from massol.sim.streams import world_rng
+
+
+def draw_set_world(sc: Scenario, rng: np.random.Generator) -> np.ndarray:
+    """One ``(H, W)`` set world of the scenario's kind."""
+    if sc.world_kind == "homogeneous" or sc.sets == 1:
+        return grid.homogeneous_world(sc.rows, sc.cols)
+    if sc.world_kind == "uniform":
+        return grid.uniform_world(sc.rows, sc.cols, sc.sets, rng)
+    return grid.correlated_world(sc.rows, sc.cols, sc.sets, sc.correlation_length, rng)
+
+
+@dataclass(frozen=True)
+class SetRuns:
+    """The set worlds of a batch of runs: ``labels`` ``(R, H, W)``."""
+
+    labels: np.ndarray
+    sets: int
+    p: float
+    broadcast_kind: str
+
+    def run(self, i: int) -> "SetRuns":
+        """Run ``i`` of the batch alone (a batch of one)."""
+        return SetRuns(self.labels[i:i + 1], self.sets, self.p, self.broadcast_kind)
+
+    def sensor(self, run: int | None = None) -> SetSensor:
+        """The set sensor of every agent of the batch (``run`` None; labels
+        ``(R, 1, H, W)``) or of one run's agents (labels ``(H, W)``)."""
+        labels = self.labels[:, None] if run is None else self.labels[run]
+        return SetSensor(labels, self.sets, self.p)
+
+    def broadcast(self, run: int | None = None):
+        if self.broadcast_kind == "raw":
+            return RawBroadcast()
+        return SetBroadcast(self.labels[:, None] if run is None else self.labels[run], self.sets)
+
+    def observe(self, tiles_r, tiles_c, on_map, heading, u_sense, depth: int) -> SetObservation:
+        """What the agents see: ``tiles_*``, ``on_map``, ``u_sense[..., 0:2]`` ``(R, K, n)``."""
+        H, W = self.labels.shape[-2:]
+        run = np.arange(len(self.labels))[:, None, None]
+        true_sets = self.labels[run, np.clip(tiles_r, 0, H - 1), np.clip(tiles_c, 0, W - 1)]
+        observed = observe_sets(true_sets, self.sets, self.p, u_sense[..., 0], u_sense[..., 1])
+        return SetObservation(np.where(on_map, observed, -1), depth)
+
+
+@dataclass(frozen=True)
+class DescriptorRuns:
+    """A semantic world: one descriptor table for every run of the batch."""
+
+    world: DescriptorWorld
+    runs: int
+
+    def run(self, i: int) -> "DescriptorRuns":
+        return DescriptorRuns(self.world, 1)
+
+    def sensor(self, run: int | None = None) -> DescriptorSensor:
+        return DescriptorSensor(self.world)
+
+    def broadcast(self, run: int | None = None):
+        return RawBroadcast()
+
+    def observe(self, tiles_r, tiles_c, on_map, heading, u_sense, depth: int) -> ViewObservation:
+        """The camera sees each tile at the agent's heading (north-up for the free model)."""
+        return ViewObservation(view_of(self.world, tiles_r, tiles_c, heading, u_sense[..., 0]), on_map, depth)
+
+
+class SetWorldModel:
+    """Set worlds drawn per run (or one fixed by ``world.seed``)."""
+
+    def __init__(self, sc: Scenario):
+        self.sc = sc
+        self._fixed = None if sc.world_seed is None else draw_set_world(
+            sc, np.random.default_rng(np.random.SeedSequence(sc.world_seed)))
+
+    def runs(self, run_ids: np.ndarray) -> SetRuns:
+        sc = self.sc
+        if self._fixed is not None:
+            labels = np.broadcast_to(self._fixed, (len(run_ids),) + self._fixed.shape)
+        else:
+            labels = np.stack([draw_set_world(sc, world_rng(sc.seed, r)) for r in run_ids])
+        return SetRuns(np.ascontiguousarray(labels), sc.sets, sc.p, sc.broadcast)
+
+
+class DescriptorWorldModel:
+    """A semantic map and its in-flight views (section 5.3)."""
+
+    def __init__(self, world: DescriptorWorld):
+        self.world = world
+
+    def runs(self, run_ids: np.ndarray) -> DescriptorRuns:
+        return DescriptorRuns(self.world, len(run_ids))
+
+
+def load_semantic_maps(sc: Scenario):
+    """(map, [query maps]) of a semantic scenario."""
+    if sc.semantic_map == "longmont" and not sc.semantic_queries:
+        from massol.vision.datasets import longmont_maps
+
+        world_map, queries = longmont_maps(sc.rows, sc.cols)
+    else:
+        from massol.world.semantic_map import load_map
+
+        world_map = load_map(sc.semantic_map)
+        queries = [load_map(q) for q in sc.semantic_queries]
+    if (world_map.rows, world_map.cols) != (sc.rows, sc.cols):
+        raise ConfigError(f"key 'world.rows'/'world.cols' say {sc.rows}x{sc.cols} but the map is "
+                          f"{world_map.rows}x{world_map.cols}")
+    return world_map, list(queries)
+
+
+def descriptor_world(sc: Scenario) -> DescriptorWorld:
+    """The precomputed descriptor sensor of a semantic scenario."""
+    from massol.sensors.descriptor_world import build_descriptor_world
+
+    world_map, queries = load_semantic_maps(sc)
+    return build_descriptor_world(world_map, queries, sc.descriptor, sc.distance, sc.likelihood, sc.heading_aware,
+                                  sc.tau, sc.ann_candidates)
+
+
+def world_model(sc: Scenario):
+    """The world model of a localization scenario."""
+    if sc.world_kind == "semantic":
+        return DescriptorWorldModel(descriptor_world(sc))
+    return SetWorldModel(sc)
