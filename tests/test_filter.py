@@ -104,3 +104,42 @@ def test_map_state_and_margin():
     b = np.zeros((2, 2, 2)); b[1, 0, 1] = 0.5; b[0, 1, 0] = 0.3; b[0, 0, 0] = 0.2
     assert map_state(b) == (1 * 2 + 0) * 2 + 1
     assert map_margin(b) == pytest.approx(0.2)
+
+
+def test_very_small_evidence_is_not_a_conflict():
+    """Prior [1, 0] with log-likelihood [-746, 0]: the only state the prior
+    allows keeps all the mass (exp(-746) underflows on a linear scale)."""
+    res = update(np.array([1.0, 0.0]).reshape(1, 1, 2), np.array([-746.0, 0.0]).reshape(1, 1, 2))
+    np.testing.assert_array_equal(res.posterior.ravel(), [1.0, 0.0])
+    assert not res.conflict and res.log_evidence == pytest.approx(-746.0)
+
+
+def test_conflict_only_when_evidence_is_zero_on_the_whole_support():
+    b = np.array([[0.5, 0.5, 0.0], [0.5, 0.5, 0.0]]).reshape(2, 1, 1, 3)
+    ll = np.array([[-1e5, -2e5, 0.0], [-np.inf, -np.inf, 0.0]]).reshape(2, 1, 1, 3)
+    res = update(b, ll)
+    assert res.conflict.tolist() == [False, True]
+    np.testing.assert_allclose(res.posterior[0].ravel(), [1.0, 0.0, 0.0])  # e^-1e5 beats e^-2e5
+    np.testing.assert_allclose(res.posterior[1].ravel(), [0.0, 0.0, 1.0])  # reset onto the evidence
+
+
+log_priors = arrays(np.float64, (3, 2, 2, 1), elements=st.floats(-900, 0))
+deep_logliks = arrays(np.float64, (3, 2, 2, 1), elements=st.floats(-900, 0))
+
+
+@settings(max_examples=100, deadline=None)
+@given(log_priors, deep_logliks)
+def test_update_equals_log_domain_bayes_even_when_products_underflow(log_b, ll):
+    """Reference: exp(log b + log L - logsumexp(log b + log L)), whatever
+    mixture of linear and log-domain paths the batch takes."""
+    from scipy.special import logsumexp
+
+    log_b = log_b - logsumexp(log_b, axis=(1, 2, 3), keepdims=True)
+    b = np.exp(log_b)
+    b = b / b.sum(axis=(1, 2, 3), keepdims=True)
+    joint = np.log(b) + ll
+    ref = np.exp(joint - logsumexp(joint, axis=(1, 2, 3), keepdims=True))
+    res = update(b, ll)
+    assert not res.conflict.any()
+    np.testing.assert_allclose(res.posterior, ref, rtol=1e-9, atol=1e-300)
+    np.testing.assert_allclose(res.log_evidence, logsumexp(joint, axis=(1, 2, 3)), rtol=1e-12, atol=1e-12)

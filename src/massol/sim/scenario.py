@@ -278,6 +278,9 @@ def validate_scenario(sc: Scenario) -> Scenario:
         _fail("task", sc.task)
     if sc.task == "landing" and sc.world_kind != "semantic":
         raise ConfigError("task = 'landing' needs world.kind = 'semantic' (landing scores come from imagery)")
+    if sc.task == "landing" and sc.ranging_noise != "bounded":
+        raise ConfigError("task = 'landing' needs cooperation.ranging_noise = 'bounded' (Algorithm 2 fills the "
+                          "tiles on a hard ring of half-width epsilon)")
     for key, attr, low in [("agents", "agents", 1), ("runs", "runs", 1), ("steps", "steps", 1), ("seed", "seed", 0),
                            ("world.rows", "rows", 1), ("world.cols", "cols", 1)]:
         if getattr(sc, attr) < low:

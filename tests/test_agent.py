@@ -1,0 +1,239 @@
+"""The online Agent and the batched step: one implementation, two engines, equal results."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from massol import Agent
+from massol.agent import steps
+from massol.cooperation import BoundedRanging, GaussianRanging, RawBroadcast, RingGeometry, SetBroadcast, ring_weights
+from massol.core.filter import credible_tiles, map_state, uniform_belief
+from massol.core.motion import MotionModel
+from massol.sensors.base import SetObservation
+from massol.sensors.sets import SetSensor
+from massol.sim import localization
+from massol.sim.scenario import Scenario, Sweep
+from massol.sim.streams import BlockStream
+from massol.sim.sweep import run_sweep
+from massol.sim.worlds import DescriptorWorldModel, SetWorldModel
+
+CASES = {
+    "sets-drops-silent": Scenario(p=0.8, agents=3, runs=5, steps=25, seed=5, drop_rate=0.3, silent_agents=1,
+                                  silent_after=0.5, late_agents=1, join_after=0.2),
+    "chapter5-raw": Scenario(p=0.6, agents=3, runs=3, steps=30, motion="nonholonomic", odometry_accuracy=0.9,
+                             adjacent_depth=3, broadcast="raw", world_kind="correlated", seed=3),
+    "gaussian": Scenario(p=0.8, agents=2, runs=4, steps=25, ranging_noise="gaussian", sigma=0.7, seed=2),
+    "edge-free-control": Scenario(p=1.0, agents=3, runs=3, steps=20, world_kind="homogeneous", sets=1, rows=12,
+                                  cols=12, inner=(4, 4), seed=9),
+    "exact-ranging-p1": Scenario(p=1.0, agents=4, runs=3, steps=20, epsilon=0.0, seed=4, on_conflict="keep"),
+    "big-map-shift-rings": Scenario(p=0.7, agents=2, runs=2, steps=12, rows=18, cols=18, seed=6),
+}
+
+
+def _assert_json_close(a, b, path="json"):
+    if isinstance(a, dict):
+        assert a.keys() == b.keys(), path
+        for k in a:
+            _assert_json_close(a[k], b[k], f"{path}.{k}")
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b)):
+            _assert_json_close(x, y, f"{path}[{i}]")
+    elif isinstance(a, float) and isinstance(b, float):
+        assert abs(a - b) <= 1e-9, f"{path}: {a} != {b}"
+    else:
+        assert a == b, f"{path}: {a!r} != {b!r}"
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_online_engine_writes_the_batched_engines_json(name):
+    """Every run through Agent, one agent and one step at a time, equals the batched harness to 1e-9."""
+    sweep = Sweep(CASES[name])
+    batched = run_sweep(sweep, workers=1).to_json()
+    online = run_sweep(sweep, workers=1, engine="online").to_json()
+    _assert_json_close(batched, online)
+
+
+def _synthetic_world(rows=5, cols=5, cats=6, tau=0.005, seed=0):
+    """A semantic map and a noisy in-flight query map, with a temperature so
+    small that a linear-scale likelihood would underflow."""
+    from massol.sensors.descriptor_world import build_descriptor_world
+    from massol.world.semantic_map import SemanticMap
+
+    rng = np.random.default_rng(seed)
+    base = rng.dirichlet(np.full(cats, 0.3), size=(rows, cols))
+    q = base + 0.3 * rng.dirichlet(np.ones(cats), size=(rows, cols))
+    q /= q.sum(-1, keepdims=True)
+    names = tuple(f"c{i}" for i in range(cats))
+
+    def with_headings(p):
+        return SemanticMap(probs=p, categories=names, classifier="synthetic",
+                           heading_probs=np.repeat(p[:, :, None], 8, axis=2))
+
+    return build_descriptor_world(with_headings(base), [with_headings(q)], "probs", "euclidean", "exponential",
+                                  heading_aware=False, tau=tau)
+
+
+def test_semantic_world_with_a_tiny_temperature_runs_in_both_engines():
+    """Raw messages of a sharply peaked descriptor likelihood (tau = 0.005) no
+    longer underflow to NaN, and the engines agree."""
+    world = _synthetic_world()
+    sc = Scenario(p=1.0, agents=2, runs=3, steps=20, rows=5, cols=5, world_kind="semantic", semantic_map="x.npz",
+                  semantic_queries=("q.npz",), motion="nonholonomic", adjacent_depth=2, broadcast="raw",
+                  odometry_accuracy=0.9, likelihood="exponential", tau=0.005, seed=1)
+    model = DescriptorWorldModel(world)
+    a = localization.run_batched(sc, np.arange(3), model)
+    b = localization.run_online(sc, np.arange(3), model)
+    for name in a.per_agent:
+        np.testing.assert_allclose(a.per_agent[name], b.per_agent[name], rtol=0, atol=1e-9, equal_nan=True)
+    assert all(np.isfinite(v[~np.isnan(v)]).all() for v in a.per_agent.values())
+    assert np.isfinite(a.per_agent["fraction_correct"]).all()
+
+
+def test_streams_do_not_depend_on_the_block_size():
+    ids = np.array([3, 7])
+    long = BlockStream(11, ids, 2, "sensing", (4,), block=128)
+    short = BlockStream(11, ids, 2, "sensing", (4,), block=1)
+    odd = BlockStream(11, ids, 2, "sensing", (4,), block=7)
+    for t in range(40):
+        np.testing.assert_array_equal(long.at(t), short.at(t))
+        np.testing.assert_array_equal(long.at(t), odd.at(t))
+    other = BlockStream(11, ids, 2, "ranging", (4,), block=1)
+    assert not np.array_equal(other.at(0), BlockStream(11, ids, 2, "sensing", (4,), block=1).at(0))
+    with pytest.raises(ValueError, match="step by step"):
+        short.at(5)
+
+
+def test_memory_does_not_grow_with_the_flight():
+    """Random numbers come a block at a time: the peak memory of a chunk of
+    1200 steps is that of 130 steps (pre-drawn streams would cost ~15 MB more)."""
+    import tracemalloc
+
+    base = Scenario(p=0.7, agents=3, runs=20, steps=130, motion="nonholonomic", adjacent_depth=3,
+                    odometry_accuracy=0.9, broadcast="raw", seed=1)
+
+    def peak(sc):
+        world = SetWorldModel(sc)
+        tracemalloc.start()
+        localization.run_batched(sc, np.arange(sc.runs), world)
+        _, top = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+        return top
+
+    short, long = peak(base), peak(replace(base, steps=1200))
+    assert long < 1.2 * short + 2**20, (short, long)
+
+
+def _agent(rows=4, cols=5, p=0.9, seed=0, broadcast="sets"):
+    labels = np.random.default_rng(seed).integers(0, 3, (rows, cols))
+    kind = SetBroadcast(labels, 3) if broadcast == "sets" else RawBroadcast()
+    return Agent(MotionModel(rows, cols, "free"), SetSensor(labels, 3, p), kind, BoundedRanging(0.2)), labels
+
+
+def test_agent_step_by_step_equals_the_batched_step_functions():
+    agent, labels = _agent()
+    model = agent.motion
+    sensor = SetSensor(labels[None, None], 3, 0.9)
+    b = uniform_belief((1, 1, 4, 5, 1))
+    for z in [0, 2, 2, 1]:
+        agent.predict()
+        agent.observe(SetObservation(np.array([z]), 0))
+        b = steps.predict(b, model)
+        b = steps.sense(b, sensor, SetObservation(np.array([[[z]]]), 0)).posterior
+    np.testing.assert_allclose(agent.belief, b[0, 0], rtol=1e-12)
+
+
+def test_agent_receive_fuses_every_ring_in_one_update():
+    agent, labels = _agent()
+    other, _ = _agent()
+    other.observe(SetObservation(np.array([1]), 0))
+    agent.observe(SetObservation(np.array([0]), 0))
+    msg = other.message()
+    assert msg.set_probs.shape == (3,) and msg.set_probs.sum() == pytest.approx(1.0)
+    before = agent.belief.copy()
+    agent.receive(msg, 2.0)
+    agent.receive(msg, 1.0)
+    np.testing.assert_array_equal(agent.belief, before)  # queued, not yet fused
+    est = agent.estimate()  # fuses first
+    q = SetBroadcast(labels, 3).tile_distribution(msg)
+    w = ring_weights(np.stack([q, q]), np.array([2.0, 1.0]), RingGeometry(4, 5), epsilon=0.2)
+    expected = before * (w[0] * w[1])[..., None]
+    expected /= expected.sum()
+    np.testing.assert_allclose(agent.belief, expected, rtol=1e-12)
+    assert (est.row, est.col) == np.unravel_index(np.argmax(expected[..., 0]), (4, 5))
+    assert est.probability == pytest.approx(expected.max())
+    assert est.credible_tiles.shape == (4, 5) and est.credible_size >= 1
+    with pytest.raises(ValueError, match="read-only"):
+        agent.belief[0, 0, 0] = 1.0
+
+
+def test_agent_refuses_bad_use():
+    agent, _ = _agent(broadcast="raw")
+    with pytest.raises(ValueError, match="observation first"):
+        agent.message()
+    with pytest.raises(ValueError, match="finite"):
+        agent.receive(None, float("nan"))
+    with pytest.raises(ValueError, match="belief has shape"):
+        Agent(agent.motion, agent.sensor, agent.broadcast, agent.ranging, belief=uniform_belief((3, 3, 1)))
+    with pytest.raises(ValueError, match="sensor's map"):
+        Agent(MotionModel(6, 6), agent.sensor, agent.broadcast, agent.ranging)
+    with pytest.raises(ValueError, match="on_conflict"):
+        Agent(agent.motion, agent.sensor, agent.broadcast, agent.ranging, on_conflict="ignore")
+
+
+def test_gaussian_ranging_model_measures_and_weighs():
+    r = GaussianRanging(0.5, outlier=0.01)
+    rng = np.random.default_rng(0)
+    d = r.measure(np.full(20000, 3.0), r.draw(rng, (20000,)))
+    assert d.mean() == pytest.approx(3.0, abs=0.02) and d.std() == pytest.approx(0.5, abs=0.02)
+    b = BoundedRanging(0.2)
+    u = b.measure(np.full(20000, 3.0), b.draw(rng, (20000,)))
+    assert u.min() >= 2.8 and u.max() <= 3.2
+    with pytest.raises(ValueError, match="epsilon"):
+        BoundedRanging(float("nan"))
+    with pytest.raises(ValueError, match="sigma"):
+        GaussianRanging(0.0)
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.lists(st.floats(0.0, 1.0), min_size=2, max_size=9), st.floats(0.05, 1.0))
+def test_credible_tiles_is_the_smallest_set_holding_the_mass(weights, mass):
+    """Brute force over every subset of tiles."""
+    from itertools import combinations
+
+    w = np.array(weights) + 1e-3
+    b = (w / w.sum()).reshape(1, -1, 1)
+    keep = credible_tiles(b, mass)[0]
+    assert b[0, keep, 0].sum() >= mass - 1e-12
+    n = len(w)
+    smallest = min(size for size in range(1, n + 1) for s in combinations(range(n), size)
+                   if b[0, list(s), 0].sum() >= mass - 1e-12)
+    assert keep.sum() == smallest
+
+
+def test_map_ties_within_round_off_decode_the_same():
+    b = np.full((1, 4, 1), 0.25)
+    b2 = b.copy()
+    b2[0, 3, 0] *= 1 + 1e-14  # round-off, not evidence
+    assert map_state(b) == map_state(b2) == 0
+    b3 = b.copy()
+    b3[0, 3, 0] *= 1 + 1e-6
+    assert map_state(b3) == 3
+
+
+def test_auto_ring_method_is_chosen_per_message():
+    """On a map past the table's size a message's ring does not depend on
+    the other messages of the batch."""
+    rng = np.random.default_rng(3)
+    geometry = RingGeometry(20, 20)
+    q = rng.random((6, 20, 20))
+    q /= q.sum(axis=(1, 2), keepdims=True)
+    d = np.array([0.5, 1.0, 3.0, 9.0, 14.0, 25.0])
+    together = ring_weights(q, d, geometry, epsilon=0.3)
+    for i in range(6):
+        alone = ring_weights(q[i:i + 1], d[i:i + 1], geometry, epsilon=0.3)
+        np.testing.assert_allclose(alone[0], together[i], rtol=1e-12, atol=1e-15)
+        np.testing.assert_array_equal(alone[0] == 0, together[i] == 0)
