@@ -131,7 +131,9 @@ deep_logliks = arrays(np.float64, (3, 2, 2, 1), elements=st.floats(-900, 0))
 @given(log_priors, deep_logliks)
 def test_update_equals_log_domain_bayes_even_when_products_underflow(log_b, ll):
     """Reference: exp(log b + log L - logsumexp(log b + log L)), whatever
-    mixture of linear and log-domain paths the batch takes."""
+    mixture of linear and log-domain paths the batch takes.  Posterior
+    entries below 1e-290 may pass through float64's subnormal range on the
+    linear path and keep only a few digits (documented in the filter)."""
     from scipy.special import logsumexp
 
     log_b = log_b - logsumexp(log_b, axis=(1, 2, 3), keepdims=True)
@@ -141,5 +143,5 @@ def test_update_equals_log_domain_bayes_even_when_products_underflow(log_b, ll):
     ref = np.exp(joint - logsumexp(joint, axis=(1, 2, 3), keepdims=True))
     res = update(b, ll)
     assert not res.conflict.any()
-    np.testing.assert_allclose(res.posterior, ref, rtol=1e-9, atol=1e-300)
+    np.testing.assert_allclose(res.posterior, ref, rtol=1e-9, atol=1e-290)
     np.testing.assert_allclose(res.log_evidence, logsumexp(joint, axis=(1, 2, 3)), rtol=1e-12, atol=1e-12)

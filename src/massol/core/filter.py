@@ -150,11 +150,11 @@ def update(belief: np.ndarray, log_likelihood: np.ndarray, on_conflict: str = "r
     return UpdateResult(posterior, log_ev, conflict)
 
 
-# Below this total the linear-scale product may have lost states to
-# underflow (denormals start at 2.2e-308); such batch elements are redone in
-# the log domain.  Above it, any state lost to underflow held less than
-# 1e-108 of the posterior.
-_LINEAR_FLOOR = 1e-200
+# Below this total the linear-scale product may have lost precision to
+# underflow; such batch elements are redone in the log domain.  Above it, only
+# states whose product went subnormal (< 2.2e-308) lose digits, and those hold
+# less than 2.2e-298 of the posterior.
+_LINEAR_FLOOR = 1e-10
 
 
 def likelihood_distribution(log_likelihood: np.ndarray) -> np.ndarray:
