@@ -81,3 +81,201 @@ def test_landing_choose_from_an_odometric_database(tmp_path, capsys):
     np.save(tmp_path / "empty.npy", np.full((3, 3), np.nan))
     assert main(["landing", "choose", "--database", str(tmp_path / "empty.npy"), "--position", "1,1", "--altitude", "50"]) == 2
     assert "empty" in capsys.readouterr().err
+
+
+# --- the engine flag ----------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("flag,engine", [([], "batched"), (["--engine", "batched"], "batched"),
+                                         (["--engine", "online"], "online")])
+def test_simulate_passes_the_engine_to_run_sweep(monkeypatch, tmp_path, flag, engine):
+    import massol.sim.sweep as sim_sweep
+
+    seen = {}
+    real = sim_sweep.run_sweep
+
+    def spy(sweep, progress=None, workers=None, engine="batched"):
+        seen["engine"], seen["workers"] = engine, workers
+        return real(sweep, progress=progress, workers=workers, engine="batched")
+
+    monkeypatch.setattr(sim_sweep, "run_sweep", spy)
+    rc = main(["simulate", "--config", "fig3_3", "--runs", "2", "--steps", "3", "--agents", "1", "--workers", "1",
+               *flag, "--json", str(tmp_path / "r.json"), "--quiet"])
+    assert rc == 0
+    assert seen == {"engine": engine, "workers": 1}
+    assert json.loads((tmp_path / "r.json").read_text())["results"]
+
+
+def test_simulate_refuses_an_unknown_engine(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["simulate", "--config", "fig3_3", "--engine", "warp"])
+    assert e.value.code == 2
+    assert "--engine" in capsys.readouterr().err
+
+
+# --- one error path -----------------------------------------------------------------------------------------------
+
+def _err_lines(capsys) -> list[str]:
+    return [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+
+
+def test_a_bad_config_file_is_a_massol_error(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("runs = 5\nbogus_knob = 3\n")
+    rc = main(["simulate", "--config", str(bad), "--json", str(tmp_path / "x.json")])
+    assert rc == 2
+    lines = _err_lines(capsys)
+    assert len(lines) == 1 and lines[0].startswith("massol: error: ") and "bogus_knob" in lines[0]
+    assert not (tmp_path / "x.json").exists()
+
+
+def test_invalid_toml_is_a_massol_error(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("runs = = 5\n")
+    assert main(["simulate", "--config", str(bad)]) == 2
+    assert _err_lines(capsys)[0].startswith("massol: error: ")
+
+
+@pytest.mark.parametrize("argv,fragment", [
+    (["simulate", "--config", "fig3_3", "--workers", "0"], "--workers"),
+    (["demo", "--runs", "0"], "--runs"),
+    (["map", "build", "nope.tif", "--grid", "3by3", "--out", "m.npz"], "--grid"),
+    (["map", "show", "nope.npz", "--out", "m.png"], "no such map file"),
+    (["landing", "choose", "--altitude", "50"], "give either"),
+    (["landing", "choose", "--database", "db.npy", "--altitude", "50"], "--position"),
+    (["landing", "choose", "--map", "m.npz", "--altitude", "50"], "--belief"),
+    (["landing", "choose", "--database", "nope.npy", "--position", "1,1", "--altitude", "50"], "no such"),
+    (["landing", "map", "nope.npz", "--out", "l.png"], "no such map file"),
+    (["entropy", "--env", "nope.txt", "--agent-k", "1,1", "--agent-h", "1,2"], "cannot read"),
+])
+def test_user_errors_are_one_line_and_exit_2(argv, fragment, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 2
+    lines = _err_lines(capsys)
+    assert len(lines) == 1, lines
+    assert lines[0].startswith("massol: error: ") and fragment in lines[0]
+
+
+def test_every_domain_error_is_a_massol_error():
+    from massol.errors import MassolError
+    from massol.landing.sites import LandingError
+    from massol.sim.scenario import ConfigError
+    from massol.world.semantic_map import MapError
+
+    for cls in (ConfigError, MapError, LandingError):
+        assert issubclass(cls, MassolError) and issubclass(cls, ValueError)
+
+
+def _raise(exc):
+    def command(args):
+        raise exc
+
+    return command
+
+
+def _patch_command(monkeypatch, name, func):
+    import massol.cli.main as cli
+
+    monkeypatch.setattr(cli, name, func)
+
+
+def test_keyboard_interrupt_exits_130(monkeypatch, capsys):
+    _patch_command(monkeypatch, "cmd_entropy", _raise(KeyboardInterrupt()))
+    assert main(["entropy", "--env", "x", "--agent-k", "1,1", "--agent-h", "1,2"]) == 130
+    assert _err_lines(capsys) == ["massol: interrupted"]
+
+
+def test_an_unexpected_exception_is_an_internal_error_without_traceback(monkeypatch, capsys):
+    monkeypatch.delenv("MASSOL_DEBUG", raising=False)
+    _patch_command(monkeypatch, "cmd_entropy", _raise(ZeroDivisionError("boom\nsecond line")))
+    assert main(["entropy", "--env", "x", "--agent-k", "1,1", "--agent-h", "1,2"]) == 3
+    lines = _err_lines(capsys)
+    assert len(lines) == 1
+    assert lines[0].startswith("massol: internal error: ZeroDivisionError: boom second line")
+    assert "please report it" in lines[0] and "Traceback" not in lines[0]
+
+
+def test_a_bare_value_error_is_internal_not_a_user_error(monkeypatch, capsys):
+    monkeypatch.delenv("MASSOL_DEBUG", raising=False)
+    _patch_command(monkeypatch, "cmd_entropy", _raise(ValueError("belief or likelihood contains NaN")))
+    assert main(["entropy", "--env", "x", "--agent-k", "1,1", "--agent-h", "1,2"]) == 3
+    assert _err_lines(capsys)[0].startswith("massol: internal error: ValueError: ")
+
+
+def test_massol_debug_reraises(monkeypatch):
+    monkeypatch.setenv("MASSOL_DEBUG", "1")
+    _patch_command(monkeypatch, "cmd_entropy", _raise(ZeroDivisionError("boom")))
+    with pytest.raises(ZeroDivisionError):
+        main(["entropy", "--env", "x", "--agent-k", "1,1", "--agent-h", "1,2"])
+
+
+def test_a_missing_optional_dependency_names_the_vision_extra(monkeypatch, capsys):
+    _patch_command(monkeypatch, "cmd_map_show", _raise(ModuleNotFoundError("No module named 'cv2'")))
+    assert main(["map", "show", "m.npz", "--out", "m.png"]) == 2
+    line = _err_lines(capsys)[0]
+    assert line.startswith("massol: error: No module named 'cv2'") and ".[vision]" in line
+
+
+def test_an_unwritable_output_is_a_user_error(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    rc = main(["simulate", "--config", "fig3_3", "--runs", "1", "--steps", "2", "--agents", "1", "--workers", "1",
+               "--quiet", "--json", str(blocker / "sub" / "r.json")])
+    assert rc == 2
+    assert _err_lines(capsys)[0].startswith("massol: error: ")
+
+
+def test_camera_options_the_geometry_refuses_are_user_errors(tmp_path, capsys):
+    cv2 = pytest.importorskip("cv2")
+    import numpy as np
+
+    cv2.imwrite(str(tmp_path / "f.png"), np.full((40, 60, 3), 128, np.uint8))
+    assert main(["camera", "project", str(tmp_path / "f.png"), "--out", str(tmp_path / "g.png"), "--altitude", "100",
+                 "--fov", "200"]) == 2
+    assert "field of view" in _err_lines(capsys)[0]
+    assert main(["camera", "project", str(tmp_path / "nope.png"), "--out", str(tmp_path / "g.png"),
+                 "--altitude", "100"]) == 2
+    assert "not a readable image" in _err_lines(capsys)[0]
+
+
+# --- the CLI holds no science -------------------------------------------------------------------------------------
+
+def test_the_cli_imports_only_the_app_layer_and_the_errors():
+    import ast
+    from pathlib import Path
+
+    import massol.cli.main as cli
+
+    tree = ast.parse(Path(cli.__file__).read_text())
+    imported = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("massol"):
+            imported.add(node.module)
+        elif isinstance(node, ast.Import):
+            imported |= {a.name for a in node.names if a.name.startswith("massol")}
+    allowed = {"massol.errors", "massol.sim.scenario"}  # the scenario module only for ConfigError
+    assert {m for m in imported if not m.startswith("massol.app")} <= allowed, imported
+
+
+def test_task_tables_choose_the_metrics_not_the_result_keys():
+    from massol.app.experiments import TASK_TABLES, table_spec
+    from massol.core.metrics import TABLE_METRICS
+    from massol.sim.scenario import ConfigError
+
+    assert table_spec("localization").metrics == tuple(TABLE_METRICS)
+    assert table_spec("landing").by_steps and "landing_distance" in table_spec("landing").metrics
+    assert set(TASK_TABLES) >= {"localization", "landing"}
+    with pytest.raises(ConfigError, match="no result table"):
+        table_spec("juggling")
+
+
+def test_app_runs_an_experiment_without_the_cli(tmp_path):
+    from massol.app.experiments import builtin_sweep, run_experiment
+
+    exp = run_experiment(builtin_sweep("fig3_3", runs=2, steps=3, agents=[1, 2]), workers=1)
+    assert exp.table_keys == ("p",)
+    assert len(exp.rows) == 3 * 2 and exp.payload["elapsed_s"] >= 0
+    table = exp.format_table()
+    assert "fraction_correct" in table and "map_confidence" in table
+    written = exp.save(tmp_path / "r.json", tmp_path / "plots")
+    assert tmp_path / "r.json" in written and (tmp_path / "plots" / "distance_error.png").exists()
+    assert set(json.loads((tmp_path / "r.json").read_text())) >= {"config", "results", "swept", "elapsed_s"}

@@ -1,0 +1,105 @@
+"""``massol demo``: the main job on the embedded default data, end to end.
+
+Build a semantic map of real satellite imagery (Longmont, CO), judge it,
+localize 1-4 agents on it (chapter 5) with the dissertation's sensor and the
+best one, run the chapter-6 landing experiment, animate four agents' beliefs,
+and finish with a small figure 3-3 on synthetic set worlds.  Everything goes
+into one folder: ``report.md``, ``semantic_map.png``, ``map_evaluation.json``,
+``landing_map.png``, ``beliefs.gif``, one ``NAME.json`` and ``plots_NAME/``
+per experiment.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Callable
+
+from massol.app.experiments import Experiment, builtin_sweep, run_experiment
+from massol.app.maps import DEMO_EVALUATION_METRICS, format_evaluation
+
+REAL_EXPERIMENTS = ("ch5_real_10x10", "ch5_real_best_10x10")
+LANDING_EXPERIMENT = "ch6_real_10x10"
+
+
+@dataclass(frozen=True)
+class DemoResult:
+    """Where the demo wrote its outputs, and the experiments it ran (by output name)."""
+
+    out_dir: Path
+    report: Path
+    experiments: dict[str, Experiment] = field(default_factory=dict)
+    files: tuple[Path, ...] = ()
+
+
+def run_demo(out_dir: str | Path = "massol-demo", runs: int = 200, real_runs: int = 100, quiet: bool = False,
+             say: Callable[..., None] = print, workers: int | None = None) -> DemoResult:
+    """Run the demo into ``out_dir``: ``runs`` Monte Carlo runs per point of the
+    synthetic figure 3-3 part, ``real_runs`` per point of the real-imagery part.
+    ``say`` receives the progress lines and tables (nothing when ``quiet``)."""
+    from massol.landing.sites import goodness, load_weights
+    from massol.report.plots import belief_animation, plot_landing_map, plot_semantic_map
+    from massol.sim.harness import trace
+    from massol.vision.datasets import longmont_maps, longmont_pair
+    from massol.vision.mapping import evaluate_queries
+
+    if quiet:
+        say = _silent
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files: list[Path] = []
+    experiments: dict[str, Experiment] = {}
+
+    def experiment(name: str, sweep, title: str) -> Experiment:
+        exp = run_experiment(sweep, title=title, workers=workers, quiet=quiet)
+        files.extend(exp.save(out / f"{name}.json", out / f"plots_{name}"))
+        say(exp.headline())
+        say(exp.format_table())
+        experiments[name] = exp
+        return exp
+
+    lines = ["# massol demo\n"]
+    say("1/6 semantic maps of Longmont, CO (WorldView-3 map, WorldView-2 flight views), EfficientNet-Lite0 ...")
+    world_map, queries = longmont_maps(10, 10)
+    files.append(plot_semantic_map(world_map, out / "semantic_map.png"))
+
+    say("2/6 judging the map: descriptor x distance x likelihood x matching ...")
+    rows = evaluate_queries(world_map, queries[0])
+    (out / "map_evaluation.json").write_text(json.dumps(rows, indent=1))
+    files.append(out / "map_evaluation.json")
+    lines += ["## Map evaluation (WorldView-2 multispectral queries against the WorldView-3 map, 10x10)\n",
+              format_evaluation(rows, DEMO_EVALUATION_METRICS, markdown=True), ""]
+
+    for name in REAL_EXPERIMENTS:
+        say(f"3/6 chapter-5 experiment {name} ({real_runs} runs x 400 steps x 1-4 agents) ...")
+        exp = experiment(name, builtin_sweep(name, runs=real_runs), name)
+        lines += [f"## {name}: {real_runs} runs x {exp.sweep.base.steps} steps\n",
+                  exp.sweep.base.description.replace("\n", " ") + "\n", exp.format_table(markdown=True), ""]
+
+    say("4/6 chapter-6 landing experiment (Algorithm 2) and the landing map ...")
+    weights, _, _ = load_weights("imagenet1k").vector(world_map.categories)
+    files.append(plot_landing_map(goodness(world_map.probs, weights), out / "landing_map.png",
+                                  title="landing goodness of the WorldView-3 map (10x10)"))
+    exp = experiment(LANDING_EXPERIMENT, builtin_sweep(LANDING_EXPERIMENT, runs=real_runs), LANDING_EXPERIMENT)
+    lines += [f"## {LANDING_EXPERIMENT}: landing scores shared by Algorithm 2, {real_runs} runs\n",
+              exp.sweep.base.description.replace("\n", " ") + "\n", exp.format_table(markdown=True), ""]
+
+    say("5/6 animation of four agents' beliefs ...")
+    sc = replace(builtin_sweep("ch5_real_10x10").base, agents=4, steps=120)
+    files.append(belief_animation(trace(sc), out / "beliefs.gif", background=longmont_pair().satellite.rgb, every=3,
+                                  title="ch5_real_10x10, 4 agents"))
+
+    say(f"6/6 figure 3-3 on synthetic set worlds ({runs} runs) ...")
+    exp = experiment("fig3_3", builtin_sweep("fig3_3", runs=runs, name="figure 3-3 (small)"), "figure 3-3 demo")
+    lines += [f"## Figure 3-3 on synthetic set worlds: {runs} runs x {exp.sweep.base.steps} steps\n",
+              exp.format_table(markdown=True), ""]
+
+    report = out / "report.md"
+    report.write_text("\n".join(lines))
+    files.append(report)
+    return DemoResult(out, report, experiments, tuple(files))
+
+
+def _silent(*_args, **_kwargs) -> None:
+    pass
