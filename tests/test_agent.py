@@ -237,3 +237,30 @@ def test_auto_ring_method_is_chosen_per_message():
         alone = ring_weights(q[i:i + 1], d[i:i + 1], geometry, epsilon=0.3)
         np.testing.assert_allclose(alone[0], together[i], rtol=1e-12, atol=1e-15)
         np.testing.assert_array_equal(alone[0] == 0, together[i] == 0)
+
+
+def test_live_descriptor_sensor_equals_the_precomputed_table():
+    """An agent given the descriptors themselves (as a camera would produce
+    them) computes the likelihood the simulator reads from its table."""
+    from massol.sensors.base import DescriptorObservation, ViewObservation
+    from massol.sensors.descriptor_world import DescriptorSensor, LiveDescriptorSensor, build_descriptor_world
+    from massol.world.semantic_map import SemanticMap
+
+    rng = np.random.default_rng(4)
+    rows, cols, cats = 4, 5, 6
+    base = rng.dirichlet(np.full(cats, 0.4), size=(rows, cols))
+    hp = rng.dirichlet(np.full(cats, 0.4), size=(rows, cols, 8))
+    names = tuple(f"c{i}" for i in range(cats))
+    m = SemanticMap(probs=base, categories=names, classifier="t", heading_probs=hp)
+    q = SemanticMap(probs=hp[:, :, 0], categories=names, classifier="t", heading_probs=hp[::-1, ::-1])
+    for aware in (False, True):
+        world = build_descriptor_world(m, [q], "probs", "hellinger", "exponential", heading_aware=aware, tau=0.05)
+        live = LiveDescriptorSensor.of_map(m, "probs", "hellinger", "exponential", heading_aware=aware, tau=0.05)
+        tiles = np.array([[7, 8, 2, 12]])  # own tile, then three adjacent tiles
+        heading = 3
+        view = world.view_index(tiles, 0, heading)
+        seen = np.array([[True, True, False, True]])
+        table_ll = DescriptorSensor(world).log_likelihood(ViewObservation(view, seen, 1), 8)
+        desc = q.heading_probs.reshape(rows * cols, 8, cats)[tiles, heading]
+        live_ll = live.log_likelihood(DescriptorObservation(desc, seen, 1), 8)
+        np.testing.assert_allclose(live_ll, table_ll, rtol=1e-12, atol=1e-12)

@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from massol.analysis import entropy as ent
+from massol.core.metrics import entropy_bits
 from massol.cli.main import main
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
@@ -40,10 +41,10 @@ def test_lemma_4_3_1_single_agent_perfect_sensing_has_log_S(sets):
     rng = np.random.default_rng(sets)
     labels = rng.permutation(np.repeat(np.arange(sets), 6)).reshape(sets * 2, 3)
     b = ent.single_agent_belief(labels, sets, 0, 1.0)
-    assert ent.shannon_entropy(b) == pytest.approx(np.log2(6))
+    assert entropy_bits(b, axes=None) == pytest.approx(np.log2(6))
     # ... and no p does better (lemma 4.3.1, second statement)
     for p in np.linspace(0.51, 1.0, 12):
-        assert ent.shannon_entropy(ent.single_agent_belief(labels, sets, 0, p)) >= np.log2(6) - 1e-12
+        assert entropy_bits(ent.single_agent_belief(labels, sets, 0, p), axes=None) >= np.log2(6) - 1e-12
 
 
 @st.composite

@@ -25,14 +25,8 @@ import numpy as np
 
 from massol.cooperation.messages import set_message, spread_set_message
 from massol.cooperation.rings import RingGeometry, ring_weights
-
-
-def shannon_entropy(p: np.ndarray, axis=None) -> np.ndarray:
-    """Shannon entropy in bits (eq. 4.6); ``0 log 0 = 0``."""
-    p = np.asarray(p, dtype=float)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        terms = np.where(p > 0, -p * np.log2(np.where(p > 0, p, 1.0)), 0.0)
-    return terms.sum(axis=axis)
+from massol.core.filter import map_margin
+from massol.core.metrics import entropy_bits
 
 
 @dataclass(frozen=True)
@@ -56,8 +50,8 @@ def grouping_decomposition(belief: np.ndarray, labels: np.ndarray, sets: int) ->
     within = 0.0
     for m in range(sets):
         if probs[m] > 0:
-            within += probs[m] * float(shannon_entropy(b[lab == m] / probs[m]))
-    return Grouping(total=float(shannon_entropy(b)), between=float(shannon_entropy(probs)), within=within, set_probs=probs)
+            within += probs[m] * float(entropy_bits(b[lab == m] / probs[m], axes=None))
+    return Grouping(total=float(entropy_bits(b, axes=None)), between=float(entropy_bits(probs, axes=None)), within=within, set_probs=probs)
 
 
 def validate_environment(labels: np.ndarray) -> tuple[np.ndarray, int]:
@@ -117,12 +111,6 @@ def multi_agent_belief(labels: np.ndarray, sets: int, agent_k: tuple[int, int], 
     return b
 
 
-def map_margin(belief: np.ndarray) -> float:
-    """``P(best) - P(second best)`` of a belief."""
-    top = np.sort(np.asarray(belief).ravel())[::-1]
-    return float(top[0] - top[1]) if top.size > 1 else 1.0
-
-
 @dataclass(frozen=True)
 class EntropyComparison:
     """Chapter-4 comparison at one p (entropies in bits)."""
@@ -159,7 +147,7 @@ def compare(labels: np.ndarray, agent_k: tuple[int, int], agent_h: tuple[int, in
         entropy_multi=multi.total,
         between_term=multi.between - single.between,
         within_term=multi.within - single.within,
-        map_margin_multi=map_margin(multi_b),
+        map_margin_multi=float(map_margin(np.asarray(multi_b)[..., None])),
         map_correct_multi=correct,
     )
 

@@ -44,8 +44,9 @@ TABLE_METRICS = (
 )
 
 
-def entropy_bits(belief: np.ndarray, axes: tuple[int, ...] = (-3, -2, -1)) -> np.ndarray:
-    """Shannon entropy in bits over ``axes`` (eq. 4.6, log base 2); 0 log 0 = 0."""
+def entropy_bits(belief: np.ndarray, axes: tuple[int, ...] | None = (-3, -2, -1)) -> np.ndarray:
+    """Shannon entropy in bits over ``axes`` (eq. 4.6, log base 2; None: every
+    axis); 0 log 0 = 0."""
     b = np.asarray(belief, dtype=float)
     with np.errstate(divide="ignore", invalid="ignore"):
         terms = np.where(b > 0, -b * np.log2(np.where(b > 0, b, 1.0)), 0.0)

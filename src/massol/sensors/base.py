@@ -42,6 +42,19 @@ class ViewObservation(NamedTuple):
     depth: int
 
 
+class DescriptorObservation(NamedTuple):
+    """Descriptors computed in flight (category probabilities or embeddings
+    of what the camera sees).
+
+    ``descriptor`` ``(..., 1 + 3 * depth, E)``: own tile first, then the
+    adjacent tiles; ``seen`` and ``depth`` as in :class:`ViewObservation`.
+    """
+
+    descriptor: np.ndarray
+    seen: np.ndarray
+    depth: int
+
+
 @runtime_checkable
 class Sensor(Protocol):
     """A sensor model over an ``H x W`` map with ``D`` headings."""

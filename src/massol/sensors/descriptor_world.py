@@ -26,7 +26,7 @@ from scipy.special import logsumexp
 
 from massol.sensors import descriptor as dsc
 from massol.sensors.adjacent import combine_log_observations
-from massol.sensors.base import ViewObservation
+from massol.sensors.base import DescriptorObservation, ViewObservation
 from massol.world.semantic_map import MapError, SemanticMap, check_compatible
 
 DESCRIPTORS = ("probs", "embedding")
@@ -101,17 +101,33 @@ def build_descriptor_world(world_map: SemanticMap, queries: list[SemanticMap], d
         tau = calibrate_temperature(world_map, descriptor, distance)  # the map's own augmentations, never the flight
     Dm = 8 if heading_aware else 1
     table = np.empty((N, len(queries), 8, H, W, Dm))
+    log_neutral = np.empty((N, len(queries), 8))
+    index = dsc.NeighbourIndex(ref, distance, candidates=ann_candidates) if ann_candidates else None
     for v, q in enumerate(queries):
         qd = q.descriptor(descriptor, per_heading=True).reshape(N * 8, -1)  # (tile, heading) rows
-        if ann_candidates:
-            d = dsc.NeighbourIndex(ref, distance, candidates=ann_candidates).distances(qd)
-        else:
-            d = dsc.distances(qd, ref, distance)
-        table[:, v] = dsc.log_likelihood(d, likelihood, tau=tau).reshape(N, 8, H, W, Dm)
-    table -= table.max(axis=(3, 4, 5), keepdims=True)
-    log_neutral = logsumexp(table, axis=(3, 4, 5)) - np.log(H * W * Dm)
+        maps, neutral = log_likelihood_maps(qd, ref, H, W, distance, likelihood, tau, index)
+        table[:, v] = maps.reshape(N, 8, H, W, Dm)
+        log_neutral[:, v] = neutral.reshape(N, 8)
     desc = f"{descriptor}/{distance}/{likelihood}" + ("/heading-aware" if heading_aware else "")
     return DescriptorWorld(table, log_neutral, H, W, heading_aware, tau, desc)
+
+
+def log_likelihood_maps(query: np.ndarray, reference: np.ndarray, rows: int, cols: int, distance: str,
+                        likelihood: str, tau: float | None, index: dsc.NeighbourIndex | None = None):
+    """Eqs. 5.1-5.2 (or the exponential likelihood) for ``(Q, E)`` observed
+    descriptors against ``(H * W * Dm, E)`` map descriptors (tile-major, then
+    heading when the map is heading-aware).
+
+    Returns ``(log_maps (Q, H, W, Dm), log_neutral (Q,))``: each map shifted
+    to maximum zero, and the log of its mean (the factor for a hypothesis
+    whose predicted tile is off the map).
+    """
+    Dm = reference.shape[0] // (rows * cols)
+    d = index.distances(query) if index is not None else dsc.distances(query, reference, distance)
+    maps = dsc.log_likelihood(d, likelihood, tau=tau)
+    maps -= maps.max(axis=-1, keepdims=True)
+    neutral = logsumexp(maps, axis=-1) - np.log(maps.shape[-1])
+    return maps.reshape(len(query), rows, cols, Dm), neutral
 
 
 @dataclass(frozen=True)
@@ -142,6 +158,43 @@ class DescriptorSensor:
         log_neutral = self.world.log_neutral.reshape(-1)[view]
         return combine_log_observations(log_maps, np.asarray(observation.seen), log_neutral, observation.depth,
                                         headings)
+
+
+@dataclass(frozen=True)
+class LiveDescriptorSensor:
+    """The descriptor sensor for descriptors computed in flight (a camera
+    frame through the classifier): distances to the map are computed for
+    each observation, not read from a table.
+
+    ``reference`` ``(H * W * Dm, E)``: the map's descriptors, tile-major (and
+    per heading when ``Dm = 8``); an observation is a
+    :class:`~massol.sensors.base.DescriptorObservation`.
+    """
+
+    reference: np.ndarray
+    rows: int
+    cols: int
+    distance: str = "euclidean"
+    likelihood: str = "inverse"
+    tau: float | None = None
+
+    @classmethod
+    def of_map(cls, world_map: SemanticMap, descriptor: str = "probs", distance: str = "euclidean",
+               likelihood: str = "inverse", heading_aware: bool = False, tau: float | None = None):
+        """The live sensor of a semantic map (``tau`` fit on the map's own rotations when needed)."""
+        if likelihood == "exponential" and tau is None:
+            tau = calibrate_temperature(world_map, descriptor, distance)
+        ref = world_map.descriptor(descriptor, per_heading=heading_aware)
+        return cls(ref.reshape(-1, ref.shape[-1]), world_map.rows, world_map.cols, distance, likelihood, tau)
+
+    def log_likelihood(self, observation: DescriptorObservation, headings: int) -> np.ndarray:
+        """``log P(z | x)``, ``(..., H, W, headings)``; see :func:`combine_log_observations`."""
+        desc = np.asarray(observation.descriptor, dtype=float)
+        lead = desc.shape[:-1]
+        maps, neutral = log_likelihood_maps(desc.reshape(-1, desc.shape[-1]), self.reference, self.rows, self.cols,
+                                            self.distance, self.likelihood, self.tau)
+        return combine_log_observations(maps.reshape(lead + maps.shape[1:]), np.asarray(observation.seen),
+                                        neutral.reshape(lead), observation.depth, headings)
 
 
 def view_of(world: DescriptorWorld, tiles_r: np.ndarray, tiles_c: np.ndarray, heading: np.ndarray,
