@@ -279,3 +279,17 @@ def test_app_runs_an_experiment_without_the_cli(tmp_path):
     written = exp.save(tmp_path / "r.json", tmp_path / "plots")
     assert tmp_path / "r.json" in written and (tmp_path / "plots" / "distance_error.png").exists()
     assert set(json.loads((tmp_path / "r.json").read_text())) >= {"config", "results", "swept", "elapsed_s"}
+
+
+def test_plot_helpers_draw_into_given_axes():
+    import numpy as np
+
+    from massol.report import plots
+
+    plt = plots._pyplot()
+    fig, (a1, a2) = plt.subplots(1, 2)
+    rows = [{"p": 0.8, "agents": k, "fraction_correct": 0.1 * k, "fraction_correct_se": 0.01} for k in (1, 2)]
+    assert plots.draw_metric(rows, ["p"], "fraction_correct", ax=a1) is fig
+    assert plots.draw_landing_map(np.random.default_rng(0).random((4, 4)), ax=a2) is fig
+    assert len(a1.patches) == 2 and a2.images
+    plt.close(fig)

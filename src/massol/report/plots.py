@@ -3,6 +3,10 @@
 Plots follow figures 3-3, 3-4 and 5-7..5-12: one PNG per metric, bars per
 agent count grouped by the other swept knobs (p, ...), with standard-error
 whiskers.  matplotlib is imported lazily with the Agg backend.
+
+Each ``plot_*`` writes a file; its ``draw_*`` twin draws the same picture into
+given axes (or a new figure) and returns the figure, for notebooks and
+composite figures.  Saving stays here at the edge (:func:`_save`).
 """
 
 from __future__ import annotations
@@ -54,50 +58,65 @@ def format_table(rows: Sequence[dict[str, Any]], swept: Sequence[str], metrics: 
 def plot_metrics(rows: Sequence[dict[str, Any]], swept: Sequence[str], out_dir: str | Path, title: str = "",
                  metrics: Sequence[str] = TABLE_METRICS) -> list[Path]:
     """One grouped bar chart per metric; returns the PNG paths written."""
-    plt = _pyplot()
-    import numpy as np
-
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    for metric in metrics:
+        if all(r.get(metric) is None for r in rows):
+            continue
+        fig = draw_metric(rows, swept, metric, title=title)
+        written.append(_save(fig, out_dir / f"{metric}.png", dpi=110))
+    return written
+
+
+def draw_metric(rows: Sequence[dict[str, Any]], swept: Sequence[str], metric: str, ax=None, title: str = ""):
+    """Bars of ``metric`` per agent count, grouped by the swept knobs, with
+    standard-error whiskers, into ``ax`` (a new figure when None); returns the figure."""
+    import numpy as np
+
+    if ax is None:
+        _, ax = _pyplot().subplots(figsize=(6.4, 4.0))
     groups: list[tuple] = []
     for r in rows:
         g = tuple(r[k] for k in swept)
         if g not in groups:
             groups.append(g)
     agents = sorted({r["agents"] for r in rows})
-    written = []
-    for metric in metrics:
-        if all(r.get(metric) is None for r in rows):
-            continue
-        fig, ax = plt.subplots(figsize=(6.4, 4.0))
-        width = 0.8 / len(agents)
-        x = np.arange(len(groups))
-        for j, k in enumerate(agents):
-            vals, errs = [], []
-            for g in groups:
-                match = [r for r in rows if r["agents"] == k and tuple(r[s] for s in swept) == g]
-                v = match[0].get(metric) if match else None
-                e = match[0].get(metric + "_se") if match else None
-                vals.append(np.nan if v is None else v)
-                errs.append(0.0 if e is None else e)
-            ax.bar(x + (j - (len(agents) - 1) / 2) * width, vals, width, yerr=errs, capsize=2, label=f"{k} agent{'s' if k > 1 else ''}")
-        ax.set_xticks(x)
-        ax.set_xticklabels([", ".join(f"{s}={v}" for s, v in zip(swept, g)) or "all" for g in groups])
-        ax.set_ylabel(LABELS.get(metric, metric))
-        ax.set_title(f"{title}: {metric}" if title else metric)
-        ax.legend(fontsize="small")
-        ax.grid(axis="y", alpha=0.3)
-        written.append(_save(fig, out_dir / f"{metric}.png", dpi=110))
-    return written
+    width = 0.8 / len(agents)
+    x = np.arange(len(groups))
+    for j, k in enumerate(agents):
+        vals, errs = [], []
+        for g in groups:
+            match = [r for r in rows if r["agents"] == k and tuple(r[s] for s in swept) == g]
+            v = match[0].get(metric) if match else None
+            e = match[0].get(metric + "_se") if match else None
+            vals.append(np.nan if v is None else v)
+            errs.append(0.0 if e is None else e)
+        ax.bar(x + (j - (len(agents) - 1) / 2) * width, vals, width, yerr=errs, capsize=2, label=f"{k} agent{'s' if k > 1 else ''}")
+    ax.set_xticks(x)
+    ax.set_xticklabels([", ".join(f"{s}={v}" for s, v in zip(swept, g)) or "all" for g in groups])
+    ax.set_ylabel(LABELS.get(metric, metric))
+    ax.set_title(f"{title}: {metric}" if title else metric)
+    ax.legend(fontsize="small")
+    ax.grid(axis="y", alpha=0.3)
+    return ax.figure
 
 
 def plot_entropy(curves: dict, path: str | Path, title: str = "") -> Path:
     """Figures 4-2 / 4-4: entropies against p, the eq. 4.33 difference and the MAP margin."""
-    plt = _pyplot()
+    return _save(draw_entropy(curves, title=title), path, dpi=110)
+
+
+def draw_entropy(curves: dict, axes=None, title: str = ""):
+    """The two panels of :func:`plot_entropy` into ``axes`` (a pair; a new
+    figure when None); returns the figure."""
     import numpy as np
 
+    if axes is None:
+        _, axes = _pyplot().subplots(1, 2, figsize=(10, 4))
+    a1, a2 = axes
+    fig = a1.figure
     p = np.asarray(curves["p"])
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
     a1.plot(p, curves["entropy_single"], label="single agent")
     a1.plot(p, curves["entropy_multi"], label="multi-agent")
     a1.axhline(curves["entropy_single_perfect"], color="grey", ls=":", label="single agent, p = 1")
@@ -110,20 +129,27 @@ def plot_entropy(curves: dict, path: str | Path, title: str = "") -> Path:
     a2.axhline(0, color="k", lw=0.5)
     a2.set_xlabel("p"); a2.legend(fontsize="small"); a2.grid(alpha=0.3)
     fig.suptitle(title)
-    return _save(fig, path, dpi=110)
+    return fig
 
 
 def plot_semantic_map(m, path: str | Path, top: int = 1) -> Path:
     """Figures 5-1/5-2 analogue: each tile coloured by its top category,
     labelled with its ``top`` categories and their probabilities, beside the
     map-wide mean of the most present categories."""
-    plt = _pyplot()
+    return _save(draw_semantic_map(m, top=top), path, dpi=100)
+
+
+def draw_semantic_map(m, top: int = 1, axes=None):
+    """The two panels of :func:`plot_semantic_map` into ``axes`` (a pair; a new
+    figure when None); returns the figure."""
     import numpy as np
 
+    if axes is None:
+        _, axes = _pyplot().subplots(1, 2, figsize=(13, 6), gridspec_kw={"width_ratios": [1.3, 1]})
+    a1, a2 = axes
     probs = m.probs
     best = probs.argmax(axis=-1)
     uniq, idx = np.unique(best, return_inverse=True)
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(13, 6), gridspec_kw={"width_ratios": [1.3, 1]})
     a1.imshow(idx.reshape(best.shape), cmap="tab20", interpolation="nearest")
     size = max(4, 9 - max(m.rows, m.cols) // 3)
     for r in range(m.rows):
@@ -138,7 +164,7 @@ def plot_semantic_map(m, path: str | Path, top: int = 1) -> Path:
     a2.barh(range(len(order))[::-1], mean[order])
     a2.set_yticks(range(len(order))[::-1]); a2.set_yticklabels([m.categories[i] for i in order], fontsize=7)
     a2.set_title("mean probability over the map (top 25)")
-    return _save(fig, path, dpi=100)
+    return a1.figure
 
 
 def belief_animation(trace: dict, path: str | Path, background=None, every: int = 4, fps: int = 8,
@@ -188,20 +214,26 @@ def _belief_alpha(b):
 
 def plot_landing_map(g, path: str | Path, title: str = "") -> Path:
     """Figure 6-1 analogue: lighter tiles are better landing sites; ranks written in."""
-    plt = _pyplot()
+    return _save(draw_landing_map(g, title=title), path, dpi=100)
+
+
+def draw_landing_map(g, ax=None, title: str = ""):
+    """:func:`plot_landing_map` into ``ax`` (a new figure when None); returns the figure."""
     import numpy as np
 
+    if ax is None:
+        _, ax = _pyplot().subplots(figsize=(6, 5.5))
+    fig = ax.figure
     g = np.asarray(g)
     ranks = np.empty(g.size, int)
     ranks[np.argsort(-g.ravel())] = np.arange(1, g.size + 1)
-    fig, ax = plt.subplots(figsize=(6, 5.5))
     im = ax.imshow(g, cmap="gray", interpolation="nearest")
     if g.size <= 400:
         for (r, c), v in np.ndenumerate(ranks.reshape(g.shape)):
             ax.text(c, r, str(v), ha="center", va="center", fontsize=7, color="red")
     fig.colorbar(im, ax=ax, label="goodness g (eq. 6.1)")
     ax.set_title(title or "landing goodness (rank in red)")
-    return _save(fig, path, dpi=100)
+    return fig
 
 
 def _pyplot():
