@@ -264,3 +264,19 @@ def test_live_descriptor_sensor_equals_the_precomputed_table():
         desc = q.heading_probs.reshape(rows * cols, 8, cats)[tiles, heading]
         live_ll = live.log_likelihood(DescriptorObservation(desc, seen, 1), 8)
         np.testing.assert_allclose(live_ll, table_ll, rtol=1e-12, atol=1e-12)
+
+
+def test_simulate_engine_online_from_the_command_line(tmp_path):
+    """``massol simulate --engine online`` writes the batched engine's JSON (all but the timing)."""
+    import json
+
+    from massol.cli.main import main
+
+    out = {}
+    for engine in ("batched", "online"):
+        path = tmp_path / f"{engine}.json"
+        assert main(["simulate", "--config", "ch5_synthetic", "--runs", "3", "--steps", "24", "--agents", "1,2",
+                     "--quiet", "--workers", "1", "--engine", engine, "--json", str(path)]) == 0
+        out[engine] = json.loads(path.read_text())
+        out[engine].pop("elapsed_s")
+    _assert_json_close(out["batched"], out["online"])
