@@ -117,13 +117,13 @@ def bench_big_map(repeats: int = 3) -> float:
         belief = agent_steps.predict(belief, model, rng.integers(0, model.n_moves, size=(1, K)), 0.9)
         sensed = agent_steps.sense(belief, sensor, SetObservation(rng.integers(0, 8, size=(1, K, 10)), 3))
         belief = sensed.posterior
-        q = broadcast.tile_distribution(broadcast.build(belief, sensed.log_likelihood))[0]  # (K, H, W)
+        q = broadcast.tile_distribution(broadcast.build(belief, sensed.likelihood))[0]  # (K, H, W)
         kk, hh = np.nonzero(~np.eye(K, dtype=bool))
         d = np.hypot(*(pos[kk] - pos[hh]).T) + rng.uniform(-0.1, 0.1, len(kk))
-        log_w = agent_steps.ring_log_likelihood(q, d, ranging, geometry, source=hh)
-        per_pair = np.zeros((1, K, K, H, W))
-        per_pair[0, kk, hh] = log_w
-        belief = agent_steps.fuse_rings(belief, per_pair.sum(axis=2)).posterior
+        rings = agent_steps.ring_likelihood(q, d, ranging, geometry, source=hh)
+        per_pair = np.ones((1, K, K, H, W))
+        per_pair[0, kk, hh] = rings
+        belief = agent_steps.fuse_rings(belief, per_pair.prod(axis=2)).posterior
         times.append(time.perf_counter() - t0)
     return float(np.median(times[1:]))
 

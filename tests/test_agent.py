@@ -16,7 +16,7 @@ from massol.sensors.base import SetObservation
 from massol.sensors.sets import SetSensor
 from massol.sim import localization
 from massol.sim.scenario import Scenario, Sweep
-from massol.sim.streams import BlockStream
+from massol.sim.streams import AgentStreams
 from massol.sim.sweep import run_sweep
 from massol.sim.worlds import DescriptorWorldModel, SetWorldModel
 
@@ -95,16 +95,19 @@ def test_semantic_world_with_a_tiny_temperature_runs_in_both_engines():
 
 def test_streams_do_not_depend_on_the_block_size():
     ids = np.array([3, 7])
-    long = BlockStream(11, ids, 2, "sensing", (4,), block=128)
-    short = BlockStream(11, ids, 2, "sensing", (4,), block=1)
-    odd = BlockStream(11, ids, 2, "sensing", (4,), block=7)
+    streams = [AgentStreams(11, ids, 2, 4, block=b) for b in (128, 1, 7)]
+    np.testing.assert_array_equal(streams[0].start, streams[1].start)
     for t in range(40):
-        np.testing.assert_array_equal(long.at(t), short.at(t))
-        np.testing.assert_array_equal(long.at(t), odd.at(t))
-    other = BlockStream(11, ids, 2, "ranging", (4,), block=1)
-    assert not np.array_equal(other.at(0), BlockStream(11, ids, 2, "sensing", (4,), block=1).at(0))
+        draws = [s.at(t) for s in streams]
+        for d in draws[1:]:
+            for a, b in zip(draws[0], d):
+                np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(draws[0].ranging, draws[0].loss)
+    # an agent's flight draws do not depend on how many agents fly
+    more = AgentStreams(11, ids, 4, 4, block=1)
+    np.testing.assert_array_equal(more.start[:, :2], streams[0].start)
     with pytest.raises(ValueError, match="step by step"):
-        short.at(5)
+        streams[1].at(45)
 
 
 def test_memory_does_not_grow_with_the_flight():
@@ -185,13 +188,16 @@ def test_agent_refuses_bad_use():
 
 
 def test_gaussian_ranging_model_measures_and_weighs():
+    from scipy import stats
+
     r = GaussianRanging(0.5, outlier=0.01)
     rng = np.random.default_rng(0)
-    d = r.measure(np.full(20000, 3.0), r.draw(rng, (20000,)))
-    assert d.mean() == pytest.approx(3.0, abs=0.02) and d.std() == pytest.approx(0.5, abs=0.02)
+    d = r.measure(np.full(20000, 3.0), rng.random(20000))
+    assert stats.kstest((d - 3.0) / 0.5, "norm").pvalue > 1e-3
+    assert np.isfinite(r.measure(np.zeros(2), np.array([0.0, 1.0 - 2**-53]))).all()
     b = BoundedRanging(0.2)
-    u = b.measure(np.full(20000, 3.0), b.draw(rng, (20000,)))
-    assert u.min() >= 2.8 and u.max() <= 3.2
+    u = b.measure(np.full(20000, 3.0), rng.random(20000))
+    assert u.min() >= 2.8 and u.max() <= 3.2 and stats.kstest((u - 2.8) / 0.4, "uniform").pvalue > 1e-3
     with pytest.raises(ValueError, match="epsilon"):
         BoundedRanging(float("nan"))
     with pytest.raises(ValueError, match="sigma"):

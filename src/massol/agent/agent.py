@@ -95,7 +95,7 @@ class Agent:
             if b.shape != motion.shape:
                 raise ValueError(f"belief has shape {b.shape}, the motion model needs {motion.shape}")
             self._belief = b.copy()
-        self._last_log_likelihood: np.ndarray | None = None
+        self._last_likelihood: np.ndarray | None = None
         self._inbox: list[tuple[np.ndarray, float]] = []
         self.conflicts = 0
 
@@ -117,15 +117,15 @@ class Agent:
         """Update on one observation of this agent's sensor (eq. 3.6)."""
         res = steps.sense(self._belief, self.sensor, observation, self.on_conflict)
         self._belief = res.posterior
-        self._last_log_likelihood = res.log_likelihood
+        self._last_likelihood = res.likelihood
         self.conflicts += int(res.conflict)
 
     def message(self) -> Message:
         """This agent's broadcast: set probabilities of its belief (eq. 3.12)
         or its latest measurement (section 5.7)."""
-        if self.broadcast.name == "raw" and self._last_log_likelihood is None:
+        if self.broadcast.name == "raw" and self._last_likelihood is None:
             raise ValueError("a raw-measurement message needs an observation first")
-        return self.broadcast.build(self._belief, self._last_log_likelihood)
+        return self.broadcast.build(self._belief, self._last_likelihood)
 
     def receive(self, message: Message, distance: float) -> None:
         """Queue another agent's message with the range measured to it (tile units)."""
@@ -141,11 +141,11 @@ class Agent:
         q = np.stack([m for m, _ in self._inbox])
         d = np.array([d for _, d in self._inbox])
         self._inbox = []
-        log_w = steps.ring_log_likelihood(q, d, self.ranging, self.geometry, self.ring_method)
-        total = np.zeros(log_w.shape[1:])
-        for row in log_w:  # in arrival order, as the simulator adds them
-            total = total + row
-        res = steps.fuse_rings(self._belief, total, self.on_conflict)
+        rings = steps.ring_likelihood(q, d, self.ranging, self.geometry, self.ring_method)
+        product = np.ones(rings.shape[1:])
+        for ring in rings:  # in arrival order, as the simulator multiplies them
+            product = product * ring
+        res = steps.fuse_rings(self._belief, product, self.on_conflict)
         self._belief = res.posterior
         self.conflicts += int(res.conflict)
 

@@ -11,7 +11,7 @@ A step is
 2. :func:`sense`: the sensor's log-likelihood of the observation and the
    Bayes update (eq. 3.6);
 3. the broadcaster's message (:mod:`massol.cooperation.messages`);
-4. :func:`ring_log_likelihood` for every message received, with the
+4. :func:`ring_likelihood` for every message received, with the
    measured range (eq. 3.13);
 5. :func:`fuse_rings`: the product of every received ring in one update
    (eq. 3.14).
@@ -26,7 +26,7 @@ import numpy as np
 from massol.cooperation.ranging import Ranging
 from massol.cooperation.rings import RingGeometry
 from massol.core import motion as motion_model
-from massol.core.filter import update
+from massol.core.filter import update, update_linear
 
 
 def predict(belief: np.ndarray, model: motion_model.MotionModel, reported_move: np.ndarray | None = None,
@@ -44,41 +44,41 @@ def predict(belief: np.ndarray, model: motion_model.MotionModel, reported_move: 
 
 
 class SenseResult(NamedTuple):
-    """Posterior ``(..., H, W, D)``, the observation's log-likelihood
-    ``(..., H, W, D)`` (a raw message is built from it) and the conflict mask ``(...)``."""
+    """Posterior ``(..., H, W, D)``, the observation's likelihood ``(..., H,
+    W, D)`` scaled to maximum one (a raw message is built from it) and the
+    conflict mask ``(...)``."""
 
     posterior: np.ndarray
-    log_likelihood: np.ndarray
+    likelihood: np.ndarray
     conflict: np.ndarray
 
 
 def sense(belief: np.ndarray, sensor, observation, on_conflict: str = "reset") -> SenseResult:
     """Measurement update with the sensor's log-likelihood (eq. 3.6)."""
-    log_lik = sensor.log_likelihood(observation, belief.shape[-1])
-    res = update(belief, log_lik, on_conflict)
-    return SenseResult(res.posterior, log_lik, res.conflict)
+    res = update(belief, sensor.log_likelihood(observation, belief.shape[-1]), on_conflict)
+    return SenseResult(res.posterior, res.likelihood, res.conflict)
 
 
-def ring_log_likelihood(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geometry: RingGeometry,
-                        method: str = "auto", source: np.ndarray | None = None) -> np.ndarray:
-    """``log w`` of eq. 3.13 for ``(B,)`` messages, shifted to maximum zero, ``(B, H, W)``.
+def ring_likelihood(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geometry: RingGeometry,
+                    method: str = "auto", source: np.ndarray | None = None) -> np.ndarray:
+    """Ring weights of eq. 3.13 for ``(B,)`` messages, each divided by its peak, ``(B, H, W)`` in [0, 1].
 
     ``q`` ``(Bq, H, W)`` broadcaster tile distributions and ``source`` ``(B,)``
-    the row of ``q`` each message reads (None: one row per message).
-    ``-inf`` where the ring rules a tile out; a ring that rules out every
-    tile is all ``-inf`` (the filter keeps its prior).
+    the row of ``q`` each message reads (None: one row per message).  Zero
+    where the ring rules a tile out; a ring that rules out every tile is all
+    zero (the filter then keeps its prior).  The weights are sums of
+    probabilities (a convolution), so they stay on a linear scale.
     """
     w = ranging.ring_weights(q, distance, geometry, method=method, source=source)
     peak = w.max(axis=(-2, -1), keepdims=True)
-    with np.errstate(divide="ignore"):
-        return np.log(w) - np.log(np.where(peak > 0, peak, 1.0))
+    return w / np.where(peak > 0, peak, 1.0)
 
 
-def fuse_rings(belief: np.ndarray, ring_log_lik: np.ndarray, on_conflict: str = "reset"):
+def fuse_rings(belief: np.ndarray, ring_product: np.ndarray, on_conflict: str = "reset"):
     """Eq. 3.14: one update with the product of every received ring.
 
-    ``ring_log_lik`` ``(..., H, W)`` is the sum of the received rings' log
-    weights per listener (zero where nothing was received).  Returns the
-    filter's :class:`~massol.core.filter.UpdateResult`.
+    ``ring_product`` ``(..., H, W)`` is the product of the received rings'
+    :func:`ring_likelihood` per listener (one where nothing was received).
+    Returns the filter's :class:`~massol.core.filter.UpdateResult`.
     """
-    return update(belief, ring_log_lik[..., None], on_conflict)
+    return update_linear(belief, ring_product[..., None], on_conflict)

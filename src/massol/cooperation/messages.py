@@ -23,7 +23,6 @@ from typing import Protocol, Union
 
 import numpy as np
 
-from massol.core.filter import likelihood_distribution
 
 BROADCAST_MODES = ("sets", "raw")
 
@@ -54,25 +53,28 @@ def spread_set_message(set_probs: np.ndarray, world: np.ndarray, sets: int) -> n
     ``set_probs`` is ``(..., sets)``, ``world`` ``(..., H, W)``; returns ``(..., H, W)``.
     Empty sets carry no tiles; their probability is dropped and q renormalised.
     """
-    onehot = world[..., None] == np.arange(sets)
-    sizes = onehot.sum(axis=(-3, -2))
-    per_tile = np.divide(set_probs, sizes, out=np.zeros(np.broadcast_shapes(set_probs.shape, sizes.shape)), where=sizes > 0)
-    q = np.take_along_axis(per_tile[..., None, None, :], world[..., None].astype(np.int64), axis=-1)[..., 0]
-    q = np.broadcast_to(q, np.broadcast_shapes(q.shape, world.shape))
-    total = q.sum(axis=(-2, -1), keepdims=True)
-    return q / np.where(total > 0, total, 1.0)
+    H, W = world.shape[-2:]
+    onehot = (world[..., None] == np.arange(sets)).astype(float).reshape(world.shape[:-2] + (H * W, sets))
+    sizes = onehot.sum(axis=-2)  # |S_m|
+    per_tile = np.divide(set_probs, sizes, out=np.zeros(np.broadcast_shapes(set_probs.shape, sizes.shape)),
+                         where=sizes > 0)
+    q = (per_tile[..., None, :] @ np.swapaxes(onehot, -1, -2))[..., 0, :]  # q(j) = P_m / |S_m| for j in S_m
+    total = q.sum(axis=-1, keepdims=True)
+    return (q / np.where(total > 0, total, 1.0)).reshape(q.shape[:-1] + (H, W))
 
 
-def raw_message(log_likelihood: np.ndarray) -> np.ndarray:
+def raw_message(likelihood: np.ndarray) -> np.ndarray:
     """Raw-measurement message (section 5.7): ``P(x | z)`` of the latest
     observation under a uniform prior, marginalised over headings.
 
-    ``log_likelihood`` is ``(..., H, W, D)``; returns ``(..., H, W)``.
+    ``likelihood`` ``(..., H, W, D)`` is the observation's likelihood scaled
+    to maximum one (as the filter's update returns it); returns ``(..., H, W)``.
     """
-    ll = np.asarray(log_likelihood, dtype=float)
-    if not np.isfinite(ll.max(axis=(-3, -2, -1))).all():
-        raise ValueError("a raw-measurement message needs a finite log-likelihood somewhere")
-    return likelihood_distribution(ll).sum(axis=-1)
+    tile = np.asarray(likelihood, dtype=float).sum(axis=-1)
+    total = tile.sum(axis=(-2, -1), keepdims=True)
+    if not (np.isfinite(total).all() and (total > 0).all()):
+        raise ValueError("a raw-measurement message needs a finite, non-zero likelihood")
+    return tile / total
 
 
 @dataclass(frozen=True)
@@ -97,10 +99,10 @@ class MessageKind(Protocol):
 
     name: str
 
-    def build(self, belief: np.ndarray, log_likelihood: np.ndarray) -> Message:
+    def build(self, belief: np.ndarray, likelihood: np.ndarray) -> Message:
         """The message of an agent whose belief (after its own update) is
         ``belief`` ``(..., H, W, D)`` and whose latest observation had
-        ``log_likelihood`` ``(..., H, W, D)``."""
+        ``likelihood`` ``(..., H, W, D)`` (scaled to maximum one)."""
         ...
 
     def tile_distribution(self, message: Message) -> np.ndarray:
@@ -117,7 +119,7 @@ class SetBroadcast:
     sets: int
     name: str = "sets"
 
-    def build(self, belief: np.ndarray, log_likelihood: np.ndarray | None = None) -> SetMessage:
+    def build(self, belief: np.ndarray, likelihood: np.ndarray | None = None) -> SetMessage:
         return SetMessage(set_message(belief, self.labels, self.sets))
 
     def tile_distribution(self, message: SetMessage) -> np.ndarray:
@@ -130,8 +132,8 @@ class RawBroadcast:
 
     name: str = "raw"
 
-    def build(self, belief: np.ndarray | None, log_likelihood: np.ndarray) -> RawMessage:
-        return RawMessage(raw_message(log_likelihood))
+    def build(self, belief: np.ndarray | None, likelihood: np.ndarray) -> RawMessage:
+        return RawMessage(raw_message(likelihood))
 
     def tile_distribution(self, message: RawMessage) -> np.ndarray:
         return message.tile_probs

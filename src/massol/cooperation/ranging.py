@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
+from scipy.special import ndtri
 
 from massol.cooperation.rings import RingGeometry, ring_weights
 
@@ -29,12 +30,8 @@ class Ranging(Protocol):
 
     noise: str
 
-    def draw(self, rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
-        """Standardised noise draws for :meth:`measure`."""
-        ...
-
-    def measure(self, true_distance: np.ndarray, draws: np.ndarray) -> np.ndarray:
-        """Measured ranges from true distances and :meth:`draw`'s draws (broadcast)."""
+    def measure(self, true_distance: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Measured ranges from true distances and uniforms ``u`` on [0, 1) (broadcast)."""
         ...
 
     def ring_weights(self, q: np.ndarray, distance: np.ndarray, geometry: RingGeometry, method: str = "auto",
@@ -54,11 +51,8 @@ class BoundedRanging:
         if not (np.isfinite(self.epsilon) and self.epsilon >= 0):
             raise ValueError(f"epsilon must be a finite number >= 0 (tiles), got {self.epsilon}")
 
-    def draw(self, rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
-        return rng.random(shape)
-
-    def measure(self, true_distance: np.ndarray, draws: np.ndarray) -> np.ndarray:
-        return np.asarray(true_distance) + (2.0 * np.asarray(draws) - 1.0) * self.epsilon
+    def measure(self, true_distance: np.ndarray, u: np.ndarray) -> np.ndarray:
+        return np.asarray(true_distance) + (2.0 * np.asarray(u) - 1.0) * self.epsilon
 
     def ring_weights(self, q, distance, geometry, method="auto", source=None):
         return ring_weights(q, distance, geometry, noise="bounded", epsilon=self.epsilon, method=method, source=source)
@@ -79,11 +73,10 @@ class GaussianRanging:
         if not 0 <= self.outlier < 1:
             raise ValueError(f"outlier weight must lie in [0, 1), got {self.outlier}")
 
-    def draw(self, rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
-        return rng.standard_normal(shape)
-
-    def measure(self, true_distance: np.ndarray, draws: np.ndarray) -> np.ndarray:
-        return np.asarray(true_distance) + self.sigma * np.asarray(draws)
+    def measure(self, true_distance: np.ndarray, u: np.ndarray) -> np.ndarray:
+        # The normal quantile of the uniform (u = 0 has probability 2^-53: kept finite).
+        z = ndtri(np.maximum(np.asarray(u, dtype=float), np.finfo(float).tiny))
+        return np.asarray(true_distance) + self.sigma * z
 
     def ring_weights(self, q, distance, geometry, method="auto", source=None):
         return ring_weights(q, distance, geometry, noise="gaussian", sigma=self.sigma, outlier=self.outlier,

@@ -50,11 +50,14 @@ class BeliefConflictError(MassolError):
 
 class UpdateResult(NamedTuple):
     """Posterior, ``log P(z)`` under the prior (natural log, ``-inf`` where the
-    evidence contradicts the prior), and the batch mask of conflicts."""
+    evidence contradicts the prior), the batch mask of conflicts, and the
+    likelihood on the linear scale the update used (maximum one per batch
+    element, broadcastable to the posterior)."""
 
     posterior: np.ndarray
     log_evidence: np.ndarray
     conflict: np.ndarray
+    likelihood: np.ndarray | None = None
 
 
 def uniform_belief(shape: tuple[int, ...]) -> np.ndarray:
@@ -108,23 +111,64 @@ def update(belief: np.ndarray, log_likelihood: np.ndarray, on_conflict: str = "r
         raise ValueError("log-likelihood contains NaN or +inf")
     finite_shift = np.where(np.isfinite(shift), shift, 0.0)
     likelihood = np.exp(log_likelihood - finite_shift)  # max one per batch element
+    return _bayes(belief, likelihood, finite_shift, lambda: log_likelihood, on_conflict)
+
+
+def update_linear(belief: np.ndarray, likelihood: np.ndarray, on_conflict: str = "reset") -> UpdateResult:
+    """:func:`update` for a likelihood already on a linear scale.
+
+    ``likelihood`` (broadcastable to ``belief``) is ``c P(z | x)`` for some
+    ``c > 0`` per batch element: finite, non-negative, with its maximum at
+    most one (ring weights divided by their peak, eq. 3.14), so that taking
+    its logarithm only to exponentiate it again would be wasted work.  The
+    same underflow guard applies: a batch element whose product is too small
+    is redone in the log domain.  ``log_evidence`` is ``log(c P(z))``.
+    """
+    if on_conflict not in CONFLICT_POLICIES:
+        raise ValueError(f"on_conflict must be one of {CONFLICT_POLICIES}, got {on_conflict!r}")
+    belief = np.asarray(belief, dtype=float)
+    likelihood = np.asarray(likelihood, dtype=float)
+    peak = np.max(likelihood, axis=STATE_AXES, keepdims=True)
+    if not np.isfinite(peak).all():
+        raise ValueError("likelihood contains NaN or infinite values")
+    if (peak > 1.0 + 1e-12).any():
+        raise ValueError(f"a linear likelihood must be scaled to at most one, got a maximum of {float(peak.max()):.6g}")
+
+    def log_likelihood():
+        if (likelihood < 0).any():
+            raise ValueError("likelihood has negative entries")
+        with np.errstate(divide="ignore"):
+            return np.log(likelihood)
+
+    return _bayes(belief, likelihood, np.zeros(peak.shape), log_likelihood, on_conflict)
+
+
+def _bayes(belief: np.ndarray, likelihood: np.ndarray, shift: np.ndarray, log_likelihood, on_conflict: str) -> UpdateResult:
+    """The one Bayes step (eq. 3.6) behind :func:`update` and :func:`update_linear`.
+
+    ``likelihood`` is ``exp(log L - shift)``, at most one per batch element
+    (``shift`` ``(..., 1, 1, 1)`` finite); ``log_likelihood()`` returns
+    ``log L`` broadcastable to the belief (computed only when some batch
+    element needs the log domain).
+    """
     product = belief * likelihood
     total = product.sum(axis=STATE_AXES, keepdims=True)
     if not np.isfinite(total).all():
         raise ValueError("belief contains NaN or infinite values")
     with np.errstate(divide="ignore"):
-        log_evidence = np.log(total) + finite_shift
+        log_evidence = np.log(total) + shift
     small = total < _LINEAR_FLOOR
     if not small.any():
         product /= total
-        return UpdateResult(product, log_evidence[..., 0, 0, 0], np.zeros(total.shape[:-3], dtype=bool))
+        return UpdateResult(product, log_evidence[..., 0, 0, 0], np.zeros(total.shape[:-3], dtype=bool), likelihood)
     # The product underflows for some batch elements: redo those in the log
     # domain, shifting by the maximum of log prior + log likelihood (eq. 3.6).
-    shape = np.broadcast_shapes(belief.shape, log_likelihood.shape)
+    shape = np.broadcast_shapes(belief.shape, likelihood.shape)
     lead = shape[:-3]
     small = np.broadcast_to(small[..., 0, 0, 0], lead)
+    log_lik = np.broadcast_to(log_likelihood(), shape)
     with np.errstate(divide="ignore"):
-        log_joint = np.log(np.broadcast_to(belief, shape)[small]) + np.broadcast_to(log_likelihood, shape)[small]
+        log_joint = np.log(np.broadcast_to(belief, shape)[small]) + log_lik[small]
     m = np.max(log_joint, axis=STATE_AXES, keepdims=True)
     conflict_small = ~np.isfinite(m)  # -inf: zero evidence on the whole support of the prior
     m = np.where(conflict_small, 0.0, m)
@@ -139,7 +183,7 @@ def update(belief: np.ndarray, log_likelihood: np.ndarray, on_conflict: str = "r
     conflict = np.zeros(lead, dtype=bool)
     conflict[small] = conflict_small[..., 0, 0, 0]
     if not conflict.any():
-        return UpdateResult(posterior, log_ev, conflict)
+        return UpdateResult(posterior, log_ev, conflict, likelihood)
     if on_conflict == "raise":
         raise BeliefConflictError(f"evidence contradicts the belief in {int(conflict.sum())} batch element(s)")
     lik = np.broadcast_to(likelihood, shape)[conflict]
@@ -147,7 +191,7 @@ def update(belief: np.ndarray, log_likelihood: np.ndarray, on_conflict: str = "r
     keep = (on_conflict == "keep") | (lik_total <= 0.0)
     posterior[conflict] = np.where(keep, np.broadcast_to(belief, shape)[conflict],
                                    lik / np.where(lik_total > 0, lik_total, 1.0))
-    return UpdateResult(posterior, log_ev, conflict)
+    return UpdateResult(posterior, log_ev, conflict, likelihood)
 
 
 # Below this total the linear-scale product may have lost precision to
@@ -155,13 +199,6 @@ def update(belief: np.ndarray, log_likelihood: np.ndarray, on_conflict: str = "r
 # states whose product went subnormal (< 2.2e-308) lose digits, and those hold
 # less than 2.2e-298 of the posterior.
 _LINEAR_FLOOR = 1e-10
-
-
-def likelihood_distribution(log_likelihood: np.ndarray) -> np.ndarray:
-    """``P(x | z)`` under a uniform prior: the likelihood normalised over
-    states, ``(..., H, W, D)`` (the raw-measurement distribution of section 5.7)."""
-    ll = np.asarray(log_likelihood, dtype=float)
-    return update(np.full(ll.shape, 1.0 / np.prod(ll.shape[-3:])), ll, on_conflict="keep").posterior
 
 
 def map_state(belief: np.ndarray, rtol: float = MAP_TIE_RTOL) -> np.ndarray:

@@ -79,8 +79,10 @@ class SetSensor:
         table = self.log_table  # (..., M, H, W)
         lead = np.broadcast_shapes(table.shape[:-3], labels.shape[:-1])
         n = labels.shape[-1]
-        idx = np.broadcast_to(np.maximum(labels, 0), lead + (n,))[..., None, None]
-        log_maps = np.take_along_axis(np.broadcast_to(table, lead + table.shape[-3:]), idx, axis=-3)
+        # Fancy indexing over the broadcast batch axes: (..., n, H, W)
+        table = np.broadcast_to(table, lead + table.shape[-3:])
+        batch = tuple(np.arange(s).reshape((s,) + (1,) * (len(lead) - i)) for i, s in enumerate(lead))
+        log_maps = table[batch + (np.broadcast_to(np.maximum(labels, 0), lead + (n,)),)]
         # A hypothesis predicting an off-map tile: the chance 1/M of any particular label.
         log_neutral = np.full(lead + (n,), -np.log(self.sets))
         return combine_log_observations(log_maps[..., None], np.broadcast_to(seen, lead + (n,)), log_neutral,

@@ -19,7 +19,7 @@ from massol.cooperation.ranging import Ranging, ranging_model
 from massol.core import grid, motion
 from massol.sensors import adjacent
 from massol.sim.scenario import Scenario
-from massol.sim.streams import DEFAULT_BLOCK, BlockStream, draw_once
+from massol.sim.streams import DEFAULT_BLOCK, AgentStreams, StepDraws
 
 
 def transmit_schedule(sc: Scenario) -> np.ndarray:
@@ -71,14 +71,10 @@ class Flight:
         self.schedule = adjacent.depth_schedule(sc.steps, sc.adjacent_depth, sc.adjacent_schedule)
         self.tx = transmit_schedule(sc)
         K = sc.agents
-        n_seen = 1 + 3 * adjacent.MAX_ADJACENT_DEPTH
-        self._walk = BlockStream(sc.seed, self.run_ids, K, "walk", (), block=block)
-        self._odometry = BlockStream(sc.seed, self.run_ids, K, "odometry", (2,), block=block)
-        self._sensing = BlockStream(sc.seed, self.run_ids, K, "sensing", (n_seen, 2), block=block)
-        self._ranging = BlockStream(sc.seed, self.run_ids, K, "ranging", (K,), draw=self.ranging.draw, block=block)
-        self._loss = BlockStream(sc.seed, self.run_ids, K, "loss", (K,), block=block)
+        self._streams = AgentStreams(sc.seed, self.run_ids, K, 1 + 3 * adjacent.MAX_ADJACENT_DEPTH, block=block)
+        self._step, self._draws = -1, None
         r0, r1, c0, c1 = grid.inner_region(sc.rows, sc.cols, sc.inner)
-        u = draw_once(sc.seed, self.run_ids, K, "start", (3,))
+        u = self._streams.start
         D = self.model.headings
         self.state = TrueState(
             row=r0 + np.minimum((u[..., 0] * (r1 - r0)).astype(np.int64), r1 - r0 - 1),
@@ -86,10 +82,16 @@ class Flight:
             heading=np.minimum((u[..., 2] * D).astype(np.int64), D - 1),
         )
 
+    def draws(self, t: int) -> StepDraws:
+        """Step ``t``'s random numbers (read once per step, in order)."""
+        if t != self._step:
+            self._draws, self._step = self._streams.at(t), t
+        return self._draws
+
     def move(self, t: int) -> np.ndarray:
         """Every agent flies the move its guidance chooses at step ``t``; returns the moves ``(R, K)``."""
         s = self.state
-        moves = self.guidance.choose(self.truth_legal[s.row, s.col, s.heading], self._walk.at(t))
+        moves = self.guidance.choose(self.truth_legal[s.row, s.col, s.heading], self.draws(t).walk)
         row, col, heading = motion.apply_moves(self.model, s.row, s.col, s.heading, moves)
         self.state = TrueState(row, col, heading)
         return moves
@@ -98,7 +100,7 @@ class Flight:
         """Reported body-frame moves ``(R, K)`` (section 5.6), or None without odometry."""
         if self.sc.odometry_accuracy is None:
             return None
-        u = self._odometry.at(t)
+        u = self.draws(t).odometry
         return motion.report_odometry(moves, self.model.n_moves, self.sc.odometry_accuracy, u[..., 0], u[..., 1])
 
     def seen(self, t: int):
@@ -106,7 +108,7 @@ class Flight:
         depth = int(self.schedule[t])
         s = self.state
         r, c, on_map = adjacent.seen_tiles(self.sc.rows, self.sc.cols, s.row, s.col, s.heading, depth)
-        return depth, r, c, on_map, self._sensing.at(t)[:, :, :r.shape[-1]]
+        return depth, r, c, on_map, self.draws(t).sensing[:, :, :r.shape[-1]]
 
     def true_ranges(self) -> np.ndarray:
         """``(R, K, K)`` true distances between agents (tile units)."""
@@ -115,10 +117,10 @@ class Flight:
 
     def ranges(self, t: int) -> np.ndarray:
         """``(R, K, K)`` ranges measured by listener k to broadcaster h at step ``t``."""
-        return self.ranging.measure(self.true_ranges(), self._ranging.at(t))
+        return self.ranging.measure(self.true_ranges(), self.draws(t).ranging)
 
     def received(self, t: int) -> np.ndarray:
         """``(R, K, K)`` bool: listener k hears broadcaster h at step ``t``
         (h transmits, the message is not lost, h is not k)."""
         K = self.sc.agents
-        return (self._loss.at(t) >= self.sc.drop_rate) & self.tx[t][None, None, :] & ~np.eye(K, dtype=bool)[None]
+        return (self.draws(t).loss >= self.sc.drop_rate) & self.tx[t][None, None, :] & ~np.eye(K, dtype=bool)[None]

@@ -64,15 +64,15 @@ def run_batched(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str
         sensed = steps.sense(belief, sensor, observation, sc.on_conflict)
         belief, conflicts = sensed.posterior, conflicts + int(sensed.conflict.sum())
         if K > 1:
-            q = broadcast.tile_distribution(broadcast.build(belief, sensed.log_likelihood))  # (R, K, H, W)
+            q = broadcast.tile_distribution(broadcast.build(belief, sensed.likelihood))  # (R, K, H, W)
             distances = fl.ranges(t)
             rr, kk, hh = np.nonzero(fl.received(t))
             if len(rr):
-                log_w = steps.ring_log_likelihood(q.reshape((R * K,) + q.shape[2:]), distances[rr, kk, hh],
-                                                  fl.ranging, geometry, ring_method, source=rr * K + hh)
-                per_pair = np.zeros((R, K, K) + q.shape[2:])
-                per_pair[rr, kk, hh] = log_w
-                fused = steps.fuse_rings(belief, per_pair.sum(axis=2), sc.on_conflict)
+                rings = steps.ring_likelihood(q.reshape((R * K,) + q.shape[2:]), distances[rr, kk, hh], fl.ranging,
+                                              geometry, ring_method, source=rr * K + hh)
+                per_pair = np.ones((R, K, K) + q.shape[2:])
+                per_pair[rr, kk, hh] = rings
+                fused = steps.fuse_rings(belief, per_pair.prod(axis=2), sc.on_conflict)
                 belief, conflicts = fused.posterior, conflicts + int(fused.conflict.sum())
         s = fl.state
         metrics.add(t, belief, s.row, s.col, s.heading)

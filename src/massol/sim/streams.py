@@ -1,24 +1,35 @@
-"""Random streams named by purpose, keyed on run id, drawn a block of steps at a time.
+"""Random streams keyed on run and agent, drawn a block of steps at a time.
 
-Every random number of a run comes from a stream of its own purpose:
-``SeedSequence(seed, spawn_key=(run, 0))`` draws the run's world and
-``SeedSequence(seed, spawn_key=(run, 1 + agent, PURPOSES[purpose]))`` each
-agent's start, walk, odometry, sensing, ranging and message-loss noise.  A
+Every random number of a run comes from a generator of its own:
+``SeedSequence(seed, spawn_key=(run, 0))`` draws the run's world, and each
+agent has two streams, ``spawn_key=(run, 1 + agent, 1)`` for its flight and
+``(run, 1 + agent, 2)`` for its radio:
+
+* the **flight** stream gives the start state (3 draws), then per step a
+  fixed layout, whatever the number of agents: ``walk`` (1), ``odometry``
+  (2), ``sensing`` (2 per tile the agent could see);
+* the **radio** stream gives per step ``ranging`` (one per possible
+  broadcaster) and ``loss`` (the same).
+
+Each purpose is a named slice of a step's draws (:class:`StepDraws`), so
+adding agents never changes an agent's walk, odometry or sensing noise
+(common random numbers make comparisons between agent counts sharper).  A
 stream is drawn in blocks of steps as the flight goes, so memory does not
 grow with the flight's length, and a generator's draws do not depend on how
 they are split into blocks: agent ``k`` of run ``r`` sees the same numbers
-whatever the batch size, the number of workers, the block size, the number
-of other agents or the value of ``p`` (common random numbers make
-comparisons between agent counts sharper).
+whatever the batch size, the number of workers, the block size or ``p``.
+All draws are uniforms on [0, 1); a model that needs other noise transforms
+them (the Gaussian ranging model by the normal quantile).
 """
 
 from __future__ import annotations
 
-from typing import Callable
+from typing import NamedTuple
 
 import numpy as np
 
-PURPOSES = {"start": 1, "walk": 2, "odometry": 3, "sensing": 4, "ranging": 5, "loss": 6}
+STREAMS = {"flight": 1, "radio": 2}
+START_DRAWS = 3
 DEFAULT_BLOCK = 128
 
 
@@ -27,54 +38,78 @@ def world_rng(seed: int, run: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(int(run), 0)))
 
 
-def agent_rng(seed: int, run: int, agent: int, purpose: str) -> np.random.Generator:
-    """The generator of one agent's stream of ``purpose`` (see :data:`PURPOSES`)."""
-    if purpose not in PURPOSES:
-        raise ValueError(f"unknown stream purpose {purpose!r}; known: {tuple(PURPOSES)}")
-    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(int(run), 1 + int(agent), PURPOSES[purpose])))
-
-
-def uniform(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
-    return rng.random(shape)
+def agent_rng(seed: int, run: int, agent: int, stream: str) -> np.random.Generator:
+    """The generator of one agent's ``stream`` (``"flight"`` or ``"radio"``)."""
+    if stream not in STREAMS:
+        raise ValueError(f"unknown stream {stream!r}; known: {tuple(STREAMS)}")
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(int(run), 1 + int(agent), STREAMS[stream])))
 
 
 class BlockStream:
-    """Per-step draws ``(R, K, *per_step)`` of one purpose for a batch of runs and agents.
+    """Per-step uniforms ``(R, K, width)`` of one stream for a batch of runs and agents.
 
-    ``draw(rng, shape)`` draws from one generator (uniforms by default); the
-    stream calls it once per run, agent and block of ``block`` steps.  Steps
-    must be read in order (:meth:`at` with t = 0, 1, 2, ...).
+    ``head`` draws per generator are taken first (:attr:`head`, ``(R, K,
+    head)``); after them, one generator call per run, agent and block of
+    ``block`` steps.  Steps must be read in order (:meth:`at` with t = 0, 1, 2, ...).
     """
 
-    def __init__(self, seed: int, run_ids: np.ndarray, agents: int, purpose: str, per_step: tuple[int, ...],
-                 draw: Callable[[np.random.Generator, tuple[int, ...]], np.ndarray] = uniform,
+    def __init__(self, seed: int, run_ids: np.ndarray, agents: int, stream: str, width: int, head: int = 0,
                  block: int = DEFAULT_BLOCK):
         if block < 1:
             raise ValueError(f"block must be >= 1 step, got {block}")
-        self._rngs = [[agent_rng(seed, r, k, purpose) for k in range(agents)] for r in run_ids]
-        self._per_step = tuple(per_step)
-        self._draw = draw
+        self._rngs = [[agent_rng(seed, r, k, stream) for k in range(agents)] for r in run_ids]
+        self.head = self._draw((head,)) if head else None
+        self._width = int(width)
         self._block = int(block)
         self._start = 0
         self._values: np.ndarray | None = None
 
+    def _draw(self, shape: tuple[int, ...]) -> np.ndarray:
+        return np.stack([np.stack([g.random(shape) for g in row]) for row in self._rngs])
+
     def at(self, t: int) -> np.ndarray:
-        """The draws of step ``t``, ``(R, K, *per_step)``."""
-        if self._values is None or t >= self._start + self._block:
-            if self._values is not None and t != self._start + self._block:
-                raise ValueError(f"streams are read step by step: step {t} after block {self._start}")
-            if self._values is None and t != 0:
+        """The draws of step ``t``, ``(R, K, width)``."""
+        if self._values is None:
+            if t != 0:
                 raise ValueError(f"streams are read step by step from step 0, not {t}")
-            if self._values is not None:
-                self._start += self._block
-            shape = (self._block,) + self._per_step
-            self._values = np.stack([np.stack([self._draw(g, shape) for g in row]) for row in self._rngs])
-        if t < self._start:
+            self._values = self._draw((self._block, self._width))
+        elif t >= self._start + self._block:
+            if t != self._start + self._block:
+                raise ValueError(f"streams are read step by step: step {t} after block {self._start}")
+            self._start += self._block
+            self._values = self._draw((self._block, self._width))
+        elif t < self._start:
             raise ValueError(f"streams are read step by step: step {t} was already passed")
         return self._values[:, :, t - self._start]
 
 
-def draw_once(seed: int, run_ids: np.ndarray, agents: int, purpose: str, shape: tuple[int, ...]) -> np.ndarray:
-    """One draw of uniforms ``(R, K, *shape)`` at the start of the flight (e.g. start states)."""
-    return np.stack([np.stack([agent_rng(seed, r, k, purpose).random(shape) for k in range(agents)])
-                     for r in run_ids])
+class StepDraws(NamedTuple):
+    """One step's uniforms by purpose: ``walk`` ``(R, K)``, ``odometry``
+    ``(R, K, 2)``, ``sensing`` ``(R, K, n_seen, 2)``, ``ranging`` and ``loss``
+    ``(R, K, K)`` (listener, broadcaster)."""
+
+    walk: np.ndarray
+    odometry: np.ndarray
+    sensing: np.ndarray
+    ranging: np.ndarray
+    loss: np.ndarray
+
+
+class AgentStreams:
+    """The flight and radio streams of a batch of runs x agents (see the module docstring)."""
+
+    def __init__(self, seed: int, run_ids: np.ndarray, agents: int, n_seen: int, block: int = DEFAULT_BLOCK):
+        self._n_seen = n_seen
+        self._agents = agents
+        self._flight = BlockStream(seed, run_ids, agents, "flight", 3 + 2 * n_seen, head=START_DRAWS, block=block)
+        self._radio = BlockStream(seed, run_ids, agents, "radio", 2 * agents, block=block)
+        self.start = self._flight.head  # (R, K, 3): row, column, heading
+
+    def at(self, t: int) -> StepDraws:
+        """Step ``t``'s draws (steps read in order)."""
+        f = self._flight.at(t)
+        r = self._radio.at(t)
+        K = self._agents
+        return StepDraws(walk=f[..., 0], odometry=f[..., 1:3],
+                         sensing=f[..., 3:].reshape(f.shape[:2] + (self._n_seen, 2)),
+                         ranging=r[..., :K], loss=r[..., K:])
