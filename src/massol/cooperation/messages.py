@@ -27,38 +27,55 @@ import numpy as np
 BROADCAST_MODES = ("sets", "raw")
 
 
-def set_message(belief: np.ndarray, world: np.ndarray, sets: int) -> np.ndarray:
-    """Set probabilities of a belief (eq. 3.12).
+def set_onehot(world: np.ndarray, sets: int) -> np.ndarray:
+    """``(..., H * W, sets)`` float membership of every tile in every set."""
+    H, W = world.shape[-2:]
+    return (world[..., None] == np.arange(sets)).astype(float).reshape(world.shape[:-2] + (H * W, sets))
+
+
+def _matmul_batched(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a (..., n) @ b (..., n, m) -> (..., m)`` with ``b``'s batch axes
+    broadcast against ``a``'s; when ``b`` has a singleton axis where ``a``
+    batches agents, the agents become the rows of one product per run."""
+    lead_a, lead_b = a.shape[:-1], b.shape[:-2]
+    if len(lead_a) == len(lead_b) and lead_b and lead_b[-1] == 1:
+        return a @ b[..., 0, :, :]
+    return (a[..., None, :] @ b)[..., 0, :]
+
+
+def set_message(belief: np.ndarray, world: np.ndarray, sets: int, onehot: np.ndarray | None = None) -> np.ndarray:
+    """Set probabilities of a belief (eq. 3.12): ``P_m = sum_{j in S_m} b(j)``.
 
     Parameters
     ----------
     belief : (..., H, W, D)
     world : (..., H, W) int labels (broadcast against the belief's batch axes).
+    onehot : optional :func:`set_onehot` of ``world`` (computed when None).
 
     Returns
     -------
     (..., sets), sums to one.
     """
     tile = belief.sum(axis=-1)
-    onehot = (world[..., None] == np.arange(sets)).astype(float)
-    H, W = tile.shape[-2:]
-    flat_tile = tile.reshape(tile.shape[:-2] + (1, H * W))
-    flat_onehot = onehot.reshape(onehot.shape[:-3] + (H * W, sets))
-    return (flat_tile @ flat_onehot)[..., 0, :]
+    onehot = set_onehot(world, sets) if onehot is None else onehot
+    return _matmul_batched(tile.reshape(tile.shape[:-2] + (-1,)), onehot)
 
 
-def spread_set_message(set_probs: np.ndarray, world: np.ndarray, sets: int) -> np.ndarray:
+def spread_set_message(set_probs: np.ndarray, world: np.ndarray, sets: int,
+                       onehot_t: np.ndarray | None = None) -> np.ndarray:
     """Tile distribution ``q(j) = P_m / |S_m|`` implied by a set message (eq. 3.13).
 
     ``set_probs`` is ``(..., sets)``, ``world`` ``(..., H, W)``; returns ``(..., H, W)``.
     Empty sets carry no tiles; their probability is dropped and q renormalised.
+    ``onehot_t`` is the optional ``(..., sets, H * W)`` transpose of :func:`set_onehot`.
     """
     H, W = world.shape[-2:]
-    onehot = (world[..., None] == np.arange(sets)).astype(float).reshape(world.shape[:-2] + (H * W, sets))
-    sizes = onehot.sum(axis=-2)  # |S_m|
+    if onehot_t is None:
+        onehot_t = np.ascontiguousarray(np.swapaxes(set_onehot(world, sets), -1, -2))
+    sizes = onehot_t.sum(axis=-1)  # |S_m|
     per_tile = np.divide(set_probs, sizes, out=np.zeros(np.broadcast_shapes(set_probs.shape, sizes.shape)),
                          where=sizes > 0)
-    q = (per_tile[..., None, :] @ np.swapaxes(onehot, -1, -2))[..., 0, :]  # q(j) = P_m / |S_m| for j in S_m
+    q = _matmul_batched(per_tile, onehot_t)  # q(j) = P_m / |S_m| for j in S_m
     total = q.sum(axis=-1, keepdims=True)
     return (q / np.where(total > 0, total, 1.0)).reshape(q.shape[:-1] + (H, W))
 
@@ -119,11 +136,16 @@ class SetBroadcast:
     sets: int
     name: str = "sets"
 
+    def __post_init__(self):
+        onehot = set_onehot(np.asarray(self.labels), self.sets)
+        object.__setattr__(self, "_onehot", onehot)
+        object.__setattr__(self, "_onehot_t", np.ascontiguousarray(np.swapaxes(onehot, -1, -2)))
+
     def build(self, belief: np.ndarray, likelihood: np.ndarray | None = None) -> SetMessage:
-        return SetMessage(set_message(belief, self.labels, self.sets))
+        return SetMessage(set_message(belief, self.labels, self.sets, self._onehot))
 
     def tile_distribution(self, message: SetMessage) -> np.ndarray:
-        return spread_set_message(message.set_probs, self.labels, self.sets)
+        return spread_set_message(message.set_probs, self.labels, self.sets, self._onehot_t)
 
 
 @dataclass(frozen=True)

@@ -110,7 +110,8 @@ def update(belief: np.ndarray, log_likelihood: np.ndarray, on_conflict: str = "r
     if np.isnan(shift).any() or np.isposinf(shift).any():  # max propagates NaN and +inf
         raise ValueError("log-likelihood contains NaN or +inf")
     finite_shift = np.where(np.isfinite(shift), shift, 0.0)
-    likelihood = np.exp(log_likelihood - finite_shift)  # max one per batch element
+    likelihood = np.subtract(log_likelihood, finite_shift)
+    np.exp(likelihood, out=likelihood)  # max one per batch element
     return _bayes(belief, likelihood, finite_shift, lambda: log_likelihood, on_conflict)
 
 
@@ -128,11 +129,6 @@ def update_linear(belief: np.ndarray, likelihood: np.ndarray, on_conflict: str =
         raise ValueError(f"on_conflict must be one of {CONFLICT_POLICIES}, got {on_conflict!r}")
     belief = np.asarray(belief, dtype=float)
     likelihood = np.asarray(likelihood, dtype=float)
-    peak = np.max(likelihood, axis=STATE_AXES, keepdims=True)
-    if not np.isfinite(peak).all():
-        raise ValueError("likelihood contains NaN or infinite values")
-    if (peak > 1.0 + 1e-12).any():
-        raise ValueError(f"a linear likelihood must be scaled to at most one, got a maximum of {float(peak.max()):.6g}")
 
     def log_likelihood():
         if (likelihood < 0).any():
@@ -140,7 +136,7 @@ def update_linear(belief: np.ndarray, likelihood: np.ndarray, on_conflict: str =
         with np.errstate(divide="ignore"):
             return np.log(likelihood)
 
-    return _bayes(belief, likelihood, np.zeros(peak.shape), log_likelihood, on_conflict)
+    return _bayes(belief, likelihood, np.zeros(likelihood.shape[:-3] + (1, 1, 1)), log_likelihood, on_conflict)
 
 
 def _bayes(belief: np.ndarray, likelihood: np.ndarray, shift: np.ndarray, log_likelihood, on_conflict: str) -> UpdateResult:
@@ -154,7 +150,7 @@ def _bayes(belief: np.ndarray, likelihood: np.ndarray, shift: np.ndarray, log_li
     product = belief * likelihood
     total = product.sum(axis=STATE_AXES, keepdims=True)
     if not np.isfinite(total).all():
-        raise ValueError("belief contains NaN or infinite values")
+        raise ValueError("belief or likelihood contains NaN or infinite values")
     with np.errstate(divide="ignore"):
         log_evidence = np.log(total) + shift
     small = total < _LINEAR_FLOOR
@@ -209,7 +205,7 @@ def map_state(belief: np.ndarray, rtol: float = MAP_TIE_RTOL) -> np.ndarray:
     same); ties go to the lowest index.
     """
     flat = belief.reshape(belief.shape[:-3] + (-1,))
-    peak = flat.max(axis=-1, keepdims=True)
+    peak = np.take_along_axis(flat, np.argmax(flat, axis=-1)[..., None], axis=-1)
     return np.argmax(flat >= peak * (1.0 - rtol), axis=-1)
 
 

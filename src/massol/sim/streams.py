@@ -65,7 +65,11 @@ class BlockStream:
         self._values: np.ndarray | None = None
 
     def _draw(self, shape: tuple[int, ...]) -> np.ndarray:
-        return np.stack([np.stack([g.random(shape) for g in row]) for row in self._rngs])
+        out = np.empty((len(self._rngs), len(self._rngs[0]) if self._rngs else 0) + shape)
+        for i, row in enumerate(self._rngs):  # once per run and block, not per step
+            for k, g in enumerate(row):
+                g.random(out=out[i, k])
+        return out
 
     def at(self, t: int) -> np.ndarray:
         """The draws of step ``t``, ``(R, K, width)``."""
