@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterator
 
 import massol.sim.sweep as sim_sweep
-from massol.core.metrics import TABLE_METRICS
+from massol.sim.tasks import TASKS
 from massol.report.plots import format_table, plot_metrics
 from massol.sim.scenario import ConfigError, Sweep, load_sweep, parse_sweep
 
@@ -35,10 +35,8 @@ class TableSpec:
     by_steps: bool = False
 
 
-TASK_TABLES: dict[str, TableSpec] = {
-    "localization": TableSpec(tuple(TABLE_METRICS)),
-    "landing": TableSpec(("landing_distance", "landing_distance_floor", "landing_coverage"), by_steps=True),
-}
+TASK_TABLES: dict[str, TableSpec] = {name: TableSpec(task.table_metrics, by_steps=name == "landing")
+                                     for name, task in TASKS.items()}
 
 
 def table_spec(task: str) -> TableSpec:

@@ -66,7 +66,39 @@ def plot_metrics(rows: Sequence[dict[str, Any]], swept: Sequence[str], out_dir: 
             continue
         fig = draw_metric(rows, swept, metric, title=title)
         written.append(_save(fig, out_dir / f"{metric}.png", dpi=110))
+    if any(r.get("reliability") for r in rows):
+        written.append(_save(draw_reliability(rows, swept, title=title), out_dir / "reliability.png", dpi=110))
     return written
+
+
+def draw_reliability(rows: Sequence[dict[str, Any]], swept: Sequence[str], ax=None, title: str = ""):
+    """Reliability diagram: accuracy of the MAP state against its probability
+    (10 equal-width bins, pooled over agent-steps), one line per result row
+    that has a ``reliability`` entry; the diagonal is perfect calibration.
+    Returns the figure."""
+    if ax is None:
+        _, ax = _pyplot().subplots(figsize=(5.2, 5.0))
+    ax.plot([0, 1], [0, 1], color="0.6", lw=1, ls="--", label="calibrated")
+    for r in rows:
+        rel = r.get("reliability")
+        if not rel:
+            continue
+        pts = [(c, a) for c, a in zip(rel["confidence"], rel["accuracy"]) if c is not None]
+        if not pts:
+            continue
+        knobs = ", ".join(f"{s}={r[s]}" for s in swept if s in r)
+        label = f"{r['agents']} agent{'s' if r['agents'] > 1 else ''}" + (f" ({knobs})" if knobs else "")
+        ece = r.get("calibration_error")
+        if ece is not None:
+            label += f", ECE {ece:.3f}"
+        ax.plot(*zip(*pts), marker="o", ms=3, lw=1, label=label)
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.set_xlabel("P(MAP state)")
+    ax.set_ylabel("fraction of MAP states that are true")
+    ax.set_title(title or "reliability of the MAP state")
+    ax.legend(fontsize=6, loc="upper left")
+    return ax.figure
 
 
 def draw_metric(rows: Sequence[dict[str, Any]], swept: Sequence[str], metric: str, ax=None, title: str = ""):

@@ -18,6 +18,7 @@ import numpy as np
 
 from massol.sim import executors
 from massol.sim.localization import ENGINES, run_batched
+from massol.sim.metrics import calibration_summary
 from massol.sim.scenario import ConfigError, Scenario
 from massol.sim.tasks import task_of
 
@@ -35,6 +36,7 @@ class SimulationResult:
     per_agent: dict[str, np.ndarray] = field(default_factory=dict)
     conflicts: int = 0
     extras: dict = field(default_factory=dict)
+    pooled: dict[str, np.ndarray] = field(default_factory=dict)
 
     def summary(self) -> dict[str, float | None]:
         """Mean over runs and its standard error for every metric (None when undefined)."""
@@ -48,6 +50,8 @@ class SimulationResult:
                 continue
             out[name] = float(finite.mean())
             out[name + "_se"] = float(finite.std(ddof=1) / np.sqrt(len(finite))) if len(finite) > 1 else 0.0
+        if "calibration_bins" in self.pooled:
+            out["calibration_error"], out["calibration_error_se"] = calibration_summary(self.pooled["calibration_bins"])
         out["runs"] = n
         return out
 
@@ -105,6 +109,7 @@ def simulate_many(scenarios: list[Scenario], chunk: int | None = None,
             per_agent=per_agent,
             conflicts=sum(p.conflicts for _, p in parts),
             extras=tasks[i].extras(contexts[i]),
+            pooled={name: np.concatenate([p.pooled[name] for _, p in parts]) for name in (parts[0][1].pooled or {})},
         ))
     return results
 

@@ -35,12 +35,14 @@ ENGINES = ("batched", "online")
 
 class ChunkResult(NamedTuple):
     """Per-agent metrics ``(R, K)``, per-step series averaged over the chunk,
-    conflict count, and (when recorded) a trace of run 0."""
+    conflict count, (when recorded) a trace of run 0, and statistics pooled
+    over agent-steps per run (``(R, ...)``, e.g. reliability bins)."""
 
     per_agent: dict
     series: dict
     conflicts: int
     trace: dict | None = None
+    pooled: dict | None = None
 
 
 def run_batched(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str = "auto",
@@ -81,13 +83,13 @@ def run_batched(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str
             recorded["position"].append(np.stack([s.row[0], s.col[0]], axis=-1))
             recorded["heading"].append(s.heading[0].copy())
     trace = {k: np.stack(v) for k, v in recorded.items()} if record else None
-    return ChunkResult(metrics.per_agent(), metrics.series, conflicts, trace)
+    return ChunkResult(metrics.per_agent(), metrics.series, conflicts, trace, metrics.pooled())
 
 
 def run_online(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str = "auto") -> ChunkResult:
     """Every run through :class:`Agent`, one agent and one step at a time."""
     K, T = sc.agents, sc.steps
-    parts, series, conflicts = [], [], 0
+    parts, pooled, series, conflicts = [], [], [], 0
     geometry = RingGeometry(sc.rows, sc.cols)
     for run in run_ids:
         fl = Flight(sc, np.array([run]), block=1)  # step-by-step draws: the same numbers as the batched blocks
@@ -115,11 +117,13 @@ def run_online(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str 
             s = fl.state
             metrics.add(t, np.stack([a.belief for a in agents])[None], s.row, s.col, s.heading)
         parts.append(metrics.per_agent())
+        pooled.append(metrics.pooled())
         series.append(metrics.series)
         conflicts += sum(a.conflicts for a in agents)
     per_agent = {name: np.concatenate([p[name] for p in parts]) for name in parts[0]}
     mean_series = {name: np.mean([s[name] for s in series], axis=0) for name in series[0]}
-    return ChunkResult(per_agent, mean_series, conflicts)
+    return ChunkResult(per_agent, mean_series, conflicts, None,
+                       {name: np.concatenate([p[name] for p in pooled]) for name in pooled[0]})
 
 
 def _one_agent(observation, k: int):

@@ -12,7 +12,8 @@ import numpy as np
 
 from massol.core import grid
 from massol.core.filter import map_margin, map_state
-from massol.core.metrics import entropy_bits
+from massol.core.metrics import (CALIBRATION_BINS, CONFIDENT, calibration_bins, entropy_bits,
+                                 expected_calibration_error, log_score_bits)
 
 
 class LocalizationMetrics:
@@ -23,7 +24,10 @@ class LocalizationMetrics:
         self.T, self.H, self.W, self.D = steps, rows, cols, headings
         self._dmax = grid.max_tile_distance(rows, cols)
         self._acc = {name: np.zeros(self.shape) for name in
-                     ("correct", "correct_tile", "distance", "heading", "margin", "margin_correct")}
+                     ("correct", "correct_tile", "distance", "heading", "margin", "margin_correct", "log_score",
+                      "confident_wrong")}
+        # per-run reliability bins of the MAP probability: count, summed confidence, summed correctness
+        self.bins = np.zeros((runs, 3, CALIBRATION_BINS))
         self._first = np.full(self.shape, np.nan)
         self.series = {name: np.zeros(steps) for name in ("fraction_correct", "distance_error", "map_confidence")}
         self._final = None
@@ -31,7 +35,9 @@ class LocalizationMetrics:
     def add(self, t: int, belief: np.ndarray, row: np.ndarray, col: np.ndarray, heading: np.ndarray) -> None:
         """Score step ``t``: ``belief`` ``(R, K, H, W, D)``, true state ``(R, K)``."""
         D, W = self.D, self.W
-        est_tile, est_head = np.divmod(map_state(belief), D)
+        flat = belief.reshape(belief.shape[:-3] + (-1,))
+        est = map_state(belief)
+        est_tile, est_head = np.divmod(est, D)
         est_r, est_c = np.divmod(est_tile, W)
         tile_ok = (est_r == row) & (est_c == col)
         ok = tile_ok & (est_head == heading)
@@ -45,11 +51,21 @@ class LocalizationMetrics:
             acc["heading"] += grid.heading_error(est_head, heading) / D
         acc["margin"] += margin
         acc["margin_correct"] += np.where(ok, margin, 0.0)
+        true_state = (row * W + col) * D + heading
+        p_true = np.take_along_axis(flat, true_state[..., None], axis=-1)[..., 0]
+        p_map = np.take_along_axis(flat, est[..., None], axis=-1)[..., 0]
+        acc["log_score"] += log_score_bits(p_true)
+        acc["confident_wrong"] += (p_map >= CONFIDENT) & ~ok
+        self.bins += np.stack(calibration_bins(p_map, ok), axis=1)  # agents pooled within a run
         self._first = np.where(np.isnan(self._first) & ok, t + 1, self._first)
         self.series["fraction_correct"][t] = ok.mean()
         self.series["distance_error"][t] = dist.mean()
         self.series["map_confidence"][t] = margin.mean()
         self._final = belief
+
+    def pooled(self) -> dict[str, np.ndarray]:
+        """Statistics pooled over agent-steps, per run: ``calibration_bins`` ``(R, 3, bins)``."""
+        return {"calibration_bins": self.bins.copy()}
 
     def per_agent(self) -> dict[str, np.ndarray]:
         """Per-agent metrics ``(R, K)`` of the whole flight (the last belief gives the entropy)."""
@@ -67,4 +83,22 @@ class LocalizationMetrics:
             "entropy_remaining": entropy_final,
             "map_confidence": acc["margin"] / T,
             "map_confidence_correct": margin_correct,
+            "log_score": acc["log_score"] / T,
+            "confident_wrong": acc["confident_wrong"] / T,
         }
+
+
+def calibration_summary(bins: np.ndarray) -> tuple[float | None, float | None]:
+    """Pooled expected calibration error of per-run bins ``(R, 3, bins)`` and
+    its jackknife standard error over runs (None when undefined)."""
+    total = bins.sum(axis=0)
+    ece = expected_calibration_error(*total)
+    R = len(bins)
+    if not np.isfinite(ece):
+        return None, None
+    if R < 2:
+        return float(ece), 0.0
+    loo = expected_calibration_error(*np.moveaxis(total[None] - bins, 1, 0))  # leave one run out, (R,)
+    loo = loo[np.isfinite(loo)]
+    se = float(np.sqrt((len(loo) - 1) / len(loo) * np.sum((loo - loo.mean()) ** 2))) if len(loo) > 1 else 0.0
+    return float(ece), se

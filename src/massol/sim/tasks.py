@@ -13,6 +13,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from massol.core.metrics import TABLE_METRICS
 from massol.sim import landing_task, localization
 from massol.sim.scenario import Scenario
 from massol.sim.worlds import world_model
@@ -45,8 +46,7 @@ def _run_landing(sc: Scenario, run_ids: np.ndarray, context, engine: str, ring_m
 
 TASKS: dict[str, Task] = {
     "localization": Task("localization", world_model, _run_localization, lambda ctx: {},
-                         ("fraction_correct", "distance_error", "heading_error", "steps_to_first_match",
-                          "entropy_remaining", "map_confidence"), localization.ENGINES),
+                         TABLE_METRICS + ("log_score", "confident_wrong", "calibration_error"), localization.ENGINES),
     "landing": Task("landing", landing_task.landing_tables, _run_landing,
                     lambda tables: {"landing_distance_floor": tables.floor},
                     ("landing_distance", "landing_distance_floor", "landing_coverage"), ("batched",)),
