@@ -30,6 +30,10 @@ CASES = {
                                   cols=12, inner=(4, 4), seed=9),
     "exact-ranging-p1": Scenario(p=1.0, agents=4, runs=3, steps=20, epsilon=0.0, seed=4, on_conflict="keep"),
     "big-map-shift-rings": Scenario(p=0.7, agents=2, runs=2, steps=12, rows=18, cols=18, seed=6),
+    "truth-mismatch-liar": Scenario(p=1.0, agents=4, runs=3, steps=20, epsilon=0.02, truth_ranging_noise="gaussian",
+                                    truth_sigma=0.06, truth_outlier_rate=0.1, misleading_agents=1, seed=8),
+    "exact-odometry": Scenario(p=0.6, agents=2, runs=3, steps=20, motion="nonholonomic", odometry_accuracy=0.8,
+                               odometry_model="exact", adjacent_depth=1, broadcast="raw", seed=10),
 }
 
 

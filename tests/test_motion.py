@@ -123,3 +123,25 @@ def test_bad_motion_arguments_are_refused():
         odometry_likelihood(np.array(0), 6, 0.0)
     with pytest.raises(ValueError, match="state shape"):
         predict(np.ones((3, 3, 1)) / 9, MotionModel(3, 3, "nonholonomic"))
+
+
+def test_exact_odometry_is_full_bayes_with_the_report_as_evidence():
+    """Loop reference: b'(x') ∝ sum_x b(x) sum_m P(m | x) P(m_obs | m) [x' = x + m]."""
+    model = MotionModel(4, 5, "nonholonomic")
+    rng = np.random.default_rng(3)
+    b = rng.random((4, 5, 8))
+    b /= b.sum()
+    odo = odometry_likelihood(np.array(2), model.n_moves, 0.7)
+    legal = model.legal_table
+    ref = np.zeros_like(b)
+    for r in range(4):
+        for c in range(5):
+            for h in range(8):
+                ms = [m for m in range(model.n_moves) if legal[r, c, h, m]]
+                for m in ms:
+                    dr, dc = model.move_offset(m, h)
+                    ref[r + dr, c + dc, (h + model.move_turn(m)) % 8] += b[r, c, h] * odo[m] / len(ms)
+    ref /= ref.sum()
+    np.testing.assert_allclose(predict(b, model, odo, exact=True), ref, rtol=1e-12)
+    # the reweighted transition differs: it drops P(m_obs | x)
+    assert not np.allclose(predict(b, model, odo), ref)

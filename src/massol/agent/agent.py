@@ -66,6 +66,8 @@ class Agent:
         (:class:`massol.cooperation.ranging.BoundedRanging` or ``GaussianRanging``).
     odometry_accuracy : float in (0, 1] or None
         Accuracy of the body-frame odometry reports given to :meth:`predict`.
+    odometry_model : {"reweight", "exact"}
+        Section 5.6's reweighted transition, or full Bayes with the report as evidence.
     on_conflict : {"reset", "keep", "raise"}
         The filter's conflict policy (:mod:`massol.core.filter`).
     ring_method : ring-weight method (:func:`massol.cooperation.rings.ring_weights`).
@@ -73,7 +75,8 @@ class Agent:
     """
 
     def __init__(self, motion: MotionModel, sensor, broadcast: MessageKind, ranging: Ranging, *,
-                 odometry_accuracy: float | None = None, on_conflict: str = "reset", ring_method: str = "auto",
+                 odometry_accuracy: float | None = None, odometry_model: str = "reweight",
+                 on_conflict: str = "reset", ring_method: str = "auto",
                  belief: np.ndarray | None = None, geometry: RingGeometry | None = None):
         if on_conflict not in CONFLICT_POLICIES:
             raise ValueError(f"on_conflict must be one of {CONFLICT_POLICIES}, got {on_conflict!r}")
@@ -85,6 +88,9 @@ class Agent:
         self.broadcast = broadcast
         self.ranging = ranging
         self.odometry_accuracy = odometry_accuracy
+        if odometry_model not in ("reweight", "exact"):
+            raise ValueError(f"odometry_model must be 'reweight' or 'exact', got {odometry_model!r}")
+        self.odometry_model = odometry_model
         self.on_conflict = on_conflict
         self.ring_method = ring_method
         self.geometry = geometry if geometry is not None else RingGeometry(motion.rows, motion.cols)
@@ -111,7 +117,7 @@ class Agent:
         reported body-frame move index (section 5.6), or None for none."""
         self.fuse()
         report = None if odometry is None else np.asarray(odometry)
-        self._belief = steps.predict(self._belief, self.motion, report, self.odometry_accuracy)
+        self._belief = steps.predict(self._belief, self.motion, report, self.odometry_accuracy, self.odometry_model)
 
     def observe(self, observation) -> None:
         """Update on one observation of this agent's sensor (eq. 3.6)."""

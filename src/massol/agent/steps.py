@@ -30,9 +30,10 @@ from massol.core.filter import update, update_linear
 
 
 def predict(belief: np.ndarray, model: motion_model.MotionModel, reported_move: np.ndarray | None = None,
-            odometry_accuracy: float | None = None) -> np.ndarray:
+            odometry_accuracy: float | None = None, odometry_model: str = "reweight") -> np.ndarray:
     """Prediction (eq. 3.7), with odometry when both ``reported_move`` and
-    ``odometry_accuracy`` are given (section 5.6).
+    ``odometry_accuracy`` are given: section 5.6's reweighting
+    (``odometry_model = "reweight"``) or full Bayes (``"exact"``).
 
     ``belief`` ``(..., H, W, D)``; ``reported_move`` ``(...)`` int body-frame
     move indices.  Returns ``(..., H, W, D)``.
@@ -40,7 +41,7 @@ def predict(belief: np.ndarray, model: motion_model.MotionModel, reported_move: 
     odometry = None
     if reported_move is not None and odometry_accuracy is not None:
         odometry = motion_model.odometry_likelihood(reported_move, model.n_moves, odometry_accuracy)
-    return motion_model.predict(belief, model, odometry)
+    return motion_model.predict(belief, model, odometry, exact=odometry_model == "exact")
 
 
 class SenseResult(NamedTuple):

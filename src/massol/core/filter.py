@@ -197,16 +197,23 @@ def _bayes(belief: np.ndarray, likelihood: np.ndarray, shift: np.ndarray, log_li
 _LINEAR_FLOOR = 1e-10
 
 
-def map_state(belief: np.ndarray, rtol: float = MAP_TIE_RTOL) -> np.ndarray:
+def map_state(belief: np.ndarray, u: np.ndarray | None = None, rtol: float = MAP_TIE_RTOL) -> np.ndarray:
     """Flat index ``(row * W + col) * D + heading`` of the MAP state.  Shape ``(...)``.
 
     States within a relative ``rtol`` of the maximum are ties (so two
     computations of the same belief that differ by round-off decode the
-    same); ties go to the lowest index.
+    same).  Ties are broken by the uniforms ``u`` ``(...)`` in [0, 1)
+    (uniformly among the tied states), or go to the lowest index when ``u``
+    is None.
     """
     flat = belief.reshape(belief.shape[:-3] + (-1,))
     peak = np.take_along_axis(flat, np.argmax(flat, axis=-1)[..., None], axis=-1)
-    return np.argmax(flat >= peak * (1.0 - rtol), axis=-1)
+    ties = flat >= peak * (1.0 - rtol)
+    if u is None:
+        return np.argmax(ties, axis=-1)
+    rank = np.cumsum(ties, axis=-1)
+    pick = np.minimum((np.asarray(u) * rank[..., -1]).astype(np.int64), rank[..., -1] - 1)
+    return np.argmax(rank > pick[..., None], axis=-1)
 
 
 def credible_tiles(belief: np.ndarray, mass: float = 0.9) -> np.ndarray:

@@ -154,8 +154,15 @@ def odometry_likelihood(reported: np.ndarray, n_moves: int, accuracy: float) -> 
     return confusion.confusion_matrix(n_moves, accuracy)[np.asarray(reported)]
 
 
-def predict(belief: np.ndarray, model: MotionModel, odometry: np.ndarray | None = None) -> np.ndarray:
+def predict(belief: np.ndarray, model: MotionModel, odometry: np.ndarray | None = None,
+            exact: bool = False) -> np.ndarray:
     """Prediction step (eq. 3.7): ``b'(x') = sum_x T(x' | x) b(x)``.
+
+    With ``exact``, the odometry report is evidence instead (full Bayes):
+    ``b'(x') ∝ sum_x b(x) sum_m P(m | x) P(m_obs | m) [x' = x + m]`` with
+    ``P(m | x)`` uniform over the legal moves, normalised over states; the
+    default is section 5.6's reweighted transition, which renormalises per
+    state and so drops ``P(m_obs | x)``.
 
     Parameters
     ----------
@@ -188,6 +195,14 @@ def predict(belief: np.ndarray, model: MotionModel, odometry: np.ndarray | None 
     odometry = np.asarray(odometry, dtype=float)
     if odometry.shape[-1] != model.n_moves:
         raise ValueError(f"odometry has {odometry.shape[-1]} moves, the model has {model.n_moves}")
+    if exact:
+        out = _apply_moves(belief / model.legal_table.sum(axis=-1), model, odometry)
+        total = out.sum(axis=(-3, -2, -1), keepdims=True)
+        if (total > 0).all():
+            return out / total
+        # a report impossible everywhere the belief has mass (exact odometry): the random-walk prior
+        fallback = _apply_moves(belief / model.legal_table.sum(axis=-1), model, None)
+        return np.where(total > 0, out / np.where(total > 0, total, 1.0), fallback)
     # Normaliser s(x) = sum_m P(m_obs | m) [m legal at x]   (section 5.6)
     s = (odometry @ model._legal_flat.T).reshape(odometry.shape[:-1] + (H, W, D))
     stuck = s <= 0.0

@@ -40,8 +40,31 @@ def transmit_schedule(sc: Scenario) -> np.ndarray:
 
 
 def filter_ranging(sc: Scenario) -> Ranging:
-    """The ranging model the agents' filters assume."""
+    """The ranging model the agents' filters assume ([cooperation])."""
     return ranging_model(sc.ranging_noise, sc.epsilon, sc.sigma, sc.outlier)
+
+
+def truth_ranging(sc: Scenario) -> Ranging:
+    """The ranging noise the world really has ([truth]; each key absent: the model's)."""
+    noise = sc.truth_ranging_noise or sc.ranging_noise
+    epsilon = sc.epsilon if sc.truth_epsilon is None else sc.truth_epsilon
+    sigma = sc.sigma if sc.truth_sigma is None else sc.truth_sigma
+    return ranging_model(noise, epsilon, sigma, 0.0)
+
+
+def misleading_beliefs(sc: Scenario, state: "TrueState") -> np.ndarray:
+    """What a misleading agent claims: a belief ``(R, K, H, W, D)`` certain of
+    the wrong tile half the map away from its true tile (row + H // 2, column
+    + W // 2, wrapped), at its true heading.  It builds its broadcast from
+    this belief (a set message of that tile's set, or a raw message that is
+    that tile), so the lie is confident and consistent from step to step."""
+    R, K = state.row.shape
+    D = 1 if sc.motion == "free" else 8
+    out = np.zeros((R, K, sc.rows, sc.cols, D))
+    rr, kk = np.meshgrid(np.arange(R), np.arange(K), indexing="ij")
+    out[rr, kk, (state.row + sc.rows // 2) % sc.rows, (state.col + sc.cols // 2) % sc.cols,
+        np.minimum(state.heading, D - 1)] = 1.0
+    return out
 
 
 @dataclass
@@ -66,7 +89,9 @@ class Flight:
         self.run_ids = np.asarray(run_ids)
         self.model = motion.MotionModel(sc.rows, sc.cols, sc.motion, sc.moves)
         self.guidance = guidance if guidance is not None else guidance_policy("random")
-        self.ranging = filter_ranging(sc)  # the truth's ranging noise is the model's
+        self.ranging = truth_ranging(sc)
+        self.misleading = np.arange(sc.agents) >= sc.agents - sc.misleading_agents  # (K,) the liars
+        self._dmax = grid.max_tile_distance(sc.rows, sc.cols)
         self.truth_legal = self.model.legal(grid.region_mask(sc.rows, sc.cols, sc.inner))
         self.schedule = adjacent.depth_schedule(sc.steps, sc.adjacent_depth, sc.adjacent_schedule)
         self.tx = transmit_schedule(sc)
@@ -116,8 +141,14 @@ class Flight:
         return np.hypot(s.row[:, :, None] - s.row[:, None, :], s.col[:, :, None] - s.col[:, None, :])
 
     def ranges(self, t: int) -> np.ndarray:
-        """``(R, K, K)`` ranges measured by listener k to broadcaster h at step ``t``."""
-        return self.ranging.measure(self.true_ranges(), self.draws(t).ranging)
+        """``(R, K, K)`` ranges measured by listener k to broadcaster h at step
+        ``t``: the truth's ranging noise, and with probability
+        ``truth.outlier_rate`` a garbage range uniform on [0, d_max]."""
+        d = self.draws(t)
+        measured = self.ranging.measure(self.true_ranges(), d.ranging)
+        if self.sc.truth_outlier_rate > 0:
+            measured = np.where(d.outlier < self.sc.truth_outlier_rate, d.outlier_value * self._dmax, measured)
+        return measured
 
     def received(self, t: int) -> np.ndarray:
         """``(R, K, K)`` bool: listener k hears broadcaster h at step ``t``

@@ -26,7 +26,7 @@ from massol.agent import steps
 from massol.agent.agent import Agent
 from massol.cooperation.rings import RingGeometry
 from massol.core.filter import uniform_belief
-from massol.sim.flight import Flight
+from massol.sim.flight import Flight, filter_ranging, misleading_beliefs
 from massol.sim.metrics import LocalizationMetrics
 from massol.sim.scenario import Scenario
 
@@ -54,30 +54,34 @@ def run_batched(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str
     runs = world_model.runs(run_ids)
     sensor, broadcast = runs.sensor(), runs.broadcast()
     geometry = RingGeometry(sc.rows, sc.cols)
+    ranging = filter_ranging(sc)
     belief = uniform_belief((R, K) + model.shape)
     metrics = LocalizationMetrics(R, K, T, sc.rows, sc.cols, D)
     conflicts = 0
     recorded = {"belief": [], "position": [], "heading": []} if record else None
     for t in range(T):
         moves = fl.move(t)
-        belief = steps.predict(belief, model, fl.odometry(moves, t), sc.odometry_accuracy)
+        belief = steps.predict(belief, model, fl.odometry(moves, t), sc.odometry_accuracy, sc.odometry_model)
         depth, tr, tc, on_map, u = fl.seen(t)
         observation = runs.observe(tr, tc, on_map, fl.state.heading, u, depth)
         sensed = steps.sense(belief, sensor, observation, sc.on_conflict)
         belief, conflicts = sensed.posterior, conflicts + int(sensed.conflict.sum())
         if K > 1:
             q = broadcast.tile_distribution(broadcast.build(belief, sensed.likelihood))  # (R, K, H, W)
+            if fl.misleading.any():
+                lies = misleading_beliefs(sc, fl.state)
+                q[:, fl.misleading] = broadcast.tile_distribution(broadcast.build(lies, lies))[:, fl.misleading]
             distances = fl.ranges(t)
             rr, kk, hh = np.nonzero(fl.received(t))
             if len(rr):
-                rings = steps.ring_likelihood(q.reshape((R * K,) + q.shape[2:]), distances[rr, kk, hh], fl.ranging,
+                rings = steps.ring_likelihood(q.reshape((R * K,) + q.shape[2:]), distances[rr, kk, hh], ranging,
                                               geometry, ring_method, source=rr * K + hh)
                 per_pair = np.ones((R, K, K) + q.shape[2:])
                 per_pair[rr, kk, hh] = rings
                 fused = steps.fuse_rings(belief, per_pair.prod(axis=2), sc.on_conflict)
                 belief, conflicts = fused.posterior, conflicts + int(fused.conflict.sum())
         s = fl.state
-        metrics.add(t, belief, s.row, s.col, s.heading)
+        metrics.add(t, belief, s.row, s.col, s.heading, fl.draws(t).tie)
         if record:
             recorded["belief"].append(belief[0].sum(axis=-1))
             recorded["position"].append(np.stack([s.row[0], s.col[0]], axis=-1))
@@ -94,8 +98,9 @@ def run_online(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str 
     for run in run_ids:
         fl = Flight(sc, np.array([run]), block=1)  # step-by-step draws: the same numbers as the batched blocks
         world = world_model.runs(np.array([run]))
-        agents = [Agent(fl.model, world.sensor(0), world.broadcast(0), fl.ranging,
-                        odometry_accuracy=sc.odometry_accuracy, on_conflict=sc.on_conflict,
+        agents = [Agent(fl.model, world.sensor(0), world.broadcast(0), filter_ranging(sc),
+                        odometry_accuracy=sc.odometry_accuracy, odometry_model=sc.odometry_model,
+                        on_conflict=sc.on_conflict,
                         ring_method=ring_method, geometry=geometry) for _ in range(K)]
         metrics = LocalizationMetrics(1, K, T, sc.rows, sc.cols, fl.model.headings)
         for t in range(T):
@@ -108,6 +113,10 @@ def run_online(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str 
                 agent.observe(_one_agent(observation, k))
             if K > 1:
                 messages = [agent.message() for agent in agents]
+                if fl.misleading.any():
+                    lies = misleading_beliefs(sc, fl.state)[0]
+                    kind = world.broadcast(0)
+                    messages = [kind.build(lies[h], lies[h]) if fl.misleading[h] else m for h, m in enumerate(messages)]
                 distances, received = fl.ranges(t), fl.received(t)
                 for k, agent in enumerate(agents):
                     for h in range(K):
@@ -115,7 +124,7 @@ def run_online(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str 
                             agent.receive(messages[h], distances[0, k, h])
                     agent.fuse()
             s = fl.state
-            metrics.add(t, np.stack([a.belief for a in agents])[None], s.row, s.col, s.heading)
+            metrics.add(t, np.stack([a.belief for a in agents])[None], s.row, s.col, s.heading, fl.draws(t).tie)
         parts.append(metrics.per_agent())
         pooled.append(metrics.pooled())
         series.append(metrics.series)

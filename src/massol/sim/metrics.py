@@ -32,11 +32,13 @@ class LocalizationMetrics:
         self.series = {name: np.zeros(steps) for name in ("fraction_correct", "distance_error", "map_confidence")}
         self._final = None
 
-    def add(self, t: int, belief: np.ndarray, row: np.ndarray, col: np.ndarray, heading: np.ndarray) -> None:
-        """Score step ``t``: ``belief`` ``(R, K, H, W, D)``, true state ``(R, K)``."""
+    def add(self, t: int, belief: np.ndarray, row: np.ndarray, col: np.ndarray, heading: np.ndarray,
+            u_tie: np.ndarray | None = None) -> None:
+        """Score step ``t``: ``belief`` ``(R, K, H, W, D)``, true state ``(R, K)``;
+        MAP ties are broken by the uniforms ``u_tie`` ``(R, K)`` (lowest index when None)."""
         D, W = self.D, self.W
         flat = belief.reshape(belief.shape[:-3] + (-1,))
-        est = map_state(belief)
+        est = map_state(belief, u_tie)
         est_tile, est_head = np.divmod(est, D)
         est_r, est_c = np.divmod(est_tile, W)
         tile_ok = (est_r == row) & (est_c == col)

@@ -14,13 +14,17 @@ values, before any simulation starts.
 
 from __future__ import annotations
 
-from massol.errors import MassolError
-
 import itertools
+import math
 import tomllib
+import warnings
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
+
+import numpy as np
+
+from massol.errors import MassolError
 
 from massol.cooperation.messages import BROADCAST_MODES
 from massol.cooperation.rings import NOISE_MODELS
@@ -36,6 +40,21 @@ LIKELIHOOD_CHOICES = ("inverse", "exponential")
 
 class ConfigError(MassolError):
     """A scenario file or option is malformed."""
+
+
+class ConfigWarning(UserWarning):
+    """A scenario is valid but probably not what was meant (e.g. ambiguous rings)."""
+
+
+ODOMETRY_MODELS = ("reweight", "exact")
+
+
+def min_distance_gap(rows: int, cols: int) -> float:
+    """Smallest gap between two distinct tile distances of an ``rows x cols``
+    map (tile units): a bounded ring narrower than it selects one distance."""
+    dr, dc = np.meshgrid(np.arange(rows), np.arange(cols), indexing="ij")
+    d = np.sqrt(np.unique(dr**2 + dc**2).astype(float))
+    return float(np.diff(d).min()) if len(d) > 1 else float("inf")
 
 
 @dataclass(frozen=True)
@@ -65,6 +84,7 @@ class Scenario:
     motion: str = "free"
     moves: tuple[tuple[int, int], ...] = MOVE_SETS["unicycle6"]
     odometry_accuracy: float | None = None
+    odometry_model: str = "reweight"
     # [sensing]
     adjacent_depth: int = 0
     adjacent_schedule: str = "descending"
@@ -87,6 +107,12 @@ class Scenario:
     join_after: float = 0.25
     # [filter]
     on_conflict: str = "reset"
+    # [truth]: what the world does (None: the same as the filter's model)
+    truth_ranging_noise: str | None = None
+    truth_epsilon: float | None = None
+    truth_sigma: float | None = None
+    truth_outlier_rate: float = 0.0
+    misleading_agents: int = 0
 
     @property
     def headings(self) -> int:
@@ -116,6 +142,8 @@ _KEYS: dict[str, tuple[str, str, str]] = {
     "motion.model": ("motion", "str", f"one of {MOTION_KINDS}"),
     "motion.moves": ("moves", "moves", f"one of {tuple(MOVE_SETS)} or a list of [turn, advance] pairs"),
     "motion.odometry_accuracy": ("odometry_accuracy", "float", "a number in (0, 1]; omit for no odometry"),
+    "motion.odometry": ("odometry_model", "str", "one of ('reweight', 'exact'): section 5.6's reweighted "
+                        "transition or full Bayes with the report as evidence"),
     "sensing.adjacent_depth": ("adjacent_depth", "int", f"an integer in 0..{MAX_ADJACENT_DEPTH}"),
     "sensing.adjacent_schedule": ("adjacent_schedule", "str", f"one of {SCHEDULES}"),
     "sensing.descriptor": ("descriptor", "str", f"one of {DESCRIPTOR_CHOICES}"),
@@ -135,6 +163,13 @@ _KEYS: dict[str, tuple[str, str, str]] = {
     "cooperation.late_agents": ("late_agents", "int", "an integer in 0..agents"),
     "cooperation.join_after": ("join_after", "float", "a fraction of the flight in [0, 1]"),
     "filter.on_conflict": ("on_conflict", "str", f"one of {CONFLICT_POLICIES}"),
+    "truth.ranging_noise": ("truth_ranging_noise", "str", f"one of {NOISE_MODELS}; omit for the model's"),
+    "truth.epsilon": ("truth_epsilon", "float", "a finite number >= 0 (tiles); omit for the model's"),
+    "truth.sigma": ("truth_sigma", "float", "a finite number > 0 (tiles); omit for the model's"),
+    "truth.outlier_rate": ("truth_outlier_rate", "float", "a number in [0, 1]: the fraction of ranges that are "
+                           "garbage (uniform over the map's distances); 0 when omitted"),
+    "truth.misleading_agents": ("misleading_agents", "int", "an integer in 0..agents-1: the last N agents "
+                                "broadcast confident, wrong messages"),
 }
 SECTIONS = sorted({k.split(".")[0] for k in _KEYS if "." in k})
 
@@ -358,6 +393,27 @@ def validate_scenario(sc: Scenario) -> Scenario:
             _fail(key, getattr(sc, attr))
     if sc.on_conflict not in CONFLICT_POLICIES:
         _fail("filter.on_conflict", sc.on_conflict)
+    if sc.odometry_model not in ODOMETRY_MODELS:
+        _fail("motion.odometry", sc.odometry_model)
+    if sc.truth_ranging_noise is not None and sc.truth_ranging_noise not in NOISE_MODELS:
+        _fail("truth.ranging_noise", sc.truth_ranging_noise)
+    if sc.truth_epsilon is not None and not (math.isfinite(sc.truth_epsilon) and sc.truth_epsilon >= 0):
+        _fail("truth.epsilon", sc.truth_epsilon)
+    if sc.truth_sigma is not None and not (math.isfinite(sc.truth_sigma) and sc.truth_sigma > 0):
+        _fail("truth.sigma", sc.truth_sigma)
+    if not 0 <= sc.truth_outlier_rate <= 1:
+        _fail("truth.outlier_rate", sc.truth_outlier_rate)
+    if not 0 <= sc.misleading_agents <= max(sc.agents - 1, 0):
+        raise ConfigError(f"key 'truth.misleading_agents' must be an integer in 0..agents-1 (= {sc.agents - 1}), "
+                          f"got {sc.misleading_agents}")
+    if sc.misleading_agents and sc.world_kind == "semantic" and sc.task == "landing":
+        raise ConfigError("key 'truth.misleading_agents' applies to localization, not task = 'landing'")
+    if sc.ranging_noise == "bounded" and sc.epsilon > 0:
+        gap = min_distance_gap(sc.rows, sc.cols)
+        if 2 * sc.epsilon >= gap:
+            warnings.warn(f"cooperation.epsilon = {sc.epsilon} makes rings ambiguous on a {sc.rows}x{sc.cols} map: "
+                          f"a ring 2 epsilon wide can span two tile distances {gap:.4f} apart (section 3.6.1 asks "
+                          f"for epsilon < {gap / 2:.4f})", ConfigWarning, stacklevel=2)
     return sc
 
 

@@ -7,9 +7,11 @@ agent has two streams, ``spawn_key=(run, 1 + agent, 1)`` for its flight and
 
 * the **flight** stream gives the start state (3 draws), then per step a
   fixed layout, whatever the number of agents: ``walk`` (1), ``odometry``
-  (2), ``sensing`` (2 per tile the agent could see);
-* the **radio** stream gives per step ``ranging`` (one per possible
-  broadcaster) and ``loss`` (the same).
+  (2), ``tie`` (1: breaks MAP ties when scoring), ``sensing`` (2 per tile
+  the agent could see);
+* the **radio** stream gives per step, one each per possible broadcaster,
+  ``ranging``, ``loss``, ``outlier`` (is the range garbage) and
+  ``outlier_value`` (the garbage range).
 
 Each purpose is a named slice of a step's draws (:class:`StepDraws`), so
 adding agents never changes an agent's walk, odometry or sensing noise
@@ -88,15 +90,18 @@ class BlockStream:
 
 
 class StepDraws(NamedTuple):
-    """One step's uniforms by purpose: ``walk`` ``(R, K)``, ``odometry``
-    ``(R, K, 2)``, ``sensing`` ``(R, K, n_seen, 2)``, ``ranging`` and ``loss``
-    ``(R, K, K)`` (listener, broadcaster)."""
+    """One step's uniforms by purpose: ``walk`` and ``tie`` ``(R, K)``,
+    ``odometry`` ``(R, K, 2)``, ``sensing`` ``(R, K, n_seen, 2)``; ``ranging``,
+    ``loss``, ``outlier``, ``outlier_value`` ``(R, K, K)`` (listener, broadcaster)."""
 
     walk: np.ndarray
     odometry: np.ndarray
+    tie: np.ndarray
     sensing: np.ndarray
     ranging: np.ndarray
     loss: np.ndarray
+    outlier: np.ndarray
+    outlier_value: np.ndarray
 
 
 class AgentStreams:
@@ -105,8 +110,8 @@ class AgentStreams:
     def __init__(self, seed: int, run_ids: np.ndarray, agents: int, n_seen: int, block: int = DEFAULT_BLOCK):
         self._n_seen = n_seen
         self._agents = agents
-        self._flight = BlockStream(seed, run_ids, agents, "flight", 3 + 2 * n_seen, head=START_DRAWS, block=block)
-        self._radio = BlockStream(seed, run_ids, agents, "radio", 2 * agents, block=block)
+        self._flight = BlockStream(seed, run_ids, agents, "flight", 4 + 2 * n_seen, head=START_DRAWS, block=block)
+        self._radio = BlockStream(seed, run_ids, agents, "radio", 4 * agents, block=block)
         self.start = self._flight.head  # (R, K, 3): row, column, heading
 
     def at(self, t: int) -> StepDraws:
@@ -114,6 +119,7 @@ class AgentStreams:
         f = self._flight.at(t)
         r = self._radio.at(t)
         K = self._agents
-        return StepDraws(walk=f[..., 0], odometry=f[..., 1:3],
-                         sensing=f[..., 3:].reshape(f.shape[:2] + (self._n_seen, 2)),
-                         ranging=r[..., :K], loss=r[..., K:])
+        return StepDraws(walk=f[..., 0], odometry=f[..., 1:3], tie=f[..., 3],
+                         sensing=f[..., 4:].reshape(f.shape[:2] + (self._n_seen, 2)),
+                         ranging=r[..., :K], loss=r[..., K:2 * K], outlier=r[..., 2 * K:3 * K],
+                         outlier_value=r[..., 3 * K:])
