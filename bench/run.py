@@ -120,9 +120,10 @@ def bench_big_map(repeats: int = 3) -> float:
         q = broadcast.tile_distribution(broadcast.build(belief, sensed.likelihood))[0]  # (K, H, W)
         kk, hh = np.nonzero(~np.eye(K, dtype=bool))
         d = np.hypot(*(pos[kk] - pos[hh]).T) + rng.uniform(-0.1, 0.1, len(kk))
-        rings = agent_steps.ring_likelihood(q, d, ranging, geometry, source=hh)
+        evidence = agent_steps.ring_evidence(q, d, ranging, geometry, source=hh)
+        mixture, _ = agent_steps.trusted_evidence(evidence, belief[0, kk].sum(axis=-1), np.full(len(kk), 0.9))
         per_pair = np.ones((1, K, K, H, W))
-        per_pair[0, kk, hh] = rings
+        per_pair[0, kk, hh] = agent_steps.scaled(mixture)
         belief = agent_steps.fuse_rings(belief, per_pair.prod(axis=2)).posterior
         times.append(time.perf_counter() - t0)
     return float(np.median(times[1:]))

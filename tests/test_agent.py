@@ -165,10 +165,19 @@ def test_agent_receive_fuses_every_ring_in_one_update():
     agent.receive(msg, 1.0)
     np.testing.assert_array_equal(agent.belief, before)  # queued, not yet fused
     est = agent.estimate()  # fuses first
+    # Loop reference: brute-force rings, their ratio to an empty message's, the
+    # outlier floor, the trust mixture (prior 0.9, no sender id), one update.
+    from massol.cooperation import dense_ring_weights
+
     q = SetBroadcast(labels, 3).tile_distribution(msg)
-    w = ring_weights(np.stack([q, q]), np.array([2.0, 1.0]), RingGeometry(4, 5), epsilon=0.2)
-    expected = before * (w[0] * w[1])[..., None]
-    expected /= expected.sum()
+    u = np.full((4, 5), 1 / 20)
+    expected = before[..., 0].copy()
+    for d in (2.0, 1.0):
+        w, wu = dense_ring_weights(q, d, 0.2), dense_ring_weights(u, d, 0.2)
+        ratio = np.where(wu > 0, w / np.where(wu > 0, wu, 1), 0.0)
+        evidence = (1 - 1e-3) * ratio + 1e-3
+        expected = expected * (0.9 * evidence + 0.1)
+    expected = (expected / expected.sum())[..., None]
     np.testing.assert_allclose(agent.belief, expected, rtol=1e-12)
     assert (est.row, est.col) == np.unravel_index(np.argmax(expected[..., 0]), (4, 5))
     assert est.probability == pytest.approx(expected.max())
@@ -290,3 +299,29 @@ def test_simulate_engine_online_from_the_command_line(tmp_path):
         out[engine] = json.loads(path.read_text())
         out[engine].pop("elapsed_s")
     _assert_json_close(out["batched"], out["online"])
+
+
+def test_an_empty_message_says_nothing_and_a_liar_loses_trust():
+    """Ring evidence is relative to a message that says nothing, so a set
+    message of a 1-set world leaves the belief alone (section 3.6.2's
+    control); a sender whose rings keep contradicting the listener's
+    belief loses its trust, an agreeing one keeps it."""
+    geometry = RingGeometry(6, 6)
+    ranging = BoundedRanging(0.02)
+    uniform = np.full((1, 6, 6), 1 / 36)
+    for d in (0.0, 1.0, 2.2360679775, 5.0):
+        ev = steps.ring_evidence(uniform, np.array([d]), ranging, geometry)
+        wu = ring_weights(uniform, np.array([d]), geometry, epsilon=0.02)
+        np.testing.assert_allclose(ev[wu > 0], 1.0)
+    # the listener is sure it is at (0, 0); one sender is truly at distance 3
+    # from it, the other claims a tile that no range from (0, 0) fits
+    belief = np.zeros((2, 6, 6))
+    belief[:, 0, 0] = 1.0
+    q = np.zeros((2, 6, 6))
+    q[0, 3, 0] = 1.0  # honest: 3 tiles south
+    q[1, 5, 5] = 1.0  # liar: 7.07 away, but claims range 3
+    trust = np.array([0.9, 0.9])
+    for _ in range(5):
+        ev = steps.ring_evidence(q, np.array([3.0, 3.0]), ranging, geometry)
+        _, trust = steps.trusted_evidence(ev, belief, trust)
+    assert trust[0] > 0.9 and trust[1] < 0.01

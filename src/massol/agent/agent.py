@@ -68,6 +68,9 @@ class Agent:
         Accuracy of the body-frame odometry reports given to :meth:`predict`.
     odometry_model : {"reweight", "exact"}
         Section 5.6's reweighted transition, or full Bayes with the report as evidence.
+    trust, trust_forgetting : float
+        Prior probability that a sender is honest, and how fast trust returns
+        to it per step (:func:`massol.agent.steps.trusted_evidence`).
     on_conflict : {"reset", "keep", "raise"}
         The filter's conflict policy (:mod:`massol.core.filter`).
     ring_method : ring-weight method (:func:`massol.cooperation.rings.ring_weights`).
@@ -76,6 +79,7 @@ class Agent:
 
     def __init__(self, motion: MotionModel, sensor, broadcast: MessageKind, ranging: Ranging, *,
                  odometry_accuracy: float | None = None, odometry_model: str = "reweight",
+                 trust: float = 0.9, trust_forgetting: float = 0.05,
                  on_conflict: str = "reset", ring_method: str = "auto",
                  belief: np.ndarray | None = None, geometry: RingGeometry | None = None):
         if on_conflict not in CONFLICT_POLICIES:
@@ -102,7 +106,12 @@ class Agent:
                 raise ValueError(f"belief has shape {b.shape}, the motion model needs {motion.shape}")
             self._belief = b.copy()
         self._last_likelihood: np.ndarray | None = None
-        self._inbox: list[tuple[np.ndarray, float]] = []
+        if not 0 < trust <= 1 or not 0 <= trust_forgetting <= 1:
+            raise ValueError(f"trust must lie in (0, 1] and trust_forgetting in [0, 1], got {trust}, {trust_forgetting}")
+        self.trust_prior = float(trust)
+        self.trust_forgetting = float(trust_forgetting)
+        self.trust: dict = {}  # sender id -> probability that it is honest
+        self._inbox: list[tuple[np.ndarray, float, object]] = []
         self.conflicts = 0
 
     @property
@@ -116,6 +125,8 @@ class Agent:
         """Move the belief by the motion model (eq. 3.7); ``odometry`` is the
         reported body-frame move index (section 5.6), or None for none."""
         self.fuse()
+        self.trust = {h: float(steps.forget_trust(np.float64(v), self.trust_prior, self.trust_forgetting))
+                      for h, v in self.trust.items()}
         report = None if odometry is None else np.asarray(odometry)
         self._belief = steps.predict(self._belief, self.motion, report, self.odometry_accuracy, self.odometry_model)
 
@@ -133,23 +144,32 @@ class Agent:
             raise ValueError("a raw-measurement message needs an observation first")
         return self.broadcast.build(self._belief, self._last_likelihood)
 
-    def receive(self, message: Message, distance: float) -> None:
-        """Queue another agent's message with the range measured to it (tile units)."""
+    def receive(self, message: Message, distance: float, sender=None) -> None:
+        """Queue another agent's message with the range measured to it (tile
+        units); ``sender`` (any hashable id) lets the agent keep a trust per sender."""
         d = float(distance)
         if not np.isfinite(d):
             raise ValueError(f"a measured range must be finite, got {distance}")
-        self._inbox.append((self.broadcast.tile_distribution(message), d))
+        self._inbox.append((self.broadcast.tile_distribution(message), d, sender))
 
     def fuse(self) -> None:
-        """Fold every queued message into the belief in one update (eqs. 3.13, 3.14)."""
+        """Fold every queued message into the belief in one update (eqs. 3.13, 3.14),
+        each weighed by the trust in its sender."""
         if not self._inbox:
             return
-        q = np.stack([m for m, _ in self._inbox])
-        d = np.array([d for _, d in self._inbox])
+        q = np.stack([m for m, _, _ in self._inbox])
+        d = np.array([d for _, d, _ in self._inbox])
+        senders = [s for _, _, s in self._inbox]
         self._inbox = []
-        rings = steps.ring_likelihood(q, d, self.ranging, self.geometry, self.ring_method)
-        product = np.ones(rings.shape[1:])
-        for ring in rings:  # in arrival order, as the simulator multiplies them
+        evidence = steps.ring_evidence(q, d, self.ranging, self.geometry, self.ring_method)
+        prior = np.array([self.trust.get(s, self.trust_prior) for s in senders])
+        tile = np.broadcast_to(self._belief.sum(axis=-1), evidence.shape)
+        mixture, posterior = steps.trusted_evidence(evidence, tile, prior)
+        for s, v in zip(senders, posterior):
+            if s is not None:
+                self.trust[s] = float(v)
+        product = np.ones(evidence.shape[1:])
+        for ring in steps.scaled(mixture):  # in arrival order, as the simulator multiplies them
             product = product * ring
         res = steps.fuse_rings(self._belief, product, self.on_conflict)
         self._belief = res.posterior

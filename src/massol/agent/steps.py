@@ -11,8 +11,9 @@ A step is
 2. :func:`sense`: the sensor's log-likelihood of the observation and the
    Bayes update (eq. 3.6);
 3. the broadcaster's message (:mod:`massol.cooperation.messages`);
-4. :func:`ring_likelihood` for every message received, with the
-   measured range (eq. 3.13);
+4. :func:`ring_evidence` for every message received, with the measured
+   range (eq. 3.13), weighed by the listener's trust in its sender
+   (:func:`trusted_evidence`);
 5. :func:`fuse_rings`: the product of every received ring in one update
    (eq. 3.14).
 """
@@ -60,26 +61,74 @@ def sense(belief: np.ndarray, sensor, observation, on_conflict: str = "reset") -
     return SenseResult(res.posterior, res.likelihood, res.conflict)
 
 
-def ring_likelihood(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geometry: RingGeometry,
-                    method: str = "auto", source: np.ndarray | None = None) -> np.ndarray:
-    """Ring weights of eq. 3.13 for ``(B,)`` messages, each divided by its peak, ``(B, H, W)`` in [0, 1].
+def ring_evidence(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geometry: RingGeometry,
+                  method: str = "auto", source: np.ndarray | None = None) -> np.ndarray:
+    """What a message and its range say about the listener's tile, ``(B, H, W)``.
 
-    ``q`` ``(Bq, H, W)`` broadcaster tile distributions and ``source`` ``(B,)``
-    the row of ``q`` each message reads (None: one row per message).  Zero
-    where the ring rules a tile out; a ring that rules out every tile is all
-    zero (the filter then keeps its prior).  The weights are sums of
-    probabilities (a convolution), so they stay on a linear scale.
+    The likelihood ratio of eq. 3.13's ring against the ring of a message
+    that says nothing (the broadcaster anywhere on the map, ``q`` uniform),
+    floored by the ranging model's outlier weight ``o``:
+
+        l(i) = (1 - o) w_q(i) / w_u(i) + o,
+
+    with ``w_q(i) = sum_j K(d - dist(i, j)) q(j)``; ``l(i) = o`` where no tile
+    of the map lies at that range from ``i``.  Dividing by ``w_u`` removes the
+    finite map's geometry from the evidence: with an uninformative message,
+    tiles near the map's centre are not made more likely just because they
+    have more ring partners (the 1-set control of section 3.6.2, where more
+    agents must bring nothing).  The floor is the probability that a range is
+    unrelated to the model (noise beyond it, a bad message): no range ever
+    rules a tile out.
+
+    ``q`` ``(Bq, H, W)`` broadcaster tile distributions, ``distance`` ``(B,)``
+    measured ranges (tiles), ``source`` ``(B,)`` the row of ``q`` each message
+    reads (None: one row per message).
     """
     w = ranging.ring_weights(q, distance, geometry, method=method, source=source)
-    peak = w.max(axis=(-2, -1), keepdims=True)
-    return w / np.where(peak > 0, peak, 1.0)
+    H, W = geometry.rows, geometry.cols
+    ranges, inverse = np.unique(np.asarray(distance, dtype=float), return_inverse=True)
+    w_u = ranging.ring_weights(np.full((1, H, W), 1.0 / (H * W)), ranges, geometry, method=method,
+                               source=np.zeros(len(ranges), dtype=np.int64))[inverse]
+    ratio = np.divide(w, w_u, out=np.zeros_like(w), where=w_u > 1e-300)
+    return (1.0 - ranging.outlier) * ratio + ranging.outlier
+
+
+def trusted_evidence(evidence: np.ndarray, tile_belief: np.ndarray, trust: np.ndarray):
+    """A sender is honest with probability ``trust``; otherwise its message
+    says nothing.  Returns the mixture evidence and the posterior trust.
+
+    ``evidence`` ``(B, H, W)`` from :func:`ring_evidence`, ``tile_belief``
+    ``(B, H, W)`` the listener's belief over tiles before this step's
+    messages, ``trust`` ``(B,)``.  The mixture is ``trust * l + (1 - trust)``;
+    the posterior trust weighs how well the message agrees with the
+    listener's own belief, ``e = sum_i b(i) l(i)`` (the Bayes factor of
+    "honest" against "says nothing"): ``trust' = trust e / (trust e + 1 - trust)``.
+    A sender whose messages keep disagreeing with what the listener sees
+    loses its say.
+    """
+    agreement = (tile_belief * evidence).sum(axis=(-2, -1))
+    posterior = trust * agreement / (trust * agreement + (1.0 - trust))
+    mixture = trust[:, None, None] * evidence + (1.0 - trust)[:, None, None]
+    return mixture, posterior
+
+
+def forget_trust(trust: np.ndarray, prior: float, forgetting: float) -> np.ndarray:
+    """One step of forgetting toward the prior, so trust can recover and never locks at 0 or 1."""
+    return (1.0 - forgetting) * trust + forgetting * prior
+
+
+def scaled(evidence: np.ndarray) -> np.ndarray:
+    """Evidence ``(B, H, W)`` divided by its peak (at most one, for :func:`fuse_rings`)."""
+    peak = evidence.max(axis=(-2, -1), keepdims=True)
+    return evidence / np.where(peak > 0, peak, 1.0)
 
 
 def fuse_rings(belief: np.ndarray, ring_product: np.ndarray, on_conflict: str = "reset"):
     """Eq. 3.14: one update with the product of every received ring.
 
-    ``ring_product`` ``(..., H, W)`` is the product of the received rings'
-    :func:`ring_likelihood` per listener (one where nothing was received).
+    ``ring_product`` ``(..., H, W)`` is the product of the received
+    messages' :func:`scaled` evidence per listener (one where nothing was
+    received).
     Returns the filter's :class:`~massol.core.filter.UpdateResult`.
     """
     return update_linear(belief, ring_product[..., None], on_conflict)

@@ -56,6 +56,7 @@ def run_batched(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str
     geometry = RingGeometry(sc.rows, sc.cols)
     ranging = filter_ranging(sc)
     belief = uniform_belief((R, K) + model.shape)
+    trust = np.full((R, K, K), sc.trust)  # listener k's trust in sender h
     metrics = LocalizationMetrics(R, K, T, sc.rows, sc.cols, D)
     conflicts = 0
     recorded = {"belief": [], "position": [], "heading": []} if record else None
@@ -74,12 +75,15 @@ def run_batched(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str
             distances = fl.ranges(t)
             rr, kk, hh = np.nonzero(fl.received(t))
             if len(rr):
-                rings = steps.ring_likelihood(q.reshape((R * K,) + q.shape[2:]), distances[rr, kk, hh], ranging,
-                                              geometry, ring_method, source=rr * K + hh)
+                evidence = steps.ring_evidence(q.reshape((R * K,) + q.shape[2:]), distances[rr, kk, hh], ranging,
+                                               geometry, ring_method, source=rr * K + hh)
+                mixture, trust[rr, kk, hh] = steps.trusted_evidence(evidence, belief[rr, kk].sum(axis=-1),
+                                                                    trust[rr, kk, hh])
                 per_pair = np.ones((R, K, K) + q.shape[2:])
-                per_pair[rr, kk, hh] = rings
+                per_pair[rr, kk, hh] = steps.scaled(mixture)
                 fused = steps.fuse_rings(belief, per_pair.prod(axis=2), sc.on_conflict)
                 belief, conflicts = fused.posterior, conflicts + int(fused.conflict.sum())
+            trust = steps.forget_trust(trust, sc.trust, sc.trust_forgetting)
         s = fl.state
         metrics.add(t, belief, s.row, s.col, s.heading, fl.draws(t).tie)
         if record:
@@ -100,7 +104,7 @@ def run_online(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str 
         world = world_model.runs(np.array([run]))
         agents = [Agent(fl.model, world.sensor(0), world.broadcast(0), filter_ranging(sc),
                         odometry_accuracy=sc.odometry_accuracy, odometry_model=sc.odometry_model,
-                        on_conflict=sc.on_conflict,
+                        trust=sc.trust, trust_forgetting=sc.trust_forgetting, on_conflict=sc.on_conflict,
                         ring_method=ring_method, geometry=geometry) for _ in range(K)]
         metrics = LocalizationMetrics(1, K, T, sc.rows, sc.cols, fl.model.headings)
         for t in range(T):
@@ -121,7 +125,7 @@ def run_online(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str 
                 for k, agent in enumerate(agents):
                     for h in range(K):
                         if received[0, k, h]:
-                            agent.receive(messages[h], distances[0, k, h])
+                            agent.receive(messages[h], distances[0, k, h], sender=h)
                     agent.fuse()
             s = fl.state
             metrics.add(t, np.stack([a.belief for a in agents])[None], s.row, s.col, s.heading, fl.draws(t).tie)

@@ -100,6 +100,8 @@ class Scenario:
     epsilon: float = 0.1
     sigma: float = 0.5
     outlier: float = 1e-3
+    trust: float = 0.9
+    trust_forgetting: float = 0.05
     drop_rate: float = 0.0
     silent_agents: int = 0
     silent_after: float = 0.5
@@ -156,7 +158,12 @@ _KEYS: dict[str, tuple[str, str, str]] = {
     "cooperation.ranging_noise": ("ranging_noise", "str", f"one of {NOISE_MODELS}"),
     "cooperation.epsilon": ("epsilon", "float", "a number >= 0 (tiles)"),
     "cooperation.sigma": ("sigma", "float", "a number > 0 (tiles)"),
-    "cooperation.outlier": ("outlier", "float", "a number in [0, 1)"),
+    "cooperation.outlier": ("outlier", "float", "a number in [0, 1): the floor of every ring's evidence "
+                            "(bounded and Gaussian ranging)"),
+    "cooperation.trust": ("trust", "float", "a number in (0, 1]: the prior probability that a sender is honest "
+                          "(1: always believed)"),
+    "cooperation.trust_forgetting": ("trust_forgetting", "float", "a number in [0, 1]: how fast trust returns "
+                                     "to its prior per step"),
     "cooperation.drop_rate": ("drop_rate", "float", "a number in [0, 1]"),
     "cooperation.silent_agents": ("silent_agents", "int", "an integer in 0..agents"),
     "cooperation.silent_after": ("silent_after", "float", "a fraction of the flight in [0, 1]"),
@@ -383,6 +390,10 @@ def validate_scenario(sc: Scenario) -> Scenario:
         _fail("cooperation.sigma", sc.sigma)
     if not 0 <= sc.outlier < 1:
         _fail("cooperation.outlier", sc.outlier)
+    if not 0 < sc.trust <= 1:
+        _fail("cooperation.trust", sc.trust)
+    if not 0 <= sc.trust_forgetting <= 1:
+        _fail("cooperation.trust_forgetting", sc.trust_forgetting)
     if not 0 <= sc.drop_rate <= 1:
         _fail("cooperation.drop_rate", sc.drop_rate)
     for key, attr in [("cooperation.silent_agents", "silent_agents"), ("cooperation.late_agents", "late_agents")]:
