@@ -78,7 +78,7 @@ def calibrate_temperature(m: SemanticMap, kind: str, metric: str) -> float:
 
 def build_descriptor_world(world_map: SemanticMap, queries: list[SemanticMap], descriptor: str = "probs",
                            distance: str = "euclidean", likelihood: str = "inverse", heading_aware: bool = False,
-                           tau: float | None = None, ann_candidates: int = 0) -> DescriptorWorld:
+                           tau: float | None = None, ann_candidates: int = 0, outlier: float = 0.0) -> DescriptorWorld:
     """Precompute the descriptor sensor of a map and its in-flight query maps.
 
     Every query tile at every camera heading is matched against the map
@@ -105,7 +105,7 @@ def build_descriptor_world(world_map: SemanticMap, queries: list[SemanticMap], d
     index = dsc.NeighbourIndex(ref, distance, candidates=ann_candidates) if ann_candidates else None
     for v, q in enumerate(queries):
         qd = q.descriptor(descriptor, per_heading=True).reshape(N * 8, -1)  # (tile, heading) rows
-        maps, neutral = log_likelihood_maps(qd, ref, H, W, distance, likelihood, tau, index)
+        maps, neutral = log_likelihood_maps(qd, ref, H, W, distance, likelihood, tau, index, outlier)
         table[:, v] = maps.reshape(N, 8, H, W, Dm)
         log_neutral[:, v] = neutral.reshape(N, 8)
     desc = f"{descriptor}/{distance}/{likelihood}" + ("/heading-aware" if heading_aware else "")
@@ -113,19 +113,30 @@ def build_descriptor_world(world_map: SemanticMap, queries: list[SemanticMap], d
 
 
 def log_likelihood_maps(query: np.ndarray, reference: np.ndarray, rows: int, cols: int, distance: str,
-                        likelihood: str, tau: float | None, index: dsc.NeighbourIndex | None = None):
+                        likelihood: str, tau: float | None, index: dsc.NeighbourIndex | None = None,
+                        outlier: float = 0.0):
     """Eqs. 5.1-5.2 (or the exponential likelihood) for ``(Q, E)`` observed
     descriptors against ``(H * W * Dm, E)`` map descriptors (tile-major, then
     heading when the map is heading-aware).
+
+    ``outlier`` is the probability that an image does not look like its
+    tile on the map at all (another season, another sensor, a cloud): the
+    likelihood relative to the best tile becomes ``(1 - outlier) L / L_max +
+    outlier``, so no single image can make a tile more than ``1 / outlier``
+    times likelier than another.
 
     Returns ``(log_maps (Q, H, W, Dm), log_neutral (Q,))``: each map shifted
     to maximum zero, and the log of its mean (the factor for a hypothesis
     whose predicted tile is off the map).
     """
+    if not 0 <= outlier < 1:
+        raise ValueError(f"the descriptor sensor's outlier weight must lie in [0, 1), got {outlier}")
     Dm = reference.shape[0] // (rows * cols)
     d = index.distances(query) if index is not None else dsc.distances(query, reference, distance)
     maps = dsc.log_likelihood(d, likelihood, tau=tau)
     maps -= maps.max(axis=-1, keepdims=True)
+    if outlier > 0:
+        maps = np.logaddexp(np.log1p(-outlier) + maps, np.log(outlier))
     neutral = logsumexp(maps, axis=-1) - np.log(maps.shape[-1])
     return maps.reshape(len(query), rows, cols, Dm), neutral
 
@@ -177,22 +188,24 @@ class LiveDescriptorSensor:
     distance: str = "euclidean"
     likelihood: str = "inverse"
     tau: float | None = None
+    outlier: float = 0.0
 
     @classmethod
     def of_map(cls, world_map: SemanticMap, descriptor: str = "probs", distance: str = "euclidean",
-               likelihood: str = "inverse", heading_aware: bool = False, tau: float | None = None):
+               likelihood: str = "inverse", heading_aware: bool = False, tau: float | None = None,
+               outlier: float = 0.0):
         """The live sensor of a semantic map (``tau`` fit on the map's own rotations when needed)."""
         if likelihood == "exponential" and tau is None:
             tau = calibrate_temperature(world_map, descriptor, distance)
         ref = world_map.descriptor(descriptor, per_heading=heading_aware)
-        return cls(ref.reshape(-1, ref.shape[-1]), world_map.rows, world_map.cols, distance, likelihood, tau)
+        return cls(ref.reshape(-1, ref.shape[-1]), world_map.rows, world_map.cols, distance, likelihood, tau, outlier)
 
     def log_likelihood(self, observation: DescriptorObservation, headings: int) -> np.ndarray:
         """``log P(z | x)``, ``(..., H, W, headings)``; see :func:`combine_log_observations`."""
         desc = np.asarray(observation.descriptor, dtype=float)
         lead = desc.shape[:-1]
         maps, neutral = log_likelihood_maps(desc.reshape(-1, desc.shape[-1]), self.reference, self.rows, self.cols,
-                                            self.distance, self.likelihood, self.tau)
+                                            self.distance, self.likelihood, self.tau, outlier=self.outlier)
         return combine_log_observations(maps.reshape(lead + maps.shape[1:]), np.asarray(observation.seen),
                                         neutral.reshape(lead), observation.depth, headings)
 

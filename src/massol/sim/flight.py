@@ -90,7 +90,8 @@ class Flight:
         self.model = motion.MotionModel(sc.rows, sc.cols, sc.motion, sc.moves)
         self.guidance = guidance if guidance is not None else guidance_policy("random")
         self.ranging = truth_ranging(sc)
-        self.misleading = np.arange(sc.agents) >= sc.agents - sc.misleading_agents  # (K,) the liars
+        liars = min(sc.misleading_agents, sc.agents - 1)
+        self.misleading = np.arange(sc.agents) >= sc.agents - liars  # (K,) the liars; never all of them
         self._dmax = grid.max_tile_distance(sc.rows, sc.cols)
         self.truth_legal = self.model.legal(grid.region_mask(sc.rows, sc.cols, sc.inner))
         self.schedule = adjacent.depth_schedule(sc.steps, sc.adjacent_depth, sc.adjacent_schedule)

@@ -94,6 +94,7 @@ class Scenario:
     heading_aware: bool = False
     tau: float | None = None
     ann_candidates: int = 0
+    sensor_outlier: float = 0.0
     # [cooperation]
     broadcast: str = "sets"
     ranging_noise: str = "bounded"
@@ -153,6 +154,8 @@ _KEYS: dict[str, tuple[str, str, str]] = {
     "sensing.likelihood": ("likelihood", "str", f"one of {LIKELIHOOD_CHOICES}"),
     "sensing.heading_aware": ("heading_aware", "bool", "true or false"),
     "sensing.tau": ("tau", "float", "a number > 0; omit to fit it on the map's own rotated tiles"),
+    "sensing.outlier": ("sensor_outlier", "float", "a number in [0, 1): the probability that an image does not "
+                        "look like its tile on the map (the descriptor sensor's floor); 0 when omitted"),
     "sensing.ann_candidates": ("ann_candidates", "int", "0 (exact distances) or the candidates per query of the approximate index"),
     "cooperation.broadcast": ("broadcast", "str", f"one of {BROADCAST_MODES}"),
     "cooperation.ranging_noise": ("ranging_noise", "str", f"one of {NOISE_MODELS}"),
@@ -175,8 +178,8 @@ _KEYS: dict[str, tuple[str, str, str]] = {
     "truth.sigma": ("truth_sigma", "float", "a finite number > 0 (tiles); omit for the model's"),
     "truth.outlier_rate": ("truth_outlier_rate", "float", "a number in [0, 1]: the fraction of ranges that are "
                            "garbage (uniform over the map's distances); 0 when omitted"),
-    "truth.misleading_agents": ("misleading_agents", "int", "an integer in 0..agents-1: the last N agents "
-                                "broadcast confident, wrong messages"),
+    "truth.misleading_agents": ("misleading_agents", "int", "an integer >= 0: the last N agents broadcast "
+                                "confident, wrong messages (at most agents - 1: an agent alone is never misled)"),
 }
 SECTIONS = sorted({k.split(".")[0] for k in _KEYS if "." in k})
 
@@ -347,6 +350,8 @@ def validate_scenario(sc: Scenario) -> Scenario:
             _fail(key, getattr(sc, attr))
     if sc.distance == "hellinger" and sc.descriptor != "probs":
         raise ConfigError("key 'sensing.distance' = 'hellinger' needs sensing.descriptor = 'probs' (probability vectors)")
+    if not 0 <= sc.sensor_outlier < 1:
+        _fail("sensing.outlier", sc.sensor_outlier)
     if sc.ann_candidates < 0:
         _fail("sensing.ann_candidates", sc.ann_candidates)
     if sc.tau is not None and not sc.tau > 0:
@@ -414,9 +419,8 @@ def validate_scenario(sc: Scenario) -> Scenario:
         _fail("truth.sigma", sc.truth_sigma)
     if not 0 <= sc.truth_outlier_rate <= 1:
         _fail("truth.outlier_rate", sc.truth_outlier_rate)
-    if not 0 <= sc.misleading_agents <= max(sc.agents - 1, 0):
-        raise ConfigError(f"key 'truth.misleading_agents' must be an integer in 0..agents-1 (= {sc.agents - 1}), "
-                          f"got {sc.misleading_agents}")
+    if sc.misleading_agents < 0:
+        _fail("truth.misleading_agents", sc.misleading_agents)
     if sc.misleading_agents and sc.world_kind == "semantic" and sc.task == "landing":
         raise ConfigError("key 'truth.misleading_agents' applies to localization, not task = 'landing'")
     if sc.ranging_noise == "bounded" and sc.epsilon > 0:

@@ -137,7 +137,7 @@ def descriptor_world(sc: Scenario) -> DescriptorWorld:
 
     world_map, queries = load_semantic_maps(sc)
     return build_descriptor_world(world_map, queries, sc.descriptor, sc.distance, sc.likelihood, sc.heading_aware,
-                                  sc.tau, sc.ann_candidates)
+                                  sc.tau, sc.ann_candidates, sc.sensor_outlier)
 
 
 def world_model(sc: Scenario):
