@@ -325,3 +325,29 @@ def test_an_empty_message_says_nothing_and_a_liar_loses_trust():
         ev = steps.ring_evidence(q, np.array([3.0, 3.0]), ranging, geometry)
         _, trust = steps.trusted_evidence(ev, belief, trust)
     assert trust[0] > 0.9 and trust[1] < 0.01
+
+
+def test_a_repeated_image_is_not_new_evidence():
+    """discount_repeats against a loop: 'once' counts an image the first
+    time only, 'harmonic' the n-th time 1/n; off-map entries count nothing."""
+    from massol.sensors.base import ViewObservation
+
+    rng = np.random.default_rng(5)
+    views = 6
+    obs = [ViewObservation(rng.integers(0, views, (2, 3, 4)), rng.random((2, 3, 4)) > 0.3, 1) for _ in range(5)]
+    for rule in ("once", "harmonic", "full"):
+        counts = np.zeros((2, 3, views), dtype=np.int64)
+        ref_counts = np.zeros((2, 3, views), dtype=np.int64)
+        for o in obs:
+            weighted, counts = steps.discount_repeats(o, counts, rule)
+            for r in range(2):
+                for k in range(3):
+                    for j in range(4):
+                        n = ref_counts[r, k, o.view[r, k, j]]
+                        want = {"once": float(n == 0), "harmonic": 1 / (n + 1), "full": 1.0}[rule]
+                        assert weighted.weight[r, k, j] == pytest.approx(want)
+                    for j in range(4):
+                        ref_counts[r, k, o.view[r, k, j]] += o.seen[r, k, j]
+            np.testing.assert_array_equal(counts, ref_counts)
+    with pytest.raises(ValueError, match="repeat rule"):
+        steps.discount_repeats(obs[0], counts, "twice")

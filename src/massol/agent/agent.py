@@ -71,6 +71,9 @@ class Agent:
     trust, trust_forgetting : float
         Prior probability that a sender is honest, and how fast trust returns
         to it per step (:func:`massol.agent.steps.trusted_evidence`).
+    repeats : {"once", "harmonic", "full"}
+        How an image the agent has seen before counts (sensors whose
+        observations name their image, :func:`massol.agent.steps.discount_repeats`).
     on_conflict : {"reset", "keep", "raise"}
         The filter's conflict policy (:mod:`massol.core.filter`).
     ring_method : ring-weight method (:func:`massol.cooperation.rings.ring_weights`).
@@ -79,7 +82,7 @@ class Agent:
 
     def __init__(self, motion: MotionModel, sensor, broadcast: MessageKind, ranging: Ranging, *,
                  odometry_accuracy: float | None = None, odometry_model: str = "reweight",
-                 trust: float = 0.9, trust_forgetting: float = 0.05,
+                 trust: float = 0.9, trust_forgetting: float = 0.05, repeats: str = "once",
                  on_conflict: str = "reset", ring_method: str = "auto",
                  belief: np.ndarray | None = None, geometry: RingGeometry | None = None):
         if on_conflict not in CONFLICT_POLICIES:
@@ -111,6 +114,11 @@ class Agent:
         self.trust_prior = float(trust)
         self.trust_forgetting = float(trust_forgetting)
         self.trust: dict = {}  # sender id -> probability that it is honest
+        if repeats not in steps.REPEAT_RULES:
+            raise ValueError(f"repeats must be one of {steps.REPEAT_RULES}, got {repeats!r}")
+        self.repeats = repeats
+        views = getattr(sensor, "views", None)
+        self._view_counts = np.zeros(views, dtype=np.int64) if views else None
         self._inbox: list[tuple[np.ndarray, float, object]] = []
         self.conflicts = 0
 
@@ -131,7 +139,10 @@ class Agent:
         self._belief = steps.predict(self._belief, self.motion, report, self.odometry_accuracy, self.odometry_model)
 
     def observe(self, observation) -> None:
-        """Update on one observation of this agent's sensor (eq. 3.6)."""
+        """Update on one observation of this agent's sensor (eq. 3.6); an image
+        seen before counts as the ``repeats`` rule says."""
+        if self._view_counts is not None and hasattr(observation, "view"):
+            observation, self._view_counts = steps.discount_repeats(observation, self._view_counts, self.repeats)
         res = steps.sense(self._belief, self.sensor, observation, self.on_conflict)
         self._belief = res.posterior
         self._last_likelihood = res.likelihood

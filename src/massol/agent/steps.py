@@ -45,6 +45,34 @@ def predict(belief: np.ndarray, model: motion_model.MotionModel, reported_move: 
     return motion_model.predict(belief, model, odometry, exact=odometry_model == "exact")
 
 
+REPEAT_RULES = ("once", "harmonic", "full")
+
+
+def discount_repeats(observation, counts: np.ndarray, rule: str = "once"):
+    """Weigh each seen image by how often the agent has seen that exact image.
+
+    ``observation`` a :class:`~massol.sensors.base.ViewObservation` with
+    leading axes ``(...)``; ``counts`` ``(..., views)`` int, how often each
+    image was seen before.  ``rule``: ``"once"`` counts an image the first
+    time only (a repeated image is not new evidence: its errors are the
+    same), ``"harmonic"`` counts the n-th sighting 1/n, ``"full"`` counts
+    every sighting (the dissertation's filter).  Returns the observation with
+    its ``weight`` set, and the updated counts (a new array).
+    """
+    if rule not in REPEAT_RULES:
+        raise ValueError(f"repeat rule must be one of {REPEAT_RULES}, got {rule!r}")
+    view = np.asarray(observation.view)
+    seen = np.asarray(observation.seen)
+    before = np.take_along_axis(counts, view, axis=-1)
+    weight = {"once": (before == 0).astype(float), "harmonic": 1.0 / (before + 1.0),
+              "full": np.ones(view.shape)}[rule]
+    counts = counts.copy()
+    lead = np.indices(view.shape[:-1]) if view.ndim > 1 else ()
+    index = tuple(np.broadcast_to(a[..., None], view.shape) for a in lead) + (view,)
+    np.add.at(counts, index, seen.astype(counts.dtype))  # off-map entries (clipped views) add nothing
+    return observation._replace(weight=weight), counts
+
+
 class SenseResult(NamedTuple):
     """Posterior ``(..., H, W, D)``, the observation's likelihood ``(..., H,
     W, D)`` scaled to maximum one (a raw message is built from it) and the

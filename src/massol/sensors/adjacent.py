@@ -67,7 +67,7 @@ def seen_tiles(rows: int, cols: int, pos_r, pos_c, heading, depth: int):
 
 
 def combine_log_observations(log_maps: np.ndarray, seen: np.ndarray, log_neutral: np.ndarray, depth: int,
-                              headings: int) -> np.ndarray:
+                              headings: int, weight: np.ndarray | None = None) -> np.ndarray:
     """Log-likelihood of the own tile's and the adjacent tiles' observations together.
 
     Parameters
@@ -80,6 +80,8 @@ def combine_log_observations(log_maps: np.ndarray, seen: np.ndarray, log_neutral
     log_neutral : (..., 1 + 3 * depth) log factor for a hypothesis whose
         predicted tile lies off the map.
     depth, headings : adjacent depth and D.
+    weight : (..., 1 + 3 * depth) or None: each observation's log-likelihood
+        (and neutral factor) is multiplied by it (a tempered, repeated image).
 
     Returns
     -------
@@ -90,6 +92,10 @@ def combine_log_observations(log_maps: np.ndarray, seen: np.ndarray, log_neutral
     """
     *lead, n, H, W, Dm = log_maps.shape
     lead = tuple(lead)
+    if weight is not None:
+        weight = np.asarray(weight, dtype=float)
+        log_maps = log_maps * weight[..., None, None, None]
+        log_neutral = log_neutral * weight
     if depth > 0 and headings != N_HEADINGS:
         raise ValueError("adjacent-tile sensing needs the 8-heading (nonholonomic) state")
     own = np.moveaxis(log_maps[..., 0, :, :, :], -1, -3)  # (..., Dm, H, W)

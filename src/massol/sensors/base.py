@@ -34,12 +34,15 @@ class ViewObservation(NamedTuple):
     ``view`` ``(..., 1 + 3 * depth)`` int: index of each seen image (own
     tile first, then the adjacent tiles); ``seen`` ``(..., 1 + 3 * depth)``
     bool, False where the seen tile lay off the map; ``depth`` as in
-    :class:`SetObservation`.
+    :class:`SetObservation`; ``weight`` ``(..., 1 + 3 * depth)`` or None: how
+    much each image counts (its log-likelihood is multiplied by it; see
+    :func:`massol.agent.steps.discount_repeats`).
     """
 
     view: np.ndarray
     seen: np.ndarray
     depth: int
+    weight: np.ndarray | None = None
 
 
 class DescriptorObservation(NamedTuple):

@@ -57,6 +57,11 @@ class DescriptorWorld:
     def variants(self) -> int:
         return self.log_likelihood.shape[1]
 
+    @property
+    def views(self) -> int:
+        """Number of distinct images (tile x variant x camera heading)."""
+        return int(np.prod(self.log_likelihood.shape[:3]))
+
     def view_index(self, tile: np.ndarray, variant: np.ndarray, heading: np.ndarray) -> np.ndarray:
         """Flat row of the view table for (tile, variant, camera heading); broadcasts."""
         return (np.asarray(tile) * self.variants + np.asarray(variant)) * 8 + np.asarray(heading)
@@ -153,6 +158,10 @@ class DescriptorSensor:
     world: DescriptorWorld
 
     @property
+    def views(self) -> int:
+        return self.world.views
+
+    @property
     def rows(self) -> int:
         return self.world.rows
 
@@ -168,7 +177,7 @@ class DescriptorSensor:
         log_maps = flat_table[view]
         log_neutral = self.world.log_neutral.reshape(-1)[view]
         return combine_log_observations(log_maps, np.asarray(observation.seen), log_neutral, observation.depth,
-                                        headings)
+                                        headings, observation.weight)
 
 
 @dataclass(frozen=True)

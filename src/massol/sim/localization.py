@@ -57,6 +57,8 @@ def run_batched(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str
     ranging = filter_ranging(sc)
     belief = uniform_belief((R, K) + model.shape)
     trust = np.full((R, K, K), sc.trust)  # listener k's trust in sender h
+    views = getattr(sensor, "views", None)  # images the sensor can see, for counting repeats
+    view_counts = np.zeros((R, K, views), dtype=np.int64) if views else None
     metrics = LocalizationMetrics(R, K, T, sc.rows, sc.cols, D)
     conflicts = 0
     recorded = {"belief": [], "position": [], "heading": []} if record else None
@@ -65,6 +67,8 @@ def run_batched(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str
         belief = steps.predict(belief, model, fl.odometry(moves, t), sc.odometry_accuracy, sc.odometry_model)
         depth, tr, tc, on_map, u = fl.seen(t)
         observation = runs.observe(tr, tc, on_map, fl.state.heading, u, depth)
+        if view_counts is not None:
+            observation, view_counts = steps.discount_repeats(observation, view_counts, sc.repeats)
         sensed = steps.sense(belief, sensor, observation, sc.on_conflict)
         belief, conflicts = sensed.posterior, conflicts + int(sensed.conflict.sum())
         if K > 1:
@@ -104,7 +108,8 @@ def run_online(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str 
         world = world_model.runs(np.array([run]))
         agents = [Agent(fl.model, world.sensor(0), world.broadcast(0), filter_ranging(sc),
                         odometry_accuracy=sc.odometry_accuracy, odometry_model=sc.odometry_model,
-                        trust=sc.trust, trust_forgetting=sc.trust_forgetting, on_conflict=sc.on_conflict,
+                        trust=sc.trust, trust_forgetting=sc.trust_forgetting, repeats=sc.repeats,
+                        on_conflict=sc.on_conflict,
                         ring_method=ring_method, geometry=geometry) for _ in range(K)]
         metrics = LocalizationMetrics(1, K, T, sc.rows, sc.cols, fl.model.headings)
         for t in range(T):

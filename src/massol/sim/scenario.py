@@ -95,6 +95,7 @@ class Scenario:
     tau: float | None = None
     ann_candidates: int = 0
     sensor_outlier: float = 0.0
+    repeats: str = "once"
     # [cooperation]
     broadcast: str = "sets"
     ranging_noise: str = "bounded"
@@ -154,6 +155,8 @@ _KEYS: dict[str, tuple[str, str, str]] = {
     "sensing.likelihood": ("likelihood", "str", f"one of {LIKELIHOOD_CHOICES}"),
     "sensing.heading_aware": ("heading_aware", "bool", "true or false"),
     "sensing.tau": ("tau", "float", "a number > 0; omit to fit it on the map's own rotated tiles"),
+    "sensing.repeats": ("repeats", "str", "one of ('once', 'harmonic', 'full'): how an image seen before counts "
+                        "(once: not again; harmonic: the n-th time 1/n; full: every time, as in the dissertation)"),
     "sensing.outlier": ("sensor_outlier", "float", "a number in [0, 1): the probability that an image does not "
                         "look like its tile on the map (the descriptor sensor's floor); 0 when omitted"),
     "sensing.ann_candidates": ("ann_candidates", "int", "0 (exact distances) or the candidates per query of the approximate index"),
@@ -350,6 +353,8 @@ def validate_scenario(sc: Scenario) -> Scenario:
             _fail(key, getattr(sc, attr))
     if sc.distance == "hellinger" and sc.descriptor != "probs":
         raise ConfigError("key 'sensing.distance' = 'hellinger' needs sensing.descriptor = 'probs' (probability vectors)")
+    if sc.repeats not in ("once", "harmonic", "full"):
+        _fail("sensing.repeats", sc.repeats)
     if not 0 <= sc.sensor_outlier < 1:
         _fail("sensing.outlier", sc.sensor_outlier)
     if sc.ann_candidates < 0:
