@@ -166,7 +166,7 @@ def test_agent_receive_fuses_every_ring_in_one_update():
     np.testing.assert_array_equal(agent.belief, before)  # queued, not yet fused
     est = agent.estimate()  # fuses first
     # Loop reference: brute-force rings, their ratio to an empty message's, the
-    # outlier floor, the trust mixture (prior 0.9, no sender id), one update.
+    # outlier floor, the trust mixture (the prior: no sender id), one update.
     from massol.cooperation import dense_ring_weights
 
     q = SetBroadcast(labels, 3).tile_distribution(msg)
@@ -176,7 +176,7 @@ def test_agent_receive_fuses_every_ring_in_one_update():
         w, wu = dense_ring_weights(q, d, 0.2), dense_ring_weights(u, d, 0.2)
         ratio = np.where(wu > 0, w / np.where(wu > 0, wu, 1), 0.0)
         evidence = (1 - 1e-3) * ratio + 1e-3
-        expected = expected * (0.9 * evidence + 0.1)
+        expected = expected * (agent.trust_prior * evidence + 1 - agent.trust_prior)
     expected = (expected / expected.sum())[..., None]
     np.testing.assert_allclose(agent.belief, expected, rtol=1e-12)
     assert (est.row, est.col) == np.unravel_index(np.argmax(expected[..., 0]), (4, 5))

@@ -82,7 +82,7 @@ class Agent:
 
     def __init__(self, motion: MotionModel, sensor, broadcast: MessageKind, ranging: Ranging, *,
                  odometry_accuracy: float | None = None, odometry_model: str = "reweight",
-                 trust: float = 0.9, trust_forgetting: float = 0.05, repeats: str = "once",
+                 trust: float = 0.99, trust_forgetting: float = 0.05, repeats: str = "once",
                  on_conflict: str = "reset", ring_method: str = "auto",
                  belief: np.ndarray | None = None, geometry: RingGeometry | None = None):
         if on_conflict not in CONFLICT_POLICIES:

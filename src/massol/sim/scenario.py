@@ -102,7 +102,7 @@ class Scenario:
     epsilon: float = 0.1
     sigma: float = 0.5
     outlier: float = 1e-3
-    trust: float = 0.9
+    trust: float = 0.99
     trust_forgetting: float = 0.05
     drop_rate: float = 0.0
     silent_agents: int = 0
