@@ -261,7 +261,9 @@ def test_task_tables_choose_the_metrics_not_the_result_keys():
     from massol.core.metrics import TABLE_METRICS
     from massol.sim.scenario import ConfigError
 
-    assert table_spec("localization").metrics == tuple(TABLE_METRICS)
+    spec = table_spec("localization").metrics
+    assert spec[:len(TABLE_METRICS)] == tuple(TABLE_METRICS)  # the SPEC's keys first, in table order
+    assert {"log_score", "confident_wrong", "calibration_error"} <= set(spec)  # calibration beside accuracy
     assert table_spec("landing").by_steps and "landing_distance" in table_spec("landing").metrics
     assert set(TASK_TABLES) >= {"localization", "landing"}
     with pytest.raises(ConfigError, match="no result table"):
