@@ -204,6 +204,29 @@ def cmd_landing_choose(args) -> int:
     return 0
 
 
+def cmd_swarm(args) -> int:
+    from massol.app.swarm import swarm
+
+    res = swarm(args.config, args.agents, steps=args.steps, seed=args.seed, run=args.run, inject=args.inject,
+                kill=args.kill, json_out=_optional_path(args.json), status=None if args.quiet else sys.stderr)
+    if not args.quiet:
+        p, s = res["packets"], res["survivors"]
+        print(f"{s['count']} of {len(res['agents'])} agents finished all steps; fraction correct "
+              + (f"{s['fraction_correct']:.3f}" if s["fraction_correct"] is not None else "-")
+              + f"; packets sent {p['sent']}, delivered {p['delivered']}, accepted {p['accepted']}, rejected "
+              f"{p['rejected_total']}, accepted forged {p['accepted_forged']}, accepted replayed "
+              f"{p['accepted_replayed']}; largest message {res['message_bytes_max']} bytes ({res['elapsed_s']:.1f} s)")
+    return 0
+
+
+def cmd_agent(args) -> int:
+    from massol.app.swarm import agent
+
+    agent(args.config, args.id, args.agents, args.emulator, args.radio, args.key, steps=args.steps, seed=args.seed,
+          run=args.run, idle_timeout=args.idle_timeout)
+    return 0
+
+
 def cmd_camera_project(args) -> int:
     from massol.app.camera import project_frame
 
@@ -307,6 +330,32 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument("--mpp", type=float, default=1.0, help="metres per output pixel")
     cp.add_argument("--heading-up", action="store_true", help="keep the heading at the top instead of north")
     cp.set_defaults(func=cmd_camera_project)
+
+    sw = sub.add_parser("swarm", help="fly live agent processes over UDP on the loopback through an emulated radio")
+    sw.add_argument("--config", required=True, help="scenario TOML file or built-in name (one point; [radio] section)")
+    sw.add_argument("--agents", type=int, required=True, help="number of agent processes")
+    sw.add_argument("--steps", type=int)
+    sw.add_argument("--seed", type=int)
+    sw.add_argument("--run", type=int, default=0, help="which run of the scenario to fly (default 0)")
+    sw.add_argument("--inject", help="attacks per delivery, e.g. forged:0.2,replay:0.2,garbage:0.1")
+    sw.add_argument("--kill", action="append", metavar="ID@FRACTION",
+                    help="SIGKILL agent ID (1-based) at this fraction of the flight; repeatable")
+    sw.add_argument("--json", help="write the results here")
+    sw.add_argument("--quiet", action="store_true", help="no status lines")
+    sw.set_defaults(func=cmd_swarm)
+
+    ag = sub.add_parser("agent", help="one live agent process (started by massol swarm)")
+    ag.add_argument("--config", required=True)
+    ag.add_argument("--id", type=int, required=True, help="agent id, 1-based")
+    ag.add_argument("--agents", type=int, required=True)
+    ag.add_argument("--steps", type=int)
+    ag.add_argument("--seed", type=int)
+    ag.add_argument("--run", type=int, default=0)
+    ag.add_argument("--emulator", type=int, required=True, help="UDP port of the emulator's control socket")
+    ag.add_argument("--radio", type=int, required=True, help="UDP port of the emulated radio")
+    ag.add_argument("--key", required=True, help="file holding the swarm's shared key (at least 16 bytes)")
+    ag.add_argument("--idle-timeout", type=float, default=30.0, help="exit after this many silent seconds")
+    ag.set_defaults(func=cmd_agent)
 
     ent = sub.add_parser("entropy", help="chapter-4 entropy analysis of a set environment")
     ent.add_argument("--env", required=True, help="text grid of set labels, one row per line, labels separated by spaces")

@@ -51,9 +51,15 @@ class LocalizationMetrics:
         self.series["map_confidence"][t] = margin.mean()
         self._final = belief
 
-    def per_agent(self) -> dict[str, np.ndarray]:
-        """Per-agent metrics ``(R, K)`` of the whole flight (the last belief gives the entropy)."""
-        T, acc = self.T, self._acc
+    def per_agent(self, steps: int | None = None) -> dict[str, np.ndarray]:
+        """Per-agent metrics ``(R, K)`` of the whole flight (the last belief gives the entropy).
+
+        ``steps``: score only the first ``steps`` steps (those :meth:`add`
+        was called for; a live agent that died early), default all ``T``.
+        """
+        T, acc = (self.T if steps is None else int(steps)), self._acc
+        if not 1 <= T <= self.T:
+            raise ValueError(f"steps must lie in 1..{self.T}, got {steps}")
         h_max = np.log2(self.H * self.W * self.D)
         entropy_final = entropy_bits(self._final) / h_max if h_max > 0 else np.zeros(self.shape)
         with np.errstate(invalid="ignore", divide="ignore"):

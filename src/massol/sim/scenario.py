@@ -87,6 +87,14 @@ class Scenario:
     join_after: float = 0.25
     # [filter]
     on_conflict: str = "reset"
+    # [radio] (live agents, massol swarm; massol simulate reads only cooperation.drop_rate)
+    radio_loss: float | None = None
+    radio_delay: float = 0.0
+    radio_jitter: float = 0.0
+    radio_duplicate: float = 0.0
+    radio_reorder: float = 0.0
+    radio_range_limit: float | None = None
+    radio_window: float = 0.01
 
     @property
     def headings(self) -> int:
@@ -135,6 +143,13 @@ _KEYS: dict[str, tuple[str, str, str]] = {
     "cooperation.late_agents": ("late_agents", "int", "an integer in 0..agents"),
     "cooperation.join_after": ("join_after", "float", "a fraction of the flight in [0, 1]"),
     "filter.on_conflict": ("on_conflict", "str", f"one of {CONFLICT_POLICIES}"),
+    "radio.loss": ("radio_loss", "float", "a probability in [0, 1]; omit to lose messages at cooperation.drop_rate"),
+    "radio.delay": ("radio_delay", "float", "a number of seconds >= 0"),
+    "radio.jitter": ("radio_jitter", "float", "a number of seconds >= 0"),
+    "radio.duplicate": ("radio_duplicate", "float", "a probability in [0, 1]"),
+    "radio.reorder": ("radio_reorder", "float", "a probability in [0, 1]"),
+    "radio.range_limit": ("radio_range_limit", "float", "a number > 0 (tiles); omit for no limit"),
+    "radio.window": ("radio_window", "float", "a number of seconds >= 0 a step stays open for late messages"),
 }
 SECTIONS = sorted({k.split(".")[0] for k in _KEYS if "." in k})
 
@@ -358,6 +373,14 @@ def validate_scenario(sc: Scenario) -> Scenario:
             _fail(key, getattr(sc, attr))
     if sc.on_conflict not in CONFLICT_POLICIES:
         _fail("filter.on_conflict", sc.on_conflict)
+    for key in ("radio.loss", "radio.duplicate", "radio.reorder"):
+        if getattr(sc, _KEYS[key][0]) is not None and not 0 <= getattr(sc, _KEYS[key][0]) <= 1:
+            _fail(key, getattr(sc, _KEYS[key][0]))
+    for key in ("radio.delay", "radio.jitter", "radio.window"):
+        if not 0 <= getattr(sc, _KEYS[key][0]) < float("inf"):
+            _fail(key, getattr(sc, _KEYS[key][0]))
+    if sc.radio_range_limit is not None and not sc.radio_range_limit > 0:
+        _fail("radio.range_limit", sc.radio_range_limit)
     return sc
 
 

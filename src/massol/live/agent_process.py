@@ -1,0 +1,160 @@
+"""One live agent: a process running :class:`massol.Agent` over UDP on the loopback (``massol agent``).
+
+The agent binds two sockets on 127.0.0.1 with free ports: *control* (its
+camera and IMU: STEP, END and STOP frames from the emulator) and *radio*
+(other agents' broadcasts, as the emulated radio delivers them with the
+range it measured).  Per step (see ``docs/wire.md``):
+
+1. STEP t: predict with the odometry, update on the observation, broadcast
+   the message of step t (the observation itself, or the set probabilities);
+2. radio frames are checked (:class:`massol.live.wire.Verifier`) as they
+   arrive and the accepted ones of steps t and t + 1 are buffered;
+3. END t: the step's accepted messages, sorted by sender, are fused in one
+   update (eq. 3.14) and the agent reports its belief; whatever of step t
+   comes later is dropped as stale.
+
+The agent never waits for a peer: only the emulator's clock (END) moves it
+on.  It exits on STOP, when the emulator is silent for ``idle_timeout``
+seconds, or when its parent process is gone.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import struct
+from collections import defaultdict
+
+from massol.agent.agent import Agent
+from massol.errors import MassolError
+from massol.live import wire
+from massol.live.common import LOOPBACK, LiveWorld
+from massol.sim.scenario import Scenario
+
+
+class _Inbox(asyncio.DatagramProtocol):
+    """Puts every datagram into a queue (the control socket)."""
+
+    def __init__(self, queue: asyncio.Queue):
+        self.queue = queue
+
+    def datagram_received(self, data, addr):
+        self.queue.put_nowait(data)
+
+
+class _RadioReceiver(asyncio.DatagramProtocol):
+    """Checks radio deliveries as they arrive; buffers the accepted ones by step."""
+
+    def __init__(self, live: "LiveAgent"):
+        self.live = live
+
+    def datagram_received(self, data, addr):
+        self.live.on_radio(data)
+
+
+class LiveAgent:
+    """The state of one live agent (``agent_id`` 0-based) between datagrams."""
+
+    def __init__(self, sc: Scenario, agent_id: int, key: bytes, run: int = 0):
+        if not 0 <= agent_id < sc.agents:
+            raise MassolError(f"agent id {agent_id + 1} outside 1..{sc.agents}")
+        self.sc, self.id, self.key = sc, agent_id, key
+        self.world = LiveWorld.build(sc, run)
+        self.agent = Agent(self.world.model, self.world.sensor, self.world.broadcast, self.world.ranging,
+                           odometry_accuracy=sc.odometry_accuracy, on_conflict=sc.on_conflict)
+        peers = [k for k in range(sc.agents) if k != agent_id]
+        self.radio_check = wire.Verifier(key, peers, wire.BROADCAST_TYPES)
+        self.control_check = wire.Verifier(key, [wire.EMULATOR_ID], (wire.STEP, wire.END, wire.STOP))
+        self.rejected: dict[str, int] = defaultdict(int)
+        self.floor = 0  # the lowest step whose messages are still wanted
+        self.buffer: dict[int, list] = defaultdict(list)
+        self.seq = 0
+
+    # --- radio ---
+    def _validate(self, frame: wire.Frame):
+        if frame.step < self.floor:
+            raise wire.WireError("stale", f"a message of step {frame.step} after step {self.floor - 1} closed")
+        if frame.step > self.floor + 1:
+            raise wire.WireError("future", f"a message of step {frame.step} while step {self.floor} is open")
+        return self.world.read_broadcast(frame)
+
+    def on_radio(self, data: bytes) -> None:
+        """One radio delivery: accepted into the buffer or counted as rejected (never raises)."""
+        try:
+            delivery, distance, frame_bytes = wire.unwrap(data)
+            frame, message = self.radio_check.check(frame_bytes, self._validate)
+        except wire.WireError as e:
+            self.rejected[e.reason] += 1
+            return
+        except (ValueError, struct.error):  # a payload the map cannot explain
+            self.rejected["payload"] += 1
+            return
+        self.buffer[frame.step].append((frame.sender, delivery, message, distance))
+
+    # --- control ---
+    def step(self, t: int, payload: bytes) -> bytes:
+        """STEP t: predict, observe; returns the broadcast frame of step t."""
+        odometry, observation = wire.decode_step(payload, self.world.sets, self.world.views, self.world.model.n_moves)
+        self.floor = max(self.floor, t)
+        self.agent.predict(odometry)
+        self.agent.observe(observation)
+        kind, body = self.world.broadcast_payload(self.agent, observation)
+        self.seq += 1
+        return wire.encode_frame(self.key, kind, self.id, self.seq, t, body)
+
+    def end(self, t: int) -> bytes:
+        """END t: fuse step t's messages (by sender) and return the REPORT frame."""
+        messages = sorted(self.buffer.pop(t, []), key=lambda m: (m[0], m[1]))
+        for old in [s for s in self.buffer if s < t]:
+            self.rejected["stale"] += len(self.buffer.pop(old))
+        for _, _, message, distance in messages:
+            self.agent.receive(message, distance)
+        self.agent.fuse()
+        self.floor = t + 1
+        self.seq += 1
+        payload = wire.encode_report([m[1] for m in messages], self.rejected, self.agent.belief.reshape(-1))
+        return wire.encode_frame(self.key, wire.REPORT, self.id, self.seq, t, payload)
+
+
+async def run_agent(sc: Scenario, agent_id: int, key: bytes, emulator_port: int, radio_port: int, run: int = 0,
+                    idle_timeout: float = 30.0) -> int:
+    """Fly one agent until STOP; returns the number of steps completed."""
+    live = LiveAgent(sc, agent_id, key, run)
+    loop = asyncio.get_running_loop()
+    queue: asyncio.Queue = asyncio.Queue()
+    control, _ = await loop.create_datagram_endpoint(lambda: _Inbox(queue), local_addr=(LOOPBACK, 0))
+    radio, _ = await loop.create_datagram_endpoint(lambda: _RadioReceiver(live), local_addr=(LOOPBACK, 0))
+    emulator, air = (LOOPBACK, emulator_port), (LOOPBACK, radio_port)
+    parent = os.getppid()
+    done = 0
+    try:
+        live.seq += 1
+        my_radio = radio.get_extra_info("sockname")[1]
+        control.sendto(wire.encode_frame(key, wire.HELLO, agent_id, live.seq, 0, struct.pack(">H", my_radio)), emulator)
+        idle = 0.0
+        while True:
+            try:
+                data = await asyncio.wait_for(queue.get(), timeout=1.0)
+            except asyncio.TimeoutError:
+                idle += 1.0
+                if os.getppid() != parent:
+                    raise MassolError("the swarm that started this agent is gone") from None
+                if idle >= idle_timeout:
+                    raise MassolError(f"the emulator sent nothing for {idle_timeout:.0f} s") from None
+                continue
+            idle = 0.0
+            try:
+                frame, _ = live.control_check.check(data)
+            except wire.WireError as e:
+                live.rejected[e.reason] += 1
+                continue
+            if frame.kind == wire.STOP:
+                return done
+            if frame.kind == wire.STEP:
+                radio.sendto(live.step(frame.step, frame.payload), air)
+            elif frame.kind == wire.END:
+                control.sendto(live.end(frame.step), emulator)
+                done = frame.step + 1
+    finally:
+        control.close()
+        radio.close()
