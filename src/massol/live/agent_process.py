@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import asyncio
 import os
+import socket
 import struct
 from collections import defaultdict
 
@@ -42,14 +43,18 @@ class _Inbox(asyncio.DatagramProtocol):
         self.queue.put_nowait(data)
 
 
-class _RadioReceiver(asyncio.DatagramProtocol):
-    """Checks radio deliveries as they arrive; buffers the accepted ones by step."""
+MAX_DRAIN = 10000  # datagrams read from the radio socket in one go
 
-    def __init__(self, live: "LiveAgent"):
-        self.live = live
 
-    def datagram_received(self, data, addr):
-        self.live.on_radio(data)
+def _drain(sock: socket.socket, live: "LiveAgent") -> None:
+    """Read every datagram waiting on the radio socket (asyncio's transports read one per loop
+    turn, which would let END overtake deliveries already waiting)."""
+    for _ in range(MAX_DRAIN):
+        try:
+            data = sock.recv(wire.MAX_DATAGRAM + 64)
+        except (BlockingIOError, InterruptedError):
+            return
+        live.on_radio(data)
 
 
 class LiveAgent:
@@ -123,13 +128,16 @@ async def run_agent(sc: Scenario, agent_id: int, key: bytes, emulator_port: int,
     loop = asyncio.get_running_loop()
     queue: asyncio.Queue = asyncio.Queue()
     control, _ = await loop.create_datagram_endpoint(lambda: _Inbox(queue), local_addr=(LOOPBACK, 0))
-    radio, _ = await loop.create_datagram_endpoint(lambda: _RadioReceiver(live), local_addr=(LOOPBACK, 0))
+    radio = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    radio.bind((LOOPBACK, 0))
+    radio.setblocking(False)
+    loop.add_reader(radio.fileno(), _drain, radio, live)
     emulator, air = (LOOPBACK, emulator_port), (LOOPBACK, radio_port)
     parent = os.getppid()
     done = 0
     try:
         live.seq += 1
-        my_radio = radio.get_extra_info("sockname")[1]
+        my_radio = radio.getsockname()[1]
         control.sendto(wire.encode_frame(key, wire.HELLO, agent_id, live.seq, 0, struct.pack(">H", my_radio)), emulator)
         idle = 0.0
         while True:
@@ -153,8 +161,10 @@ async def run_agent(sc: Scenario, agent_id: int, key: bytes, emulator_port: int,
             if frame.kind == wire.STEP:
                 radio.sendto(live.step(frame.step, frame.payload), air)
             elif frame.kind == wire.END:
+                _drain(radio, live)  # every delivery sent before END is in the socket by now (loopback)
                 control.sendto(live.end(frame.step), emulator)
                 done = frame.step + 1
     finally:
+        loop.remove_reader(radio.fileno())
         control.close()
         radio.close()
