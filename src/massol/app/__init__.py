@@ -8,6 +8,7 @@
 * :mod:`massol.app.camera`: camera frames to the ground (``massol camera project``).
 * :mod:`massol.app.entropy`: the chapter-4 analysis (``massol entropy``).
 * :mod:`massol.app.data`: the packaged imagery (``massol data``).
+* :mod:`massol.app.swarm`: live agent processes (``massol swarm``, ``massol agent``).
 
 Each module is imported on demand (the vision stack is optional and heavy).
 Errors a user can fix are :class:`massol.errors.MassolError` subclasses.

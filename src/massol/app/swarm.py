@@ -90,6 +90,8 @@ def swarm(config: str, agents: int, *, steps: int | None = None, seed: int | Non
 def agent(config: str, agent_id: int, agents: int, emulator_port: int, radio_port: int, key_file: str, *,
           steps: int | None = None, seed: int | None = None, run: int = 0, idle_timeout: float = 30.0) -> int:
     """One live agent process (1-based ``agent_id``); returns the steps it flew."""
+    if not idle_timeout > 0:
+        raise ConfigError(f"--idle-timeout must be > 0 seconds, got {idle_timeout}")
     for name, port in (("--emulator", emulator_port), ("--radio", radio_port)):
         if not 1 <= port <= 65535:
             raise ConfigError(f"{name} must be a UDP port in 1..65535, got {port}")
