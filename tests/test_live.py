@@ -309,6 +309,27 @@ def test_a_swarm_flies_the_simulators_flight(tmp_path):
     assert not _agent_processes(str(config))
 
 
+def test_a_set_message_swarm_matches_the_simulator_up_to_quantization(tmp_path):
+    """Set probabilities travel as u16 (an error of at most 1/65535 each): the swarm's estimates
+    follow the simulator's flight almost exactly."""
+    from massol.app.swarm import live_scenario, swarm
+    from massol.sim.harness import simulate
+
+    text = (ROOT / "configs" / "fig3_3.toml").read_text()
+    for key, value in (("p", "0.8"), ("agents", "3"), ("steps", "30"), ("runs", "1")):
+        text = "\n".join(f"{key} = {value}" if line.split("=")[0].strip() == key else line
+                         for line in text.splitlines())
+    config = tmp_path / "sets.toml"
+    config.write_text(text + "\n")
+    res = swarm(str(config), 3)
+    sim = simulate(live_scenario(str(config), 3)[0])
+    assert res["message_bytes_max"] == wire.MIN_FRAME + 2 * 5
+    for row in res["agents"]:
+        k = row["id"] - 1
+        assert row["fraction_correct"] == pytest.approx(float(sim.per_agent["fraction_correct"][0, k]), abs=2 / 30)
+        assert row["map_confidence"] == pytest.approx(float(sim.per_agent["map_confidence"][0, k]), abs=1e-2)
+
+
 def test_a_swarm_under_attack_accepts_nothing_forged_or_replayed(tmp_path):
     config = _scenario(tmp_path, 4, 16, "\n[radio]\nduplicate = 0.2\nreorder = 0.3\njitter = 0.002\n")
     out = tmp_path / "attack.json"
