@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from massol.core.filter import map_state
 from massol.live import wire
 from massol.live.common import LOOPBACK, LiveWorld
 from massol.live.radio import Attacks, Radio, RadioConfig
@@ -156,6 +157,11 @@ class Emulator:
             link.control, link.radio = addr, (LOOPBACK, port)
             waiting.discard(frame.sender)
 
+    def stop_all(self) -> None:
+        """STOP to every live agent (the flight is over)."""
+        for link in self.alive_links():
+            self.control.sendto(self._frame(wire.STOP, self.step), link.control)
+
     def alive_links(self) -> list[AgentLink]:
         return [link for link in self.links if link.alive]
 
@@ -275,7 +281,7 @@ class Emulator:
                 self.accepted_kinds[self.delivery_kind.get(did, "unknown")] += 1
             b = belief.reshape((1, 1) + self.world.model.shape)
             self.metrics[k].add(t, b, s.row[:, k:k + 1], s.col[:, k:k + 1], s.heading[:, k:k + 1])
-            est = int(np.argmax(belief))
+            est = int(map_state(b[0, 0]))
             D, W = self.world.model.headings, self.sc.cols
             tile, head = divmod(est, D)
             link.last_correct = (divmod(tile, W) == (int(s.row[0, k]), int(s.col[0, k]))) and head == int(s.heading[0, k])

@@ -37,10 +37,9 @@ class SwarmError(MassolError):
 
 @dataclass(frozen=True)
 class AgentCommand:
-    """How to start agent processes: the scenario file and the overrides they apply to it."""
+    """How to start agent processes: the scenario file they read (with the swarm's steps, seed and run)."""
 
     config: str
-    overrides: tuple[tuple[str, str], ...] = ()
 
     def argv(self, agent_id: int, agents: int, sc: Scenario, run: int, control: int, radio: int, key: Path) -> list[str]:
         return [sys.executable, "-m", "massol", "agent", "--config", self.config, "--id", str(agent_id + 1),
@@ -68,7 +67,7 @@ class Status:
             return
         self.last = now
         lines = []
-        for link, metrics in zip(em.links, em.metrics):
+        for link in em.links:
             state = "alive" if link.alive else ("killed" if link.killed else "lost")
             ok = {None: "-", True: "correct", False: "wrong"}[link.last_correct if link.alive else None]
             lines.append(f"agent {link.index + 1}: {state:6s} step {link.steps:4d}/{self.steps}  MAP {ok:7s}  "
@@ -141,8 +140,7 @@ async def _fly(em: Emulator, command: AgentCommand, kills: dict[int, int], statu
             break
         await em.run_step(t)
         status.show(em, t)
-    for link in em.alive_links():
-        em.control.sendto(em._frame(wire.STOP, sc.steps), link.control)
+    em.stop_all()
     status.show(em, sc.steps - 1, final=True)
 
 
