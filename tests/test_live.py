@@ -129,14 +129,21 @@ def test_set_observations_survive_the_wire(depth, sets, data):
     assert back.depth == depth and back.labels.tolist() == labels.tolist()
 
 
-@given(st.integers(0, 3), st.data())
-def test_view_observations_survive_the_wire(depth, data):
+@given(st.integers(0, 3), st.sampled_from([2 ** 16, 2 ** 32]), st.booleans(), st.data())
+def test_view_observations_survive_the_wire(depth, views, with_counts, data):
     n = 1 + 3 * depth
-    view = np.array(data.draw(st.lists(st.integers(0, 2 ** 32 - 1), min_size=n, max_size=n)))
+    view = np.array(data.draw(st.lists(st.integers(0, views - 1), min_size=n, max_size=n)))
     seen = np.array(data.draw(st.lists(st.booleans(), min_size=n, max_size=n)))
-    back = wire.decode_observation(wire.encode_observation(ViewObservation(view, seen, depth)))
+    counts = np.array(data.draw(st.lists(st.integers(0, 1000), min_size=n, max_size=n))) if with_counts else None
+    payload = wire.encode_observation(ViewObservation(view, seen, depth), views=views, counts=counts)
+    assert len(payload) == 3 + n * (2 if views <= 2 ** 16 else 4) + (n if with_counts else 0)
+    back, back_counts = wire.decode_observation(payload, views=views, with_counts=True)
     assert back.seen.tolist() == seen.tolist()
     assert back.view[seen].tolist() == view[seen].tolist()
+    if with_counts:
+        assert back_counts.tolist() == np.minimum(counts, 255).tolist()
+    else:
+        assert back_counts is None
 
 
 @given(st.lists(st.floats(0, 1), min_size=1, max_size=20).filter(lambda p: sum(p) > 0.01))
@@ -166,9 +173,11 @@ def test_every_shipped_message_fits_in_64_bytes():
             n = 1 + 3 * sc.adjacent_depth
             if sc.broadcast == "sets":
                 payload = wire.encode_set_probs(np.full(sc.sets, 1.0 / sc.sets))
-            elif sc.world_kind == "semantic":
-                payload = wire.encode_observation(ViewObservation(np.full(n, 2 ** 32 - 1), np.ones(n, bool),
-                                                                  sc.adjacent_depth))
+            elif sc.world_kind == "semantic":  # views: tiles x variants (one per query map; Longmont has 2) x 8
+                views = sc.rows * sc.cols * (len(sc.semantic_queries) if sc.semantic_queries else 2) * 8
+                payload = wire.encode_observation(ViewObservation(np.full(n, views - 1), np.ones(n, bool),
+                                                                  sc.adjacent_depth), views=views,
+                                                  counts=np.full(n, 300))
             else:
                 payload = wire.encode_observation(SetObservation(np.full(n, sc.sets - 1), sc.adjacent_depth), sc.sets)
             size = len(wire.encode_frame(KEY, wire.RAW, 254, 2 ** 32 - 1, 2 ** 32 - 1, payload))

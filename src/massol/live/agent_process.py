@@ -66,7 +66,9 @@ class LiveAgent:
         self.sc, self.id, self.key = sc, agent_id, key
         self.world = LiveWorld.build(sc, run)
         self.agent = Agent(self.world.model, self.world.sensor, self.world.broadcast, self.world.ranging,
-                           odometry_accuracy=sc.odometry_accuracy, on_conflict=sc.on_conflict)
+                           odometry_accuracy=sc.odometry_accuracy, odometry_model=sc.odometry_model,
+                           trust=sc.trust, trust_forgetting=sc.trust_forgetting, repeats=sc.repeats,
+                           on_conflict=sc.on_conflict)
         peers = [k for k in range(sc.agents) if k != agent_id]
         self.radio_check = wire.Verifier(key, peers, wire.BROADCAST_TYPES)
         self.control_check = wire.Verifier(key, [wire.EMULATOR_ID], (wire.STEP, wire.END, wire.STOP))
@@ -102,8 +104,12 @@ class LiveAgent:
         odometry, observation = wire.decode_step(payload, self.world.sets, self.world.views, self.world.model.n_moves)
         self.floor = max(self.floor, t)
         self.agent.predict(odometry)
+        counts = None
+        seen_before = getattr(self.agent, "_view_counts", None)  # the repeats rule's image counts
+        if seen_before is not None and hasattr(observation, "view"):
+            counts = seen_before[observation.view]
         self.agent.observe(observation)
-        kind, body = self.world.broadcast_payload(self.agent, observation)
+        kind, body = self.world.broadcast_payload(self.agent, observation, counts)
         self.seq += 1
         return wire.encode_frame(self.key, kind, self.id, self.seq, t, body)
 
@@ -112,8 +118,8 @@ class LiveAgent:
         messages = sorted(self.buffer.pop(t, []), key=lambda m: (m[0], m[1]))
         for old in [s for s in self.buffer if s < t]:
             self.rejected["stale"] += len(self.buffer.pop(old))
-        for _, _, message, distance in messages:
-            self.agent.receive(message, distance)
+        for sender, _, message, distance in messages:
+            self.agent.receive(message, distance, sender=sender)
         self.agent.fuse()
         self.floor = t + 1
         self.seq += 1

@@ -45,6 +45,9 @@ class LiveWorld:
     def build(cls, sc: Scenario, run: int, model=None) -> "LiveWorld":
         if sc.task != "localization":
             raise ConfigError(f"live agents fly task = 'localization', not {sc.task!r}")
+        if sc.misleading_agents:
+            raise ConfigError("key 'truth.misleading_agents' is not flown live: a live agent broadcasts what it "
+                              "sees (give 0 for massol swarm)")
         if sc.agents > wire.MAX_AGENTS:
             raise ConfigError(f"a swarm has at most {wire.MAX_AGENTS} agents (one byte of sender id), got {sc.agents}")
         model = model if model is not None else MotionModel(sc.rows, sc.cols, sc.motion, sc.moves)
@@ -52,7 +55,7 @@ class LiveWorld:
         sensor, broadcast = runs.sensor(0), runs.broadcast(0)
         sets = getattr(runs, "sets", None)
         world = getattr(runs, "world", None)
-        views = None if world is None else world.rows * world.cols * world.variants * 8
+        views = None if world is None else int(world.views)
         states = sc.rows * sc.cols * model.headings
         if 8 * states + 64 > wire.MAX_DATAGRAM:
             raise ConfigError(f"a live agent reports its belief of {states} states in one datagram: at most "
@@ -63,11 +66,13 @@ class LiveWorld:
     def ranging(self):
         return filter_ranging(self.sc)
 
-    def broadcast_payload(self, agent, observation) -> tuple[int, bytes]:
+    def broadcast_payload(self, agent, observation, counts=None) -> tuple[int, bytes]:
         """(frame type, payload) of an agent's message: the observation itself
-        for raw messages (section 5.7), the quantized set probabilities (eq. 3.12) otherwise."""
+        for raw messages (section 5.7), with ``counts`` (how often the agent
+        had seen each image before: the repeats rule weighs them), or the
+        quantized set probabilities (eq. 3.12)."""
         if self.broadcast.name == "raw":
-            return wire.RAW, wire.encode_observation(observation, self.sets)
+            return wire.RAW, wire.encode_observation(observation, self.sets, self.views, counts)
         return wire.SETS, wire.encode_set_probs(agent.message().set_probs)
 
     def read_broadcast(self, frame: wire.Frame):
@@ -76,7 +81,11 @@ class LiveWorld:
         if self.broadcast.name == "raw":
             if frame.kind != wire.RAW:
                 raise wire.WireError("payload", "a set message in a raw-message swarm")
-            observation = wire.decode_observation(frame.payload, self.sets, self.views)
+            observation, counts = wire.decode_observation(frame.payload, self.sets, self.views, with_counts=True)
+            if counts is not None:  # weigh repeated images as the broadcaster did (sensing.repeats)
+                seen_before = np.zeros(self.views, dtype=np.int64)
+                seen_before[observation.view[observation.seen]] = counts[observation.seen]
+                observation, _ = steps.discount_repeats(observation, seen_before, self.sc.repeats)
             # The broadcaster's likelihood, rebuilt with this listener's own sensor (it does not
             # depend on the belief the update is applied to).
             likelihood = steps.sense(uniform_belief(self.model.shape), self.sensor, observation).likelihood

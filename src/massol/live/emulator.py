@@ -182,8 +182,8 @@ class Emulator:
         for link in live:
             k = link.index
             odo = None if reported is None else int(reported[0, k])
-            self.control.sendto(self._frame(wire.STEP, t, wire.encode_step(odo, _one_agent(observation, k), world.sets)),
-                                link.control)
+            payload = wire.encode_step(odo, _one_agent(observation, k), world.sets, world.views)
+            self.control.sendto(self._frame(wire.STEP, t, payload), link.control)
         ranges, truth = fl.ranges(t)[0], fl.true_ranges()[0]
         if self.radio_config.loss is None:
             hears = fl.received(t)[0]
@@ -280,7 +280,8 @@ class Emulator:
             for did in ids:
                 self.accepted_kinds[self.delivery_kind.get(did, "unknown")] += 1
             b = belief.reshape((1, 1) + self.world.model.shape)
-            self.metrics[k].add(t, b, s.row[:, k:k + 1], s.col[:, k:k + 1], s.heading[:, k:k + 1])
+            self.metrics[k].add(t, b, s.row[:, k:k + 1], s.col[:, k:k + 1], s.heading[:, k:k + 1],
+                                self.flight.draws(t).tie[:, k:k + 1])
             est = int(map_state(b[0, 0]))
             D, W = self.world.model.headings, self.sc.cols
             tile, head = divmod(est, D)

@@ -51,8 +51,9 @@ BROADCAST_TYPES = (SETS, RAW)
 REASONS = ("envelope", "short", "version", "type", "sender", "tag", "replay", "payload", "stale", "future")
 REPLAY_WINDOW = 64
 
-# Observation payload: first byte = kind << 4 | depth.
-OBS_SET_NIBBLE, OBS_SET_BYTE, OBS_VIEW = 0, 1, 2
+# Observation payload: first byte = kind << 4 | flags | depth.
+OBS_SET_NIBBLE, OBS_SET_BYTE, OBS_VIEW, OBS_VIEW16 = 0, 1, 2, 3
+REPEAT_FLAG = 0x08
 ENVELOPE = struct.Struct(">Id")  # delivery id, measured range (tiles)
 
 
@@ -180,13 +181,18 @@ class Verifier:
 
 # --- payloads -----------------------------------------------------------------------------------------------------
 
-def encode_observation(observation, sets: int | None = None) -> bytes:
+def encode_observation(observation, sets: int | None = None, views: int | None = None,
+                       counts: np.ndarray | None = None) -> bytes:
     """The payload of one agent's observation (no leading axes).
 
+    First byte: ``kind << 4 | repeat flag (0x08) | depth``.
     :class:`SetObservation` ``labels`` ``(1 + 3 depth,)`` in ``-1..sets-1``:
     one nibble each (label + 1, 0 = off the map) when ``sets <= 15``, else
     one byte each.  :class:`ViewObservation`: a u16 bitmap of the seen tiles
-    and one u32 view-table row per tile.
+    and one view-table row per tile, u16 when the table has at most 65,536
+    rows (``views``), u32 otherwise; then, when ``counts`` ``(1 + 3 depth,)``
+    is given (how often the broadcaster had seen each image before, for the
+    ``sensing.repeats`` rule), one u8 each, saturated at 255.
     """
     depth = int(observation.depth)
     if not 0 <= depth <= 3:
@@ -210,22 +216,31 @@ def encode_observation(observation, sets: int | None = None) -> bytes:
         if view.shape != (n,) or seen.shape != (n,):
             raise ValueError(f"a depth-{depth} observation has {n} views, got {view.shape}")
         mask = int(np.sum(seen.astype(np.int64) << np.arange(n)))
-        return (bytes([OBS_VIEW << 4 | depth]) + struct.pack(">H", mask)
-                + struct.pack(f">{n}I", *np.where(seen, view, 0).tolist()))
+        short = views is not None and views <= 2 ** 16
+        kind = OBS_VIEW16 if short else OBS_VIEW
+        rows = np.where(seen, view, 0).astype(">u2" if short else ">u4").tobytes()
+        flag = REPEAT_FLAG if counts is not None else 0
+        tail = b""
+        if counts is not None:
+            tail = bytes(np.clip(np.asarray(counts, dtype=np.int64).reshape(n), 0, 255).astype(np.uint8))
+        return bytes([kind << 4 | flag | depth]) + struct.pack(">H", mask) + rows + tail
     raise ValueError(f"no wire encoding for {type(observation).__name__}")
 
 
-def decode_observation(payload: bytes, sets: int | None = None, views: int | None = None):
+def decode_observation(payload: bytes, sets: int | None = None, views: int | None = None,
+                       with_counts: bool = False):
     """Inverse of :func:`encode_observation`; checks labels against ``sets``
-    and view rows against ``views`` (raises :class:`WireError` "payload")."""
+    and view rows against ``views`` (raises :class:`WireError` "payload").
+    With ``with_counts``: ``(observation, counts or None)``."""
     if not payload:
         raise WireError("payload", "empty observation")
-    kind, depth = payload[0] >> 4, payload[0] & 0x0F
-    if depth > 3:
-        raise WireError("payload", f"adjacent depth {depth} > 3")
+    kind, flag, depth = payload[0] >> 4, payload[0] & 0x0C, payload[0] & 0x03
     n = 1 + 3 * depth
     body = payload[1:]
+    counts = None
     if kind in (OBS_SET_NIBBLE, OBS_SET_BYTE):
+        if flag:
+            raise WireError("payload", "flags on a set observation")
         if kind == OBS_SET_NIBBLE:
             if len(body) != (n + 1) // 2:
                 raise WireError("payload", f"{len(body)} bytes for {n} packed labels")
@@ -238,19 +253,27 @@ def decode_observation(payload: bytes, sets: int | None = None, views: int | Non
         labels = code - 1
         if sets is not None and labels.max() >= sets:
             raise WireError("payload", f"set label {int(labels.max())} outside 0..{sets - 1}")
-        return SetObservation(labels, depth)
-    if kind == OBS_VIEW:
-        if len(body) != 2 + 4 * n:
-            raise WireError("payload", f"{len(body)} bytes for {n} views")
+        observation = SetObservation(labels, depth)
+    elif kind in (OBS_VIEW, OBS_VIEW16):
+        if flag & ~REPEAT_FLAG:
+            raise WireError("payload", "unknown observation flags")
+        width = 2 if kind == OBS_VIEW16 else 4
+        need = 2 + width * n + (n if flag else 0)
+        if len(body) != need:
+            raise WireError("payload", f"{len(body)} bytes for {n} views, expected {need}")
         (mask,) = struct.unpack_from(">H", body)
         if mask >> n:
             raise WireError("payload", "seen bitmap marks tiles beyond the depth")
         seen = ((mask >> np.arange(n)) & 1).astype(bool)
-        view = np.array(struct.unpack_from(f">{n}I", body, 2), dtype=np.int64)
+        view = np.frombuffer(body, dtype=">u2" if width == 2 else ">u4", count=n, offset=2).astype(np.int64)
         if views is not None and view.max() >= views:
             raise WireError("payload", f"view row {int(view.max())} outside the table of {views}")
-        return ViewObservation(view, seen, depth)
-    raise WireError("payload", f"unknown observation kind {kind}")
+        if flag:
+            counts = np.frombuffer(body, dtype=np.uint8, offset=2 + width * n).astype(np.int64)
+        observation = ViewObservation(view, seen, depth)
+    else:
+        raise WireError("payload", f"unknown observation kind {kind}")
+    return (observation, counts) if with_counts else observation
 
 
 def encode_set_probs(set_probs: np.ndarray) -> bytes:
@@ -272,9 +295,9 @@ def decode_set_probs(payload: bytes, sets: int) -> np.ndarray:
     return q / total
 
 
-def encode_step(odometry: int | None, observation, sets: int | None = None) -> bytes:
+def encode_step(odometry: int | None, observation, sets: int | None = None, views: int | None = None) -> bytes:
     """STEP payload: odometry report i16 (-1 = none), then the observation."""
-    return struct.pack(">h", -1 if odometry is None else int(odometry)) + encode_observation(observation, sets)
+    return struct.pack(">h", -1 if odometry is None else int(odometry)) + encode_observation(observation, sets, views)
 
 
 def decode_step(payload: bytes, sets: int | None = None, views: int | None = None, moves: int | None = None):

@@ -14,13 +14,17 @@ values, before any simulation starts.
 
 from __future__ import annotations
 
-from massol.errors import MassolError
-
 import itertools
+import math
 import tomllib
+import warnings
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
+
+import numpy as np
+
+from massol.errors import MassolError
 
 from massol.cooperation.messages import BROADCAST_MODES
 from massol.cooperation.rings import NOISE_MODELS
@@ -36,6 +40,21 @@ LIKELIHOOD_CHOICES = ("inverse", "exponential")
 
 class ConfigError(MassolError):
     """A scenario file or option is malformed."""
+
+
+class ConfigWarning(UserWarning):
+    """A scenario is valid but probably not what was meant (e.g. ambiguous rings)."""
+
+
+ODOMETRY_MODELS = ("reweight", "exact")
+
+
+def min_distance_gap(rows: int, cols: int) -> float:
+    """Smallest gap between two distinct tile distances of an ``rows x cols``
+    map (tile units): a bounded ring narrower than it selects one distance."""
+    dr, dc = np.meshgrid(np.arange(rows), np.arange(cols), indexing="ij")
+    d = np.sqrt(np.unique(dr**2 + dc**2).astype(float))
+    return float(np.diff(d).min()) if len(d) > 1 else float("inf")
 
 
 @dataclass(frozen=True)
@@ -65,6 +84,7 @@ class Scenario:
     motion: str = "free"
     moves: tuple[tuple[int, int], ...] = MOVE_SETS["unicycle6"]
     odometry_accuracy: float | None = None
+    odometry_model: str = "reweight"
     # [sensing]
     adjacent_depth: int = 0
     adjacent_schedule: str = "descending"
@@ -74,12 +94,16 @@ class Scenario:
     heading_aware: bool = False
     tau: float | None = None
     ann_candidates: int = 0
+    sensor_outlier: float = 0.0
+    repeats: str = "once"
     # [cooperation]
     broadcast: str = "sets"
     ranging_noise: str = "bounded"
     epsilon: float = 0.1
     sigma: float = 0.5
     outlier: float = 1e-3
+    trust: float = 0.99
+    trust_forgetting: float = 0.05
     drop_rate: float = 0.0
     silent_agents: int = 0
     silent_after: float = 0.5
@@ -87,6 +111,12 @@ class Scenario:
     join_after: float = 0.25
     # [filter]
     on_conflict: str = "reset"
+    # [truth]: what the world does (None: the same as the filter's model)
+    truth_ranging_noise: str | None = None
+    truth_epsilon: float | None = None
+    truth_sigma: float | None = None
+    truth_outlier_rate: float = 0.0
+    misleading_agents: int = 0
     # [radio] (live agents, massol swarm; massol simulate reads only cooperation.drop_rate)
     radio_loss: float | None = None
     radio_delay: float = 0.0
@@ -124,6 +154,8 @@ _KEYS: dict[str, tuple[str, str, str]] = {
     "motion.model": ("motion", "str", f"one of {MOTION_KINDS}"),
     "motion.moves": ("moves", "moves", f"one of {tuple(MOVE_SETS)} or a list of [turn, advance] pairs"),
     "motion.odometry_accuracy": ("odometry_accuracy", "float", "a number in (0, 1]; omit for no odometry"),
+    "motion.odometry": ("odometry_model", "str", "one of ('reweight', 'exact'): section 5.6's reweighted "
+                        "transition or full Bayes with the report as evidence"),
     "sensing.adjacent_depth": ("adjacent_depth", "int", f"an integer in 0..{MAX_ADJACENT_DEPTH}"),
     "sensing.adjacent_schedule": ("adjacent_schedule", "str", f"one of {SCHEDULES}"),
     "sensing.descriptor": ("descriptor", "str", f"one of {DESCRIPTOR_CHOICES}"),
@@ -131,18 +163,34 @@ _KEYS: dict[str, tuple[str, str, str]] = {
     "sensing.likelihood": ("likelihood", "str", f"one of {LIKELIHOOD_CHOICES}"),
     "sensing.heading_aware": ("heading_aware", "bool", "true or false"),
     "sensing.tau": ("tau", "float", "a number > 0; omit to fit it on the map's own rotated tiles"),
+    "sensing.repeats": ("repeats", "str", "one of ('once', 'harmonic', 'full'): how an image seen before counts "
+                        "(once: not again; harmonic: the n-th time 1/n; full: every time, as in the dissertation)"),
+    "sensing.outlier": ("sensor_outlier", "float", "a number in [0, 1): the probability that an image does not "
+                        "look like its tile on the map (the descriptor sensor's floor); 0 when omitted"),
     "sensing.ann_candidates": ("ann_candidates", "int", "0 (exact distances) or the candidates per query of the approximate index"),
     "cooperation.broadcast": ("broadcast", "str", f"one of {BROADCAST_MODES}"),
     "cooperation.ranging_noise": ("ranging_noise", "str", f"one of {NOISE_MODELS}"),
     "cooperation.epsilon": ("epsilon", "float", "a number >= 0 (tiles)"),
     "cooperation.sigma": ("sigma", "float", "a number > 0 (tiles)"),
-    "cooperation.outlier": ("outlier", "float", "a number in [0, 1)"),
+    "cooperation.outlier": ("outlier", "float", "a number in [0, 1): the floor of every ring's evidence "
+                            "(bounded and Gaussian ranging)"),
+    "cooperation.trust": ("trust", "float", "a number in (0, 1]: the prior probability that a sender is honest "
+                          "(1: always believed)"),
+    "cooperation.trust_forgetting": ("trust_forgetting", "float", "a number in [0, 1]: how fast trust returns "
+                                     "to its prior per step"),
     "cooperation.drop_rate": ("drop_rate", "float", "a number in [0, 1]"),
     "cooperation.silent_agents": ("silent_agents", "int", "an integer in 0..agents"),
     "cooperation.silent_after": ("silent_after", "float", "a fraction of the flight in [0, 1]"),
     "cooperation.late_agents": ("late_agents", "int", "an integer in 0..agents"),
     "cooperation.join_after": ("join_after", "float", "a fraction of the flight in [0, 1]"),
     "filter.on_conflict": ("on_conflict", "str", f"one of {CONFLICT_POLICIES}"),
+    "truth.ranging_noise": ("truth_ranging_noise", "str", f"one of {NOISE_MODELS}; omit for the model's"),
+    "truth.epsilon": ("truth_epsilon", "float", "a finite number >= 0 (tiles); omit for the model's"),
+    "truth.sigma": ("truth_sigma", "float", "a finite number > 0 (tiles); omit for the model's"),
+    "truth.outlier_rate": ("truth_outlier_rate", "float", "a number in [0, 1]: the fraction of ranges that are "
+                           "garbage (uniform over the map's distances); 0 when omitted"),
+    "truth.misleading_agents": ("misleading_agents", "int", "an integer >= 0: the last N agents broadcast "
+                                "confident, wrong messages (at most agents - 1: an agent alone is never misled)"),
     "radio.loss": ("radio_loss", "float", "a probability in [0, 1]; omit to lose messages at cooperation.drop_rate"),
     "radio.delay": ("radio_delay", "float", "a number of seconds >= 0"),
     "radio.jitter": ("radio_jitter", "float", "a number of seconds >= 0"),
@@ -320,6 +368,10 @@ def validate_scenario(sc: Scenario) -> Scenario:
             _fail(key, getattr(sc, attr))
     if sc.distance == "hellinger" and sc.descriptor != "probs":
         raise ConfigError("key 'sensing.distance' = 'hellinger' needs sensing.descriptor = 'probs' (probability vectors)")
+    if sc.repeats not in ("once", "harmonic", "full"):
+        _fail("sensing.repeats", sc.repeats)
+    if not 0 <= sc.sensor_outlier < 1:
+        _fail("sensing.outlier", sc.sensor_outlier)
     if sc.ann_candidates < 0:
         _fail("sensing.ann_candidates", sc.ann_candidates)
     if sc.tau is not None and not sc.tau > 0:
@@ -363,6 +415,10 @@ def validate_scenario(sc: Scenario) -> Scenario:
         _fail("cooperation.sigma", sc.sigma)
     if not 0 <= sc.outlier < 1:
         _fail("cooperation.outlier", sc.outlier)
+    if not 0 < sc.trust <= 1:
+        _fail("cooperation.trust", sc.trust)
+    if not 0 <= sc.trust_forgetting <= 1:
+        _fail("cooperation.trust_forgetting", sc.trust_forgetting)
     if not 0 <= sc.drop_rate <= 1:
         _fail("cooperation.drop_rate", sc.drop_rate)
     for key, attr in [("cooperation.silent_agents", "silent_agents"), ("cooperation.late_agents", "late_agents")]:
@@ -373,6 +429,26 @@ def validate_scenario(sc: Scenario) -> Scenario:
             _fail(key, getattr(sc, attr))
     if sc.on_conflict not in CONFLICT_POLICIES:
         _fail("filter.on_conflict", sc.on_conflict)
+    if sc.odometry_model not in ODOMETRY_MODELS:
+        _fail("motion.odometry", sc.odometry_model)
+    if sc.truth_ranging_noise is not None and sc.truth_ranging_noise not in NOISE_MODELS:
+        _fail("truth.ranging_noise", sc.truth_ranging_noise)
+    if sc.truth_epsilon is not None and not (math.isfinite(sc.truth_epsilon) and sc.truth_epsilon >= 0):
+        _fail("truth.epsilon", sc.truth_epsilon)
+    if sc.truth_sigma is not None and not (math.isfinite(sc.truth_sigma) and sc.truth_sigma > 0):
+        _fail("truth.sigma", sc.truth_sigma)
+    if not 0 <= sc.truth_outlier_rate <= 1:
+        _fail("truth.outlier_rate", sc.truth_outlier_rate)
+    if sc.misleading_agents < 0:
+        _fail("truth.misleading_agents", sc.misleading_agents)
+    if sc.misleading_agents and sc.world_kind == "semantic" and sc.task == "landing":
+        raise ConfigError("key 'truth.misleading_agents' applies to localization, not task = 'landing'")
+    if sc.ranging_noise == "bounded" and sc.epsilon > 0:
+        gap = min_distance_gap(sc.rows, sc.cols)
+        if 2 * sc.epsilon >= gap:
+            warnings.warn(f"cooperation.epsilon = {sc.epsilon} makes rings ambiguous on a {sc.rows}x{sc.cols} map: "
+                          f"a ring 2 epsilon wide can span two tile distances {gap:.4f} apart (section 3.6.1 asks "
+                          f"for epsilon < {gap / 2:.4f})", ConfigWarning, stacklevel=2)
     for key in ("radio.loss", "radio.duplicate", "radio.reorder"):
         if getattr(sc, _KEYS[key][0]) is not None and not 0 <= getattr(sc, _KEYS[key][0]) <= 1:
             _fail(key, getattr(sc, _KEYS[key][0]))
