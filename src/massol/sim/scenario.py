@@ -117,6 +117,14 @@ class Scenario:
     truth_sigma: float | None = None
     truth_outlier_rate: float = 0.0
     misleading_agents: int = 0
+    # [radio] (live agents, massol swarm; massol simulate reads only cooperation.drop_rate)
+    radio_loss: float | None = None
+    radio_delay: float = 0.0
+    radio_jitter: float = 0.0
+    radio_duplicate: float = 0.0
+    radio_reorder: float = 0.0
+    radio_range_limit: float | None = None
+    radio_window: float = 0.01
 
     @property
     def headings(self) -> int:
@@ -183,6 +191,13 @@ _KEYS: dict[str, tuple[str, str, str]] = {
                            "garbage (uniform over the map's distances); 0 when omitted"),
     "truth.misleading_agents": ("misleading_agents", "int", "an integer >= 0: the last N agents broadcast "
                                 "confident, wrong messages (at most agents - 1: an agent alone is never misled)"),
+    "radio.loss": ("radio_loss", "float", "a probability in [0, 1]; omit to lose messages at cooperation.drop_rate"),
+    "radio.delay": ("radio_delay", "float", "a number of seconds >= 0"),
+    "radio.jitter": ("radio_jitter", "float", "a number of seconds >= 0"),
+    "radio.duplicate": ("radio_duplicate", "float", "a probability in [0, 1]"),
+    "radio.reorder": ("radio_reorder", "float", "a probability in [0, 1]"),
+    "radio.range_limit": ("radio_range_limit", "float", "a number > 0 (tiles); omit for no limit"),
+    "radio.window": ("radio_window", "float", "a number of seconds >= 0 a step stays open for late messages"),
 }
 SECTIONS = sorted({k.split(".")[0] for k in _KEYS if "." in k})
 
@@ -434,6 +449,14 @@ def validate_scenario(sc: Scenario) -> Scenario:
             warnings.warn(f"cooperation.epsilon = {sc.epsilon} makes rings ambiguous on a {sc.rows}x{sc.cols} map: "
                           f"a ring 2 epsilon wide can span two tile distances {gap:.4f} apart (section 3.6.1 asks "
                           f"for epsilon < {gap / 2:.4f})", ConfigWarning, stacklevel=2)
+    for key in ("radio.loss", "radio.duplicate", "radio.reorder"):
+        if getattr(sc, _KEYS[key][0]) is not None and not 0 <= getattr(sc, _KEYS[key][0]) <= 1:
+            _fail(key, getattr(sc, _KEYS[key][0]))
+    for key in ("radio.delay", "radio.jitter", "radio.window"):
+        if not 0 <= getattr(sc, _KEYS[key][0]) < float("inf"):
+            _fail(key, getattr(sc, _KEYS[key][0]))
+    if sc.radio_range_limit is not None and not sc.radio_range_limit > 0:
+        _fail("radio.range_limit", sc.radio_range_limit)
     return sc
 
 
