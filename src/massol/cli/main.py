@@ -214,6 +214,18 @@ def cmd_camera_project(args) -> int:
     return 0
 
 
+def cmd_fly(args) -> int:
+    """A flight over real imagery, localized in metres (see :mod:`massol.app.fly`)."""
+    from massol.app.fly import fly_config, format_fly_table, run_fly
+
+    cfg = fly_config(args.config, _parse_agents(args.agents) if args.agents else None, args.runs, args.steps, args.seed)
+    res, _ = run_fly(cfg, json_out=args.json, gif=args.gif, geojson=args.geojson, plot=args.plot, quiet=args.quiet)
+    if not args.quiet:
+        print(f"{cfg.name}: {cfg.runs} runs x {cfg.steps} steps ({res.elapsed_s:.1f} s, mean ± standard error over runs)")
+        print(format_fly_table(res))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="massol", description="GPS-denied multi-agent semantic localization (MASSOL).")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -316,6 +328,19 @@ def build_parser() -> argparse.ArgumentParser:
     ent.add_argument("--plot", help="write a PNG like figures 4-2 / 4-4")
     ent.add_argument("--points", type=int, default=100, help="grid of p in (0.5, 1] (default 100 points)")
     ent.set_defaults(func=cmd_entropy)
+
+    fl = sub.add_parser("fly", help="fly parafoils over real imagery, a fresh camera frame every step, error in metres")
+    fl.add_argument("--config", required=True, help="fly scenario TOML file, or the built-in fly_longmont")
+    fl.add_argument("--agents", help="comma-separated team sizes, e.g. 1,4")
+    fl.add_argument("--runs", type=int)
+    fl.add_argument("--steps", type=int)
+    fl.add_argument("--seed", type=int)
+    fl.add_argument("--quiet", action="store_true", help="no progress bar or table")
+    fl.add_argument("--json", required=True, help="write results here")
+    fl.add_argument("--gif", help="animated GIF of run 1's largest team: camera frames beside beliefs and tracks")
+    fl.add_argument("--geojson", help="true and estimated tracks of run 1 in WGS84")
+    fl.add_argument("--plot", help="PNG of the error in metres against time, one line per team size")
+    fl.set_defaults(func=cmd_fly)
     return parser
 
 

@@ -1,0 +1,342 @@
+"""Fly it: frames rendered and classified as they come, one :class:`massol.Agent` per parafoil,
+Algorithm 1 over a simulated radio, and the error in metres.
+
+One run flies ``max(agents)`` parafoils (:class:`~massol.flight.truth.ParafoilFlight`), renders
+each one's camera frame every step from the flight image (:class:`~massol.flight.render.FlightCamera`)
+and classifies the crops of every parafoil in one batch.  For each team size ``K`` of the scenario,
+the first ``K`` parafoils' frames feed a team of ``K`` estimators that hear only each other, so the
+1-agent and the 4-agent rows see the very same flights and frames (common random numbers).
+
+Per step and agent (the estimator is :class:`massol.Agent`; nothing here re-implements a step):
+
+1. odometry: the dead-reckoned turn and distance accumulate into a body-frame grid move
+   (:class:`~massol.flight.truth.GridOdometry`); when there is one, ``Agent.predict(move)``
+   (eqs. 3.7, 5.6 on the nonholonomic model of section 5.5).
+2. sensing: on a grid-move step the agent sees its own tile and the tiles ahead (depth from the
+   footprint, section 5.8) at full weight; on the steps in between it sees its own tile only, each
+   frame weighted by ``frame_weight`` (a power likelihood ``P(z | x)^w``: about ten frames look at
+   the same tile per tile flown, so together they count as about one more view, not ten).  The
+   descriptor sensor is :class:`~massol.sensors.descriptor_world.LiveDescriptorSensor` (eqs.
+   5.1-5.2 or the exponential likelihood with ``tau`` fit on the map's own rotated tiles).
+3. radio: on its grid-move steps an agent broadcasts its raw-measurement message (section 5.7);
+   each team mate hears it unless lost, with the range measured between their true 3-D positions
+   plus Gaussian noise, turned into a horizontal distance with both altitudes known (section 5.7's
+   Pythagorean step) and into tiles.  The filter's ring (eq. 3.13) is Gaussian with
+   ``sigma^2 = (ranging_sd / tile)^2 + 1/6``: the RF noise plus the spread between the distance of
+   two points and that of their tiles' centres (two independent uniform offsets per axis).
+4. ``Agent.estimate()`` fuses the rings (eq. 3.14) and gives the MAP state scored below.
+
+Metrics per run (agent-steps pooled): ``error_m`` is the distance from the MAP tile's centre to
+the true position; ``within_tile`` whether the true position lies in the MAP tile; the true state
+for the calibration keys is the tile under the parafoil and the heading state nearest its heading;
+``distinct_view_fraction`` is the fraction of classified crops whose pixels are not byte-equal to
+any other crop of the run.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, NamedTuple
+
+import numpy as np
+
+from massol.agent.agent import Agent
+from massol.cooperation.messages import RawBroadcast
+from massol.cooperation.ranging import GaussianRanging
+from massol.core.motion import MOVE_SETS, MotionModel
+from massol.flight.config import FlyConfig
+from massol.flight.render import FlightCamera
+from massol.flight.truth import GridOdometry, ParafoilFlight
+from massol.sensors.base import DescriptorObservation
+from massol.sensors.descriptor_world import LiveDescriptorSensor
+
+MOVES = MOVE_SETS["unicycle6"]
+STREAM_FLIGHT, STREAM_RADIO = 3, 4  # spawn-key slots beside massol.sim.streams' (1 flight, 2 radio)
+ROW_METRICS = ("error_m_median", "error_m_late_median", "error_m_final", "fraction_within_tile",
+               "distinct_view_fraction", "log_score", "confident_wrong", "calibration_error")
+SERIES = ("error_m", "fraction_within_tile", "p_map")
+
+
+class FrameEvidence(NamedTuple):
+    """One frame's evidence for one agent: ``log_likelihood`` ``(H, W, D)`` of its crops under the
+    live descriptor sensor, and the power ``weight`` in (0, 1] the likelihood is raised to."""
+
+    log_likelihood: np.ndarray
+    weight: float
+
+
+@dataclass(frozen=True)
+class FrameSensor:
+    """The sensor an agent of a flight holds: the live descriptor sensor's log-likelihood, computed
+    once per step for every parafoil (and shared by every team that flies it), raised to the
+    frame's weight: ``w log P(z | x)``."""
+
+    rows: int
+    cols: int
+
+    def log_likelihood(self, observation: FrameEvidence, headings: int) -> np.ndarray:
+        """``(H, W, headings)``."""
+        ll = np.asarray(observation.log_likelihood)
+        if ll.shape != (self.rows, self.cols, headings):
+            raise ValueError(f"frame evidence has shape {ll.shape}, expected {(self.rows, self.cols, headings)}")
+        return observation.weight * ll
+
+
+@dataclass
+class FlyData:
+    """What a flight needs besides its config: the semantic map, the flight image and a classifier."""
+
+    world_map: Any
+    flight_rgb: np.ndarray
+    flight_bounds: tuple[float, float, float, float]
+    classifier: Any
+    map_rgb: np.ndarray | None = None
+
+
+def load_fly_data(cfg: FlyConfig, classifier=None) -> FlyData:
+    """The Longmont maps (cached) and the WorldView-2 flight image (never the map's image)."""
+    from massol.sim.scenario import ConfigError
+    from massol.vision.classifier import default_classifier
+    from massol.vision.datasets import longmont_maps, longmont_pair
+
+    if cfg.map != "longmont":
+        from massol.world.semantic_map import load_map
+
+        raise ConfigError(f"key 'world.map': fly scenarios fly the packaged Longmont pair; got {cfg.map!r}") \
+            if not cfg.map.endswith(".npz") else ConfigError("key 'world.map': a map file needs its flight image; "
+                                                             "only 'longmont' is supported") from None
+    clf = classifier or default_classifier()
+    world_map, _ = longmont_maps(cfg.rows, cfg.cols, clf)
+    pair = longmont_pair()
+    flight = pair.flight[0 if cfg.flight_image == "wv2_mul" else 1]
+    return FlyData(world_map, flight.rgb, flight.bounds, clf, map_rgb=pair.satellite.rgb)
+
+
+def calibration_keys(p_true: np.ndarray, p_map: np.ndarray, map_correct: np.ndarray, bins: int = 10) -> dict:
+    """Stand-in for the shared calibration metrics (log score, confident wrong, ECE) of agent-steps.
+
+    ``p_true`` P(true state), ``p_map`` P(MAP state), ``map_correct`` bool, any equal shapes.
+    ``log_score``: mean ``-log2 P(true)`` (bits); ``confident_wrong``: fraction with ``P(MAP) >=
+    0.9`` and the MAP wrong; ``calibration_error``: expected calibration error of ``P(MAP)`` over
+    ``bins`` equal-width bins.
+    """
+    pt = np.maximum(np.asarray(p_true, float).ravel(), np.finfo(float).tiny)
+    pm = np.asarray(p_map, float).ravel()
+    ok = np.asarray(map_correct, bool).ravel()
+    idx = np.minimum((pm * bins).astype(int), bins - 1)
+    n = np.bincount(idx, minlength=bins)
+    conf = np.bincount(idx, weights=pm, minlength=bins)
+    acc = np.bincount(idx, weights=ok.astype(float), minlength=bins)
+    return {"log_score": float(np.mean(-np.log2(pt))),
+            "confident_wrong": float(np.mean((pm >= 0.9) & ~ok)),
+            "calibration_error": float(np.abs(acc - conf).sum() / max(len(pm), 1))}
+
+
+@dataclass
+class TeamTrace:
+    """Per-step record of one team in one run: ``(T, K)`` arrays, and the true / estimated tracks."""
+
+    error_m: np.ndarray
+    within: np.ndarray
+    p_true: np.ndarray
+    p_map: np.ndarray
+    correct: np.ndarray
+    est_xy: np.ndarray  # (T, K, 2) MAP tile centres
+    belief: list = field(default_factory=list)  # optional (T, K, H, W) tile beliefs
+
+
+@dataclass
+class RunTrace:
+    """One run: the true track ``(T, K, 2)``, altitude ``(T, K)``, per-team traces, the distinct
+    view fraction, and optionally the frames ``(T, K, px, px, 3)``."""
+
+    true_xy: np.ndarray
+    altitude: np.ndarray
+    teams: dict[int, TeamTrace]
+    distinct_view_fraction: float
+    frames: dict[int, np.ndarray] = field(default_factory=dict)
+
+
+def _rng(seed: int, run: int, agent: int, slot: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(run, 1 + agent, slot)))
+
+
+def fly_run(cfg: FlyConfig, data: FlyData, run: int, sensor: LiveDescriptorSensor, keep_frames: int = 0,
+            keep_beliefs: bool = False, progress: Callable[[int], None] | None = None,
+            frame_px: int = 160) -> RunTrace:
+    """Fly run ``run`` of the scenario; see the module docstring.  ``keep_frames`` > 0 keeps every
+    such step's frames (and the last), resized to ``frame_px``, for the animation."""
+    teams = sorted(set(cfg.agents))
+    K = max(teams)
+    T = cfg.steps
+    cam = FlightCamera(data.flight_rgb, data.flight_bounds, cfg.rows, cfg.cols, cfg.fov_deg, cfg.frame_px,
+                       cfg.crop_px, cfg.max_depth)
+    flight = ParafoilFlight(cfg, data.flight_bounds, [_rng(cfg.seed, run, k, STREAM_FLIGHT) for k in range(K)])
+    radio = [_rng(cfg.seed, run, k, STREAM_RADIO) for k in range(K)]
+    odo = GridOdometry(K, MOVES, cam.tile_m * (1 + np.sqrt(2)) / 2)
+    motion = MotionModel(cfg.rows, cfg.cols, "nonholonomic", MOVES)
+    sigma = float(np.sqrt((cfg.ranging_sd_m / cam.tile_m) ** 2 + 1 / 6))
+    ranging = GaussianRanging(sigma, cfg.outlier)
+    frame_sensor = FrameSensor(cfg.rows, cfg.cols)
+    agents = {n: [Agent(motion, frame_sensor, RawBroadcast(), ranging, odometry_accuracy=cfg.odometry_accuracy)
+                  for _ in range(n)] for n in teams}
+    shape = (T, K)
+    true_xy, alt = np.zeros(shape + (2,)), np.zeros(shape)
+    rec = {n: TeamTrace(np.zeros((T, n)), np.zeros((T, n), bool), np.zeros((T, n)), np.zeros((T, n)),
+                        np.zeros((T, n), bool), np.zeros((T, n, 2))) for n in teams}
+    frames: dict[int, np.ndarray] = {}
+    hashes: list[bytes] = []
+    for t in range(T):
+        moves = odo.report(flight.step())
+        pose = flight.pose
+        crops, spans, obs_meta = [], [], []
+        for k in range(K):
+            frame = cam.render(pose.x[k], pose.y[k], pose.altitude[k], pose.roll[k], pose.pitch[k], pose.yaw[k])
+            if keep_frames and (t % keep_frames == 0 or t == T - 1):
+                import cv2
+
+                frames.setdefault(t, np.zeros((K, frame_px, frame_px, 3), np.uint8))[k] = cv2.resize(
+                    frame, (frame_px, frame_px), interpolation=cv2.INTER_AREA)
+            centres, h = cam.body_offsets(pose.heading[k])
+            depth = cam.depth(centres, pose.altitude[k], pose.roll[k], pose.pitch[k]) if moves[k] >= 0 else 0
+            n = 1 + 3 * depth
+            r0, c0 = cam.tile_of(pose.x[k], pose.y[k])
+            rr, cc = r0 + cam.offsets[h, :n, 0], c0 + cam.offsets[h, :n, 1]
+            seen = (rr >= 0) & (rr < cfg.rows) & (cc >= 0) & (cc < cfg.cols)
+            seen[0] = True  # the own tile's view always counts (the parafoil stays over the map)
+            spans.append((len(crops), n))
+            crops.extend(cam.crops(frame, centres[:n], pose.altitude[k], pose.roll[k], pose.pitch[k]))
+            obs_meta.append((seen, depth, int(r0), int(c0), h))
+            true_xy[t, k] = pose.x[k], pose.y[k]
+            alt[t, k] = pose.altitude[k]
+        hashes.extend(hashlib.blake2b(crops[spans[k][0] + j].tobytes(), digest_size=16).digest()
+                      for k in range(K) for j in np.flatnonzero(obs_meta[k][0]))
+        out = data.classifier.classify(crops)
+        desc = out.embedding if cfg.descriptor == "embedding" else out.probs
+        if desc is None:
+            from massol.sim.scenario import ConfigError
+
+            raise ConfigError("key 'sensing.descriptor' is 'embedding' but the classifier gives no embedding")
+        # one batched call of the live sensor for every parafoil: crops padded to the step's
+        # deepest view, padding marked unseen (an unseen tile adds nothing)
+        n_max = max(n for _, n in spans)
+        batch = np.zeros((K, n_max, desc.shape[1]))
+        seen_b = np.zeros((K, n_max), bool)
+        for k in range(K):
+            start, n = spans[k]
+            batch[k, :n] = desc[start:start + n]
+            seen_b[k, :n] = obs_meta[k][0]
+        log_lik = sensor.log_likelihood(DescriptorObservation(batch, seen_b, (n_max - 1) // 3), motion.headings)
+        observations = [FrameEvidence(log_lik[k], 1.0 if moves[k] >= 0 else cfg.frame_weight) for k in range(K)]
+        for n_team in teams:
+            team = agents[n_team]
+            for k, agent in enumerate(team):
+                if moves[k] >= 0:
+                    agent.predict(int(moves[k]))
+                agent.observe(observations[k])
+            for h_, sender in enumerate(team):
+                if moves[h_] < 0 or n_team == 1:
+                    continue
+                msg = sender.message()
+                for k, listener in enumerate(team):
+                    if k == h_:
+                        continue
+                    u = radio[k].random(2)
+                    if u[0] < cfg.drop_rate:
+                        continue
+                    d3 = np.sqrt((pose.x[k] - pose.x[h_]) ** 2 + (pose.y[k] - pose.y[h_]) ** 2
+                                 + (pose.altitude[k] - pose.altitude[h_]) ** 2)
+                    measured = d3 + cfg.ranging_sd_m * _normal(u[1])
+                    dz = pose.altitude[k] - pose.altitude[h_]
+                    horizontal = np.sqrt(max(measured ** 2 - dz ** 2, 0.0))  # section 5.7: known altitudes
+                    listener.receive(msg, horizontal / cam.tile_m)
+            tr = rec[n_team]
+            for k, agent in enumerate(team):
+                est = agent.estimate()
+                seen, depth, r0, c0, h = obs_meta[k]
+                ex, ey = cam.tile_centre(est.row, est.col)
+                tr.est_xy[t, k] = ex, ey
+                tr.error_m[t, k] = np.hypot(ex - pose.x[k], ey - pose.y[k])
+                tr.within[t, k] = (est.row, est.col) == (r0, c0)
+                b = agent.belief
+                inside = 0 <= r0 < cfg.rows and 0 <= c0 < cfg.cols
+                tr.p_true[t, k] = b[r0, c0, h] if inside else 0.0
+                tr.p_map[t, k] = est.probability
+                tr.correct[t, k] = tr.within[t, k] and est.heading == h
+                if keep_beliefs:
+                    tr.belief.append(b.sum(axis=-1).copy())
+        if progress is not None:
+            progress(1)
+    distinct = len(set(hashes)) / max(len(hashes), 1)
+    for tr in rec.values():
+        if keep_beliefs:
+            tr.belief = np.array(tr.belief).reshape(T, -1, cfg.rows, cfg.cols)
+    return RunTrace(true_xy, alt, rec, distinct, frames)
+
+
+def _normal(u: float) -> float:
+    from scipy.special import ndtri
+
+    return float(ndtri(min(max(u, 1e-300), 1 - 1e-16)))
+
+
+def run_metrics(tr: TeamTrace, distinct: float) -> dict[str, float]:
+    """The row metrics of one team in one run (agent-steps pooled)."""
+    T = tr.error_m.shape[0]
+    out = {"error_m_median": float(np.median(tr.error_m)),
+           "error_m_late_median": float(np.median(tr.error_m[T // 2:])),
+           "error_m_final": float(np.mean(tr.error_m[-1])),
+           "fraction_within_tile": float(np.mean(tr.within)),
+           "distinct_view_fraction": distinct}
+    out.update(calibration_keys(tr.p_true, tr.p_map, tr.correct))
+    return out
+
+
+@dataclass(frozen=True)
+class FlyResult:
+    """Rows per team size (mean and standard error over runs), per-step series, the traces kept."""
+
+    config: FlyConfig
+    rows: tuple[dict[str, Any], ...]
+    series: tuple[dict[str, Any], ...]
+    elapsed_s: float
+    traces: tuple[RunTrace, ...] = ()
+
+    def to_json(self) -> dict[str, Any]:
+        return {"config": self.config.to_json(), "results": list(self.rows), "series": list(self.series),
+                "elapsed_s": self.elapsed_s}
+
+
+def fly(cfg: FlyConfig, data: FlyData | None = None, keep: int = 0, progress: Callable[[int], None] | None = None,
+        keep_frames: int = 0) -> FlyResult:
+    """Fly every run of ``cfg``; keep the traces of the first ``keep`` runs (beliefs; frames every
+    ``keep_frames`` steps when > 0)."""
+    started = time.perf_counter()
+    data = data or load_fly_data(cfg)
+    sensor = LiveDescriptorSensor.of_map(data.world_map, cfg.descriptor, cfg.distance, cfg.likelihood,
+                                         cfg.heading_aware)  # tau from the map's own rotated tiles
+    per_run = {n: [] for n in cfg.agents}
+    series = {n: {s: np.zeros(cfg.steps) for s in SERIES} for n in cfg.agents}
+    kept = []
+    for r in range(cfg.runs):
+        tr = fly_run(cfg, data, r, sensor, keep_frames=keep_frames if r < keep else 0, keep_beliefs=r < keep,
+                     progress=progress)
+        for n, team in tr.teams.items():
+            per_run[n].append(run_metrics(team, tr.distinct_view_fraction))
+            series[n]["error_m"] += team.error_m.mean(axis=1) / cfg.runs
+            series[n]["fraction_within_tile"] += team.within.mean(axis=1) / cfg.runs
+            series[n]["p_map"] += team.p_map.mean(axis=1) / cfg.runs
+        if r < keep:
+            kept.append(tr)
+    rows = []
+    for n in cfg.agents:
+        row: dict[str, Any] = {"agents": n, "runs": cfg.runs, "steps": cfg.steps}
+        for m in ROW_METRICS:
+            v = np.array([x[m] for x in per_run[n]])
+            row[m] = float(v.mean())
+            row[m + "_se"] = float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else 0.0
+        rows.append(row)
+    out_series = [{"agents": n, **{s: series[n][s].tolist() for s in SERIES}} for n in cfg.agents]
+    return FlyResult(cfg, tuple(rows), tuple(out_series), time.perf_counter() - started, tuple(kept))

@@ -1,0 +1,217 @@
+"""Flights in continuous space (massol.flight): truth, odometry, camera, the run loop, metrics.
+
+The end-to-end tests fly over a synthetic georeferenced image whose tiles have distinct colours,
+classified by a colour-histogram stand-in for the network, so they run in seconds without the
+vision extra's weights; tests/test_cli.py flies the real fly_longmont for a few steps.
+"""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from massol.flight.config import FlyConfig, load_fly, parse_fly
+from massol.flight.run import FlyData, calibration_keys, fly, fly_run
+from massol.flight.truth import GridOdometry, Odometry, ParafoilFlight
+from massol.sim.scenario import ConfigError
+
+cv2 = pytest.importorskip("cv2")
+
+BOUNDS = (500000.0, 4400000.0, 501000.0, 4401000.0)  # 1 km square, metres (UTM-like)
+
+
+def _rngs(k, seed=0):
+    return [np.random.default_rng([seed, i]) for i in range(k)]
+
+
+# --- config -----------------------------------------------------------------------------------------------------
+
+def test_builtin_fly_longmont_parses_with_its_documented_grid():
+    cfg = load_fly("fly_longmont")
+    assert (cfg.rows, cfg.cols, cfg.agents, cfg.runs, cfg.steps) == (10, 10, (1, 4), 8, 400)
+    assert cfg.flight_image.startswith("wv2")  # the flight image is never the map's (WorldView-3)
+
+
+@pytest.mark.parametrize("raw, fragment", [
+    ({"flight": {"airspeed": 10}}, "flight.airspeed"),
+    ({"flight": {"airspeed_m_s": -1.0}}, "flight.airspeed_m_s"),
+    ({"sensing": {"descriptor": "pixels"}}, "sensing.descriptor"),
+    ({"odometry": {"odometry_accuracy": 1.5}}, "odometry.odometry_accuracy"),
+    ({"bogus": {}}, "bogus"),
+    ({"agents": [0]}, "agents"),
+    ({"flight": {"wind_m_s": [1.0]}}, "flight.wind_m_s"),
+    ({"sensing": {"heading_aware": "yes"}}, "sensing.heading_aware"),
+])
+def test_a_bad_fly_key_is_a_config_error_naming_it(raw, fragment):
+    with pytest.raises(ConfigError, match=fragment.replace(".", r"\.")):
+        parse_fly(raw)
+
+
+# --- truth ------------------------------------------------------------------------------------------------------
+
+def test_parafoil_always_advances_turns_within_its_limit_sinks_and_stays_over_the_map():
+    cfg = FlyConfig(airspeed_m_s=12.0, glide_ratio=4.0, start_altitude_m=1000.0, min_altitude_m=100.0,
+                    max_turn_rate_deg_s=5.0)
+    f = ParafoilFlight(cfg, BOUNDS, _rngs(16))
+    prev = (f.x.copy(), f.y.copy(), f.heading.copy(), f.altitude.copy())
+    for _ in range(600):
+        f.step()
+        step = np.hypot(f.x - prev[0], f.y - prev[1])
+        np.testing.assert_allclose(step, 12.0, rtol=1e-9)  # always advancing at airspeed (no wind)
+        turn = (f.heading - prev[2] + 180) % 360 - 180
+        assert np.all(np.abs(turn) <= 5.0 + 1e-9)
+        np.testing.assert_allclose(f.altitude, np.maximum(prev[3] - 3.0, 100.0))  # sink = v / glide ratio
+        prev = (f.x.copy(), f.y.copy(), f.heading.copy(), f.altitude.copy())
+        left, bottom, right, top = BOUNDS
+        assert np.all((f.x > left) & (f.x < right) & (f.y > bottom) & (f.y < top))
+    assert np.ptp(f.heading) > 90  # it does turn
+
+
+def test_wind_drifts_the_ground_track():
+    cfg = FlyConfig(wind_m_s=(3.0, 0.0), turn_noise_deg_s=0.0, edge_margin_m=0.0)
+    f = ParafoilFlight(cfg, (0.0, 0.0, 1e6, 1e6), _rngs(4))
+    x0, y0, h = f.x.copy(), f.y.copy(), f.heading.copy()
+    f.step()
+    np.testing.assert_allclose(f.x - x0, 10 * np.sin(np.radians(h)) + 3.0)
+    np.testing.assert_allclose(f.y - y0, 10 * np.cos(np.radians(h)))
+
+
+def test_adding_agents_never_changes_an_agents_own_flight():
+    cfg = FlyConfig()
+    a, b = ParafoilFlight(cfg, BOUNDS, _rngs(1)), ParafoilFlight(cfg, BOUNDS, _rngs(4))
+    for _ in range(50):
+        oa, ob = a.step(), b.step()
+        assert a.x[0] == b.x[0] and a.pose.roll[0] == b.pose.roll[0] and oa.turn_deg[0] == ob.turn_deg[0]
+
+
+def test_grid_odometry_advances_once_per_tile_and_turns_once_per_heading_step():
+    moves = ((0, 0), (-1, 0), (1, 0), (0, 1), (-1, 1), (1, 1))
+    odo = GridOdometry(1, moves, 100.0)
+    reports = [int(odo.report(Odometry(np.zeros(1), np.full(1, 10.0)))[0]) for _ in range(30)]
+    assert reports.count(moves.index((0, 1))) == 3 and reports.count(-1) == 27
+    assert [i for i, r in enumerate(reports) if r >= 0] == [9, 19, 29]
+    odo = GridOdometry(1, moves, 100.0)
+    reports = [int(odo.report(Odometry(np.full(1, 5.0), np.zeros(1)))[0]) for _ in range(18)]  # 90 deg right
+    assert reports.count(moves.index((1, 0))) == 2 and reports.count(-1) == 16
+
+
+# --- camera -----------------------------------------------------------------------------------------------------
+
+def _tile_image(px_per_tile=50, rows=10, cols=10, seed=0):
+    """A georeferenced RGB image whose tiles are distinct flat colours with a little texture."""
+    rng = np.random.default_rng(seed)
+    colours = rng.integers(20, 235, (rows, cols, 3))
+    img = np.repeat(np.repeat(colours, px_per_tile, 0), px_per_tile, 1)
+    img = img + rng.integers(-10, 11, img.shape)
+    return np.clip(img, 0, 255).astype(np.uint8), colours
+
+
+def test_a_nadir_crop_at_the_tile_centre_shows_that_tile():
+    from massol.flight.render import FlightCamera
+
+    img, colours = _tile_image()
+    cam = FlightCamera(img, BOUNDS, 10, 10, fov_deg=60.0, frame_px=320, crop_px=32, max_depth=3)
+    x, y = cam.tile_centre(3, 6)
+    frame = cam.render(x, y, 300.0, 0.0, 0.0, 0.0)
+    centres, h = cam.body_offsets(0.0)
+    crop = cam.crops(frame, centres[:1], 300.0, 0.0, 0.0)[0]
+    inner = crop[8:24, 8:24].reshape(-1, 3).mean(axis=0)
+    np.testing.assert_allclose(inner, colours[3, 6], atol=12)
+    # flying east, the tile ahead (depth 1, straight on) is the tile to the east
+    centres, h = cam.body_offsets(90.0)
+    assert h == 2
+    frame = cam.render(x, y, 600.0, 0.0, 0.0, 90.0)
+    ahead = cam.crops(frame, centres[2:3], 600.0, 0.0, 0.0)[0]
+    np.testing.assert_allclose(ahead[8:24, 8:24].reshape(-1, 3).mean(axis=0), colours[3, 7], atol=15)
+
+
+def test_the_adjacent_depth_shrinks_as_the_parafoil_descends():
+    from massol.flight.render import FlightCamera
+
+    img, _ = _tile_image()
+    cam = FlightCamera(img, BOUNDS, 10, 10, fov_deg=60.0, frame_px=320, crop_px=32, max_depth=3)
+    centres, _ = cam.body_offsets(30.0)
+    depths = [cam.depth(centres, a, 0.0, 0.0) for a in (1500.0, 900.0, 600.0, 300.0, 120.0)]
+    assert depths == sorted(depths, reverse=True) and depths[0] == 3 and depths[-1] == 0
+
+
+# --- metrics ----------------------------------------------------------------------------------------------------
+
+def test_calibration_keys_against_a_hand_computed_example():
+    p_true = np.array([0.5, 0.25, 0.95, 0.0])
+    p_map = np.array([0.5, 0.6, 0.95, 0.92])
+    ok = np.array([True, False, True, False])
+    out = calibration_keys(p_true, p_map, ok)
+    tiny = np.finfo(float).tiny
+    assert out["log_score"] == pytest.approx(np.mean([1.0, 2.0, -np.log2(0.95), -np.log2(tiny)]))
+    assert out["confident_wrong"] == pytest.approx(0.25)
+    # bins: 0.5 -> [0.5, 0.6) acc 1; 0.6 -> [0.6, 0.7) acc 0; 0.95 and 0.92 -> [0.9, 1.0] acc 0.5
+    ece = (abs(1 - 0.5) + abs(0 - 0.6) + 2 * abs(0.5 - (0.95 + 0.92) / 2)) / 4
+    assert out["calibration_error"] == pytest.approx(ece)
+
+
+# --- a whole flight over the synthetic image ------------------------------------------------------------------
+
+class HistogramClassifier:
+    """Stand-in for the network: an 8-bin histogram of each channel (24 numbers summing to one)."""
+
+    name = "histogram"
+    categories = tuple(f"c{i}" for i in range(24))
+
+    def classify(self, images, batch_size=32):
+        from massol.vision.classifier import Classification
+
+        out = []
+        for im in images:
+            h = np.concatenate([np.bincount(im[..., c].ravel() // 32, minlength=8) for c in range(3)]).astype(float)
+            out.append((h + 1e-3) / (h + 1e-3).sum())
+        return Classification(np.array(out), None)
+
+
+def _synthetic_data(flat: bool = False):
+    from massol.world.semantic_map import SemanticMap
+
+    img, _ = _tile_image(seed=1)
+    if flat:
+        img = np.full_like(img, 128)
+    clf = HistogramClassifier()
+    tiles = [img[r * 50:(r + 1) * 50, c * 50:(c + 1) * 50] for r in range(10) for c in range(10)]
+    probs = clf.classify(tiles).probs.reshape(10, 10, -1)
+    m = SemanticMap(probs=probs, categories=clf.categories, classifier=clf.name, tile_size_m=100.0, bounds=BOUNDS,
+                    crs="EPSG:32613")
+    return FlyData(m, img, BOUNDS, clf, map_rgb=img)
+
+
+def _small_cfg(**kw):
+    base = dict(agents=(1, 3), runs=1, steps=120, descriptor="probs", distance="euclidean", likelihood="exponential",
+                heading_aware=False, crop_px=32, frame_px=200, start_altitude_m=700.0, roll_sd_deg=1.0,
+                pitch_sd_deg=1.0)
+    base.update(kw)
+    return FlyConfig(**base)
+
+
+def test_a_flight_localizes_in_metres_with_every_view_new(monkeypatch):
+    import massol.sensors.descriptor_world as dw
+
+    # the exponential likelihood's temperature (fixed here: the synthetic map has no rotated tiles)
+    monkeypatch.setattr(dw, "calibrate_temperature", lambda *a, **k: 0.05)
+    res = fly(_small_cfg(), _synthetic_data())
+    rows = {r["agents"]: r for r in res.rows}
+    for r in rows.values():
+        assert r["distinct_view_fraction"] == 1.0  # continuous poses: no two crops alike
+        assert r["error_m_late_median"] < 120.0  # a blind guess on the 1 km square is about 380 m
+        for key in ("log_score", "confident_wrong", "calibration_error"):
+            assert np.isfinite(r[key]) and key + "_se" in r
+    series = {s["agents"]: s for s in res.series}
+    assert len(series[3]["error_m"]) == 120
+
+
+def test_a_uniform_flight_image_repeats_views_and_the_fraction_says_so(monkeypatch):
+    import massol.sensors.descriptor_world as dw
+
+    monkeypatch.setattr(dw, "calibrate_temperature", lambda *a, **k: 0.05)
+    cfg = _small_cfg(steps=20, agents=(1,), roll_sd_deg=0.0, pitch_sd_deg=0.0, yaw_sd_deg=0.0)
+    data = _synthetic_data(flat=True)
+    tr = fly_run(cfg, data, 0, __import__("massol.sensors.descriptor_world", fromlist=["x"]).LiveDescriptorSensor.of_map(
+        data.world_map, "probs", "euclidean", "inverse"))
+    assert tr.distinct_view_fraction < 0.5
