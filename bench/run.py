@@ -19,6 +19,9 @@ filterpy_ratio >= 20, fig3_3_sweep_s <= 60, ch5_sweep_s <= 180, big_map_step_s <
   map: Euclidean distances and eq. 5.2's likelihood.
 * big_map_step_s: one filter step (predict with odometry, depth-3 sensing, 3 incoming raw messages
   each) for 4 agents on a 200x200 x 8 map.
+* fly_s: one fly_longmont run of a 4-agent team, 400 steps (massol fly: every frame rendered from the
+  WorldView-2 image and classified, one massol.Agent per parafoil, radio messages; target <= 60 s);
+  the maps are read from the cache first (``massol data --prepare 10x10``), not timed.
 --quick scales the runs down (for a smoke test) and says so in the output.
 """
 
@@ -161,13 +164,34 @@ def bench_likelihood(repeats: int = 200) -> float:
     return 1e3 * (time.perf_counter() - t0) / repeats
 
 
+def bench_fly(steps: int = 400) -> dict:
+    """Seconds for one 4-agent, ``steps``-step fly_longmont flight (frames rendered and classified)."""
+    from dataclasses import replace
+
+    from massol.flight.config import load_fly
+    from massol.flight.run import fly, load_fly_data
+
+    cfg = replace(load_fly("fly_longmont"), agents=(4,), runs=1, steps=steps)
+    data = load_fly_data(cfg)
+    data.classifier.classify([data.flight_rgb[:64, :64]])  # load the ONNX session outside the timing
+    t0 = time.perf_counter()
+    res = fly(cfg, data)
+    return {"fly_s": time.perf_counter() - t0, "fly_error_m_late_median": res.rows[0]["error_m_late_median"]}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--json", required=True)
     ap.add_argument("--quick", action="store_true", help="100 runs instead of 1000 in the sweeps (not the reported numbers)")
+    ap.add_argument("--only", choices=("fly_s",), help="run only this measurement")
     args = ap.parse_args(argv)
     runs = 100 if args.quick else None
     out = {}
+    if args.only == "fly_s":
+        out.update(bench_fly())
+        print(f"fly_s            {out['fly_s']:8.1f} s   (target <= 60; ratio {out['fly_s'] / 60:.2f} of target)", flush=True)
+        Path(args.json).write_text(json.dumps(out, indent=1))
+        return 0
     out.update(bench_filterpy())
     print(f"filterpy_ratio   {out['filterpy_ratio']:8.1f}x   (target >= 20; filterpy {out['filterpy_us_per_run_step']:.1f} us "
           f"vs massol {out['massol_us_per_run_step']:.2f} us per run-step, max |diff| {out['filterpy_max_abs_diff']:.1e})", flush=True)
@@ -186,6 +210,11 @@ def main(argv=None) -> int:
     print(f"fig3_3_sweep_s   {out['fig3_3_sweep_s']:8.1f} s   (target <= 60; ratio {out['fig3_3_sweep_s'] / 60:.2f} of target)", flush=True)
     out["ch5_sweep_s"] = bench_sweep("ch5_synthetic", runs)
     print(f"ch5_sweep_s      {out['ch5_sweep_s']:8.1f} s   (target <= 180; ratio {out['ch5_sweep_s'] / 180:.2f} of target)", flush=True)
+    try:
+        out.update(bench_fly())
+        print(f"fly_s            {out['fly_s']:8.1f} s   (target <= 60; ratio {out['fly_s'] / 60:.2f} of target)", flush=True)
+    except ImportError as e:
+        print(f"fly_s skipped: {e} (install the vision extra)")
     out["quick"] = bool(args.quick)
     Path(args.json).write_text(json.dumps(out, indent=1))
     return 0

@@ -215,3 +215,49 @@ def test_a_uniform_flight_image_repeats_views_and_the_fraction_says_so(monkeypat
     tr = fly_run(cfg, data, 0, __import__("massol.sensors.descriptor_world", fromlist=["x"]).LiveDescriptorSensor.of_map(
         data.world_map, "probs", "euclidean", "inverse"))
     assert tr.distinct_view_fraction < 0.5
+
+
+# --- the command --------------------------------------------------------------------------------------------------
+
+def test_massol_fly_refuses_a_bad_key_with_exit_2(tmp_path, capsys):
+    from massol.cli.main import main
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "x"\n[flight]\nairspeed_m_s = "fast"\n')
+    assert main(["fly", "--config", str(bad), "--json", str(tmp_path / "r.json")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("massol: error:") and "flight.airspeed_m_s" in err
+    assert main(["fly", "--config", "fly_longmont", "--runs", "0", "--json", str(tmp_path / "r.json")]) == 2
+    assert not (tmp_path / "r.json").exists()
+
+
+def test_massol_fly_over_longmont_writes_json_gif_geojson_and_plot(tmp_path):
+    import json
+
+    pytest.importorskip("onnxruntime")
+    pytest.importorskip("rasterio")
+    from massol.cli.main import main
+    from massol.vision.datasets import DataError, longmont_paths
+
+    try:
+        longmont_paths()
+    except DataError as e:
+        pytest.skip(str(e))
+    out = tmp_path / "fly"
+    argv = ["fly", "--config", "fly_longmont", "--runs", "1", "--steps", "6", "--agents", "1,2", "--quiet",
+            "--json", str(out / "r.json"), "--gif", str(out / "f.gif"), "--geojson", str(out / "t.geojson"),
+            "--plot", str(out / "e.png")]
+    assert main(argv) == 0
+    payload = json.loads((out / "r.json").read_text())
+    rows = {r["agents"]: r for r in payload["results"]}
+    assert set(rows) == {1, 2}
+    for key in ("error_m_median", "error_m_late_median", "error_m_final", "fraction_within_tile",
+                "distinct_view_fraction", "log_score", "confident_wrong", "calibration_error"):
+        assert key in rows[2] and key + "_se" in rows[2]
+    assert rows[1]["distinct_view_fraction"] == 1.0
+    assert len(payload["series"][0]["error_m"]) == 6
+    geo = json.loads((out / "t.geojson").read_text())
+    lon, lat = np.array(geo["features"][0]["geometry"]["coordinates"]).T
+    assert np.all((lon > -105.2) & (lon < -105.0) & (lat > 40.1) & (lat < 40.2))  # Longmont, Colorado
+    assert (out / "f.gif").read_bytes()[:3] == b"GIF" and (out / "e.png").stat().st_size > 0
+    assert not list(out.glob(".*"))  # no temporary file left behind

@@ -90,6 +90,8 @@ def run_demo(out_dir: str | Path = "massol-demo", runs: int = 200, real_runs: in
     files.append(belief_animation(trace(sc), out / "beliefs.gif", background=longmont_pair().satellite.rgb, every=3,
                                   title="ch5_real_10x10, 4 agents"))
 
+    lines += _fly_step(out, files, say)
+
     say(f"6/6 figure 3-3 on synthetic set worlds ({runs} runs) ...")
     exp = experiment("fig3_3", builtin_sweep("fig3_3", runs=runs, name="figure 3-3 (small)"), "figure 3-3 demo")
     lines += [f"## Figure 3-3 on synthetic set worlds: {runs} runs x {exp.sweep.base.steps} steps\n",
@@ -99,6 +101,26 @@ def run_demo(out_dir: str | Path = "massol-demo", runs: int = 200, real_runs: in
     report.write_text("\n".join(lines))
     files.append(report)
     return DemoResult(out, report, experiments, tuple(files))
+
+
+FLY_STEPS = 60
+
+
+def _fly_step(out: Path, files: list, say) -> list[str]:
+    """A short fly_longmont (1 run, 1 and 4 agents): its table, GIF and error plot for the report."""
+    from massol.app.fly import fly_config, format_fly_table, run_fly
+
+    say(f"5b/6 fly_longmont: 4 parafoils over WorldView-2 imagery, {FLY_STEPS} frames each, classified as they come ...")
+    cfg = fly_config("fly_longmont", runs=1, steps=FLY_STEPS)
+    res, written = run_fly(cfg, json_out=out / "fly_longmont.json", gif=out / "flight.gif",
+                           plot=out / "fly_error_m.png")
+    files.extend(written)
+    table = format_fly_table(res, markdown=True)
+    say(table)
+    return [f"## fly_longmont: 1 run x {FLY_STEPS} steps of 1 s, a fresh camera frame every step "
+            f"({res.elapsed_s:.0f} s)\n", "Errors in metres (MAP tile centre to the true position); "
+            "`flight.gif` shows each parafoil's frame beside its belief; docs/fly.md has the 8-run table.\n",
+            table, ""]
 
 
 def _silent(*_args, **_kwargs) -> None:

@@ -95,8 +95,8 @@ def write_geojson(res: FlyResult, data: FlyData, path: str | Path) -> Path:
         tracks[name] = tr.true_xy[:, k]
         props[name] = {"agent": k + 1, "kind": "true", "altitude_m": tr.altitude[:, k].round(1).tolist()}
     for n, team in tr.teams.items():
-        for k in range(n):
-            name = f"agent {k + 1} estimate ({n} agent{'s' if n > 1 else ''})"
+        for k in range(team.est_xy.shape[1]):
+            name = f"agent {k + 1} estimate (teams of {n})"
             tracks[name] = team.est_xy[:, k]
             props[name] = {"agent": k + 1, "kind": "estimate", "team": n}
     payload = tracks_geojson(tracks, crs, props)

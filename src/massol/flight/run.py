@@ -3,9 +3,10 @@ Algorithm 1 over a simulated radio, and the error in metres.
 
 One run flies ``max(agents)`` parafoils (:class:`~massol.flight.truth.ParafoilFlight`), renders
 each one's camera frame every step from the flight image (:class:`~massol.flight.render.FlightCamera`)
-and classifies the crops of every parafoil in one batch.  For each team size ``K`` of the scenario,
-the first ``K`` parafoils' frames feed a team of ``K`` estimators that hear only each other, so the
-1-agent and the 4-agent rows see the very same flights and frames (common random numbers).
+and classifies the crops of every parafoil in one batch.  For each team size ``n`` of the scenario
+the parafoils are split into ``max(agents) // n`` teams of ``n`` estimators that hear only each
+other (``n = 1``: every parafoil alone), so the 1-agent and the 4-agent rows score the very same
+parafoils, flights and frames: a paired comparison.
 
 Per step and agent (the estimator is :class:`massol.Agent`; nothing here re-implements a step):
 
@@ -180,12 +181,18 @@ def fly_run(cfg: FlyConfig, data: FlyData, run: int, sensor: LiveDescriptorSenso
     sigma = float(np.sqrt((cfg.ranging_sd_m / cam.tile_m) ** 2 + 1 / 6))
     ranging = GaussianRanging(sigma, cfg.outlier)
     frame_sensor = FrameSensor(cfg.rows, cfg.cols)
+    # team size n: the K parafoils in K // n teams of n that hear only each other (n = 1: every
+    # parafoil alone), so every row scores the same parafoils, frames and flights (paired)
+    groups = {n: [list(range(g * n, (g + 1) * n)) for g in range(K // n)] for n in teams}
     agents = {n: [Agent(motion, frame_sensor, RawBroadcast(), ranging, odometry_accuracy=cfg.odometry_accuracy)
-                  for _ in range(n)] for n in teams}
+                  for _ in range(n * (K // n))] for n in teams}
     shape = (T, K)
     true_xy, alt = np.zeros(shape + (2,)), np.zeros(shape)
-    rec = {n: TeamTrace(np.zeros((T, n)), np.zeros((T, n), bool), np.zeros((T, n)), np.zeros((T, n)),
-                        np.zeros((T, n), bool), np.zeros((T, n, 2))) for n in teams}
+    rec = {}
+    for n in teams:
+        m = n * (K // n)
+        rec[n] = TeamTrace(np.zeros((T, m)), np.zeros((T, m), bool), np.zeros((T, m)), np.zeros((T, m)),
+                           np.zeros((T, m), bool), np.zeros((T, m, 2)))
     frames: dict[int, np.ndarray] = {}
     hashes: list[bytes] = []
     for t in range(T):
@@ -231,27 +238,27 @@ def fly_run(cfg: FlyConfig, data: FlyData, run: int, sensor: LiveDescriptorSenso
         log_lik = sensor.log_likelihood(DescriptorObservation(batch, seen_b, (n_max - 1) // 3), motion.headings)
         observations = [FrameEvidence(log_lik[k], 1.0 if moves[k] >= 0 else cfg.frame_weight) for k in range(K)]
         for n_team in teams:
-            team = agents[n_team]
+            team = agents[n_team]  # agent i flies parafoil i
             for k, agent in enumerate(team):
                 if moves[k] >= 0:
                     agent.predict(int(moves[k]))
                 agent.observe(observations[k])
-            for h_, sender in enumerate(team):
-                if moves[h_] < 0 or n_team == 1:
-                    continue
-                msg = sender.message()
-                for k, listener in enumerate(team):
-                    if k == h_:
+            for group in groups[n_team]:
+                for h_ in group:
+                    if moves[h_] < 0 or n_team == 1:
                         continue
-                    u = radio[k].random(2)
-                    if u[0] < cfg.drop_rate:
-                        continue
-                    d3 = np.sqrt((pose.x[k] - pose.x[h_]) ** 2 + (pose.y[k] - pose.y[h_]) ** 2
-                                 + (pose.altitude[k] - pose.altitude[h_]) ** 2)
-                    measured = d3 + cfg.ranging_sd_m * _normal(u[1])
-                    dz = pose.altitude[k] - pose.altitude[h_]
-                    horizontal = np.sqrt(max(measured ** 2 - dz ** 2, 0.0))  # section 5.7: known altitudes
-                    listener.receive(msg, horizontal / cam.tile_m)
+                    msg = team[h_].message()
+                    for k in group:
+                        if k == h_:
+                            continue
+                        u = radio[k].random(2)
+                        if u[0] < cfg.drop_rate:
+                            continue
+                        dz = pose.altitude[k] - pose.altitude[h_]
+                        d3 = np.sqrt((pose.x[k] - pose.x[h_]) ** 2 + (pose.y[k] - pose.y[h_]) ** 2 + dz ** 2)
+                        measured = d3 + cfg.ranging_sd_m * _normal(u[1])  # RF ranging between true 3-D positions
+                        horizontal = np.sqrt(max(measured ** 2 - dz ** 2, 0.0))  # section 5.7: known altitudes
+                        team[k].receive(msg, horizontal / cam.tile_m)
             tr = rec[n_team]
             for k, agent in enumerate(team):
                 est = agent.estimate()

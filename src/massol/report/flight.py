@@ -25,8 +25,11 @@ def write_atomic(path: str | Path, write: Callable[[Path], None]) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}-", suffix=path.suffix, dir=path.parent)
     os.close(fd)
+    umask = os.umask(0)
+    os.umask(umask)
     try:
         write(Path(tmp))
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600 files; give the usual permissions
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -88,7 +91,7 @@ def flight_animation(frames: np.ndarray, beliefs: np.ndarray, true_px: np.ndarra
         a_cam.set_title(f"agent {k + 1}: camera (heading up)", fontsize=8)
         a_map.imshow(background, extent=extent)
         im_b = a_map.imshow(beliefs[0, k], cmap="autumn_r", vmin=0, vmax=1, extent=extent, interpolation="nearest",
-                            alpha=0.5)
+                            alpha=_alpha(beliefs[0, k]))
         (tl,) = a_map.plot([], [], "c-", lw=1.5)
         (el,) = a_map.plot([], [], "r-", lw=1, alpha=0.8)
         (tm,) = a_map.plot([], [], "c*", ms=10, mec="k")
@@ -104,6 +107,7 @@ def flight_animation(frames: np.ndarray, beliefs: np.ndarray, true_px: np.ndarra
             im_cam.set_data(frames[t, k])
             b = beliefs[t, k]
             im_b.set_data(b / max(float(b.max()), 1e-300))
+            im_b.set_alpha(_alpha(b))
             tl.set_data(true_px[:t + 1, k, 0], true_px[:t + 1, k, 1])
             el.set_data(est_px[:t + 1, k, 0], est_px[:t + 1, k, 1])
             tm.set_data([true_px[t, k, 0]], [true_px[t, k, 1]])
@@ -116,6 +120,11 @@ def flight_animation(frames: np.ndarray, beliefs: np.ndarray, true_px: np.ndarra
     out = write_atomic(path, lambda p: anim.save(p, writer=PillowWriter(fps=fps)))
     plt.close(fig)
     return out
+
+
+def _alpha(b: np.ndarray) -> np.ndarray:
+    """Per-tile opacity: the belief scaled to its maximum (unlikely tiles leave the map visible)."""
+    return np.clip(b / max(float(b.max()), 1e-300), 0.0, 1.0) * 0.8
 
 
 def tracks_geojson(tracks: dict[str, np.ndarray], crs: str, properties: dict[str, dict] | None = None) -> dict:
