@@ -175,9 +175,10 @@ def bench_fly(steps: int = 400) -> dict:
     cfg = replace(load_fly("fly_longmont"), agents=(4,), runs=1, steps=steps)
     data = load_fly_data(cfg)
     data.classifier.classify([data.flight_rgb[:64, :64]])  # load the ONNX session outside the timing
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     res = fly(cfg, data)
-    return {"fly_s": time.perf_counter() - t0, "fly_error_m_late_median": res.rows[0]["error_m_late_median"]}
+    return {"fly_s": time.perf_counter() - t0, "fly_cpu_s": time.process_time() - c0,
+            "fly_error_m_late_median": res.rows[0]["error_m_late_median"]}
 
 
 def main(argv=None) -> int:
@@ -190,7 +191,8 @@ def main(argv=None) -> int:
     out = {}
     if args.only == "fly_s":
         out.update(bench_fly())
-        print(f"fly_s            {out['fly_s']:8.1f} s   (target <= 60; ratio {out['fly_s'] / 60:.2f} of target)", flush=True)
+        print(f"fly_s            {out['fly_s']:8.1f} s   (target <= 60; ratio {out['fly_s'] / 60:.2f} of target; "
+              f"process CPU {out['fly_cpu_s']:.1f} s)", flush=True)
         Path(args.json).write_text(json.dumps(out, indent=1))
         return 0
     out.update(bench_filterpy())

@@ -142,8 +142,9 @@ def test_calibration_keys_against_a_hand_computed_example():
     p_map = np.array([0.5, 0.6, 0.95, 0.92])
     ok = np.array([True, False, True, False])
     out = calibration_keys(p_true, p_map, ok)
-    tiny = np.finfo(float).tiny
-    assert out["log_score"] == pytest.approx(np.mean([1.0, 2.0, -np.log2(0.95), -np.log2(tiny)]))
+    from massol.core.metrics import LOG_SCORE_CAP
+
+    assert out["log_score"] == pytest.approx(np.mean([1.0, 2.0, -np.log2(0.95), LOG_SCORE_CAP]))
     assert out["confident_wrong"] == pytest.approx(0.25)
     # bins: 0.5 -> [0.5, 0.6) acc 1; 0.6 -> [0.6, 0.7) acc 0; 0.95 and 0.92 -> [0.9, 1.0] acc 0.5
     ece = (abs(1 - 0.5) + abs(0 - 0.6) + 2 * abs(0.5 - (0.95 + 0.92) / 2)) / 4

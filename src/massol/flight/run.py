@@ -46,12 +46,14 @@ import numpy as np
 from massol.agent.agent import Agent
 from massol.cooperation.messages import RawBroadcast
 from massol.cooperation.ranging import GaussianRanging
+from massol.core.metrics import CONFIDENT, calibration_bins, expected_calibration_error, log_score_bits
 from massol.core.motion import MOVE_SETS, MotionModel
 from massol.flight.config import FlyConfig
 from massol.flight.render import FlightCamera
 from massol.flight.truth import GridOdometry, ParafoilFlight
 from massol.sensors.base import DescriptorObservation
 from massol.sensors.descriptor_world import LiveDescriptorSensor
+from massol.sim.metrics import calibration_summary
 
 MOVES = MOVE_SETS["unicycle6"]
 STREAM_FLIGHT, STREAM_RADIO = 3, 4  # spawn-key slots beside massol.sim.streams' (1 flight, 2 radio)
@@ -115,24 +117,21 @@ def load_fly_data(cfg: FlyConfig, classifier=None) -> FlyData:
     return FlyData(world_map, flight.rgb, flight.bounds, clf, map_rgb=pair.satellite.rgb)
 
 
-def calibration_keys(p_true: np.ndarray, p_map: np.ndarray, map_correct: np.ndarray, bins: int = 10) -> dict:
-    """Stand-in for the shared calibration metrics (log score, confident wrong, ECE) of agent-steps.
+def calibration_keys(p_true: np.ndarray, p_map: np.ndarray, map_correct: np.ndarray) -> dict:
+    """The shared calibration metrics (:mod:`massol.core.metrics`) of a run's agent-steps.
 
     ``p_true`` P(true state), ``p_map`` P(MAP state), ``map_correct`` bool, any equal shapes.
     ``log_score``: mean ``-log2 P(true)`` (bits); ``confident_wrong``: fraction with ``P(MAP) >=
-    0.9`` and the MAP wrong; ``calibration_error``: expected calibration error of ``P(MAP)`` over
-    ``bins`` equal-width bins.
+    0.9`` and the MAP wrong; ``calibration_error``: this run's expected calibration error of
+    ``P(MAP)`` (10 equal-width bins); ``calibration_bins`` ``(3, bins)`` for pooling over runs.
     """
-    pt = np.maximum(np.asarray(p_true, float).ravel(), np.finfo(float).tiny)
     pm = np.asarray(p_map, float).ravel()
     ok = np.asarray(map_correct, bool).ravel()
-    idx = np.minimum((pm * bins).astype(int), bins - 1)
-    n = np.bincount(idx, minlength=bins)
-    conf = np.bincount(idx, weights=pm, minlength=bins)
-    acc = np.bincount(idx, weights=ok.astype(float), minlength=bins)
-    return {"log_score": float(np.mean(-np.log2(pt))),
-            "confident_wrong": float(np.mean((pm >= 0.9) & ~ok)),
-            "calibration_error": float(np.abs(acc - conf).sum() / max(len(pm), 1))}
+    bins = np.stack(calibration_bins(pm, ok))
+    return {"log_score": float(np.mean(log_score_bits(np.asarray(p_true, float).ravel()))),
+            "confident_wrong": float(np.mean((pm >= CONFIDENT) & ~ok)),
+            "calibration_error": float(expected_calibration_error(*bins)),
+            "calibration_bins": bins}
 
 
 @dataclass
@@ -258,7 +257,7 @@ def fly_run(cfg: FlyConfig, data: FlyData, run: int, sensor: LiveDescriptorSenso
                         d3 = np.sqrt((pose.x[k] - pose.x[h_]) ** 2 + (pose.y[k] - pose.y[h_]) ** 2 + dz ** 2)
                         measured = d3 + cfg.ranging_sd_m * _normal(u[1])  # RF ranging between true 3-D positions
                         horizontal = np.sqrt(max(measured ** 2 - dz ** 2, 0.0))  # section 5.7: known altitudes
-                        team[k].receive(msg, horizontal / cam.tile_m)
+                        team[k].receive(msg, horizontal / cam.tile_m, sender=h_)
             tr = rec[n_team]
             for k, agent in enumerate(team):
                 est = agent.estimate()
@@ -344,6 +343,9 @@ def fly(cfg: FlyConfig, data: FlyData | None = None, keep: int = 0, progress: Ca
             v = np.array([x[m] for x in per_run[n]])
             row[m] = float(v.mean())
             row[m + "_se"] = float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else 0.0
+        # ECE pooled over every run's agent-steps, jackknife SE over runs (as massol simulate's rows)
+        row["calibration_error"], row["calibration_error_se"] = calibration_summary(
+            np.stack([x["calibration_bins"] for x in per_run[n]]))
         rows.append(row)
     out_series = [{"agents": n, **{s: series[n][s].tolist() for s in SERIES}} for n in cfg.agents]
     return FlyResult(cfg, tuple(rows), tuple(out_series), time.perf_counter() - started, tuple(kept))
