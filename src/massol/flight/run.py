@@ -54,6 +54,7 @@ from massol.flight.truth import GridOdometry, ParafoilFlight
 from massol.sensors.base import DescriptorObservation
 from massol.sensors.descriptor_world import LiveDescriptorSensor
 from massol.sim.metrics import calibration_summary
+from massol.sim.scenario import ConfigError
 
 MOVES = MOVE_SETS["unicycle6"]
 STREAM_FLIGHT, STREAM_RADIO = 3, 4  # spawn-key slots beside massol.sim.streams' (1 flight, 2 radio)
@@ -100,16 +101,12 @@ class FlyData:
 
 def load_fly_data(cfg: FlyConfig, classifier=None) -> FlyData:
     """The Longmont maps (cached) and the WorldView-2 flight image (never the map's image)."""
-    from massol.sim.scenario import ConfigError
     from massol.vision.classifier import default_classifier
     from massol.vision.datasets import longmont_maps, longmont_pair
 
     if cfg.map != "longmont":
-        from massol.world.semantic_map import load_map
-
-        raise ConfigError(f"key 'world.map': fly scenarios fly the packaged Longmont pair; got {cfg.map!r}") \
-            if not cfg.map.endswith(".npz") else ConfigError("key 'world.map': a map file needs its flight image; "
-                                                             "only 'longmont' is supported") from None
+        raise ConfigError(f"key 'world.map': fly scenarios fly the packaged Longmont pair (map = \"longmont\"), "
+                          f"got {cfg.map!r}")
     clf = classifier or default_classifier()
     world_map, _ = longmont_maps(cfg.rows, cfg.cols, clf)
     pair = longmont_pair()
@@ -222,8 +219,6 @@ def fly_run(cfg: FlyConfig, data: FlyData, run: int, sensor: LiveDescriptorSenso
         out = data.classifier.classify(crops)
         desc = out.embedding if cfg.descriptor == "embedding" else out.probs
         if desc is None:
-            from massol.sim.scenario import ConfigError
-
             raise ConfigError("key 'sensing.descriptor' is 'embedding' but the classifier gives no embedding")
         # one batched call of the live sensor for every parafoil: crops padded to the step's
         # deepest view, padding marked unseen (an unseen tile adds nothing)

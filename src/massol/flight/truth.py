@@ -8,7 +8,7 @@ north, altitude metres above ground.  Per step of ``dt`` seconds (arrays over ag
   its edge margin, the parafoil turns toward the map's centre at up to the maximum rate;
 * the heading advances, ``psi <- psi + omega dt``, and the parafoil always flies at airspeed:
   ``(x, y) <- (x, y) + dt (v sin psi + w_e, v cos psi + w_n)`` with wind ``(w_e, w_n)``;
-* it sinks at ``v / glide_ratio`` (eq. 3.9's glide model) to at most ``min_altitude``;
+* it sinks at ``v / glide_ratio`` (the glide model behind eq. 3.9's reachability) down to ``min_altitude``;
 * the camera's attitude is the heading plus jitter: roll, pitch and yaw ``~ N(0, sd)`` per frame;
 * odometry (section 3.1: body-frame translation and yaw from the IMU): the measured heading change
   ``omega dt + N(0, heading_sd)`` and ground distance ``|d(x, y)| (1 + N(0, distance_sd))``.
