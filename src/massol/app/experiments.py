@@ -138,9 +138,10 @@ class Experiment:
 
 
 def run_experiment(sweep: Sweep, title: str | None = None, workers: int | None = None, engine: str = "batched",
-                   quiet: bool = True) -> Experiment:
+                   quiet: bool = True, dask: str | None = None) -> Experiment:
     """Run every point of ``sweep`` (``workers`` processes, None = every core) on
-    ``engine`` (``"batched"`` or ``"online"``), with a progress bar unless ``quiet``."""
+    ``engine`` (``"batched"`` or ``"online"``), with a progress bar unless ``quiet``;
+    ``dask`` (``"local"`` or ``tcp://HOST:PORT``) runs its chunks as Dask tasks."""
     if engine not in ENGINES:
         raise ConfigError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
     if workers is not None and workers < 1:
@@ -149,5 +150,6 @@ def run_experiment(sweep: Sweep, title: str | None = None, workers: int | None =
     spec = table_spec(sweep.base.task)
     started = time.perf_counter()
     with progress_bar(sim_sweep.total_work(sweep), title, quiet) as update:
-        result = sim_sweep.run_sweep(sweep, progress=update, workers=workers, engine=engine)
+        extra = {"dask": dask} if dask else {}
+        result = sim_sweep.run_sweep(sweep, progress=update, workers=workers, engine=engine, **extra)
     return Experiment(title, sweep, result, time.perf_counter() - started, spec)

@@ -76,7 +76,8 @@ def cmd_simulate(args) -> int:
     if args.workers is not None and args.workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {args.workers}")
     sweep = load_scenario(args.config, overrides)
-    exp = run_experiment(sweep, title=sweep.base.name, workers=args.workers, engine=args.engine, quiet=args.quiet)
+    exp = run_experiment(sweep, title=sweep.base.name, workers=args.workers, engine=args.engine, quiet=args.quiet,
+                         **({"dask": args.dask} if args.dask else {}))
     exp.save(json_out=_optional_path(args.json))
     if not args.quiet:
         print(exp.headline())
@@ -238,6 +239,9 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--engine", choices=ENGINES, default="batched",
                      help="batched: runs and agents as array axes (default); online: every run through massol.Agent, "
                           "one agent and one step at a time (same results)")
+    sim.add_argument("--dask", metavar="local|tcp://HOST:PORT",
+                     help="run the chunks as Dask tasks: 'local' starts a LocalCluster (--workers processes, default 2), "
+                          "tcp://HOST:PORT uses a running scheduler (same results; needs massol[dask])")
     sim.set_defaults(func=cmd_simulate)
 
     data = sub.add_parser("data", help="check the packaged imagery (and classify it into cached semantic maps)")

@@ -1,4 +1,4 @@
-"""Where chunks of runs are computed: in this process, or spread over worker processes.
+"""Where chunks of runs are computed: in this process, spread over worker processes, or on Dask.
 
 An executor maps ``(function, args)`` calls to their outputs, in order, as a
 generator.  Per-run seeding makes the results independent of the executor
@@ -24,8 +24,16 @@ def processes(calls: list[tuple[Callable, tuple]], workers: int) -> Iterator[Any
     return Parallel(n_jobs=workers, return_as="generator")(delayed(f)(*args) for f, args in calls)
 
 
-def execute(calls: list[tuple[Callable, tuple]], workers: int | None = 1) -> Iterator[Any]:
-    """Run ``calls`` on ``workers`` processes (None = every core; 1 = this process)."""
+def execute(calls: list[tuple[Callable, tuple]], workers: int | None = 1, dask: str | None = None,
+            costs: list[float] | None = None) -> Iterator[Any]:
+    """Run ``calls`` on ``workers`` processes (None = every core; 1 = this process),
+    or, with ``dask`` (``"local"``: a LocalCluster of ``workers`` processes, default 2;
+    ``tcp://HOST:PORT``: a running scheduler), as Dask tasks grouped by ``costs``
+    (see :mod:`massol.sim.dask_executor`)."""
+    if dask is not None:
+        from massol.sim.dask_executor import execute_dask
+
+        return execute_dask(calls, dask, workers=workers, costs=costs)
     n = (os.cpu_count() or 1) if workers is None else max(1, int(workers))
     n = min(n, len(calls))
     return serial(calls) if n <= 1 else processes(calls, n)

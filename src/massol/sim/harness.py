@@ -67,14 +67,16 @@ def simulate(sc: Scenario, chunk: int | None = None, progress: Callable[[int], N
 
 def simulate_many(scenarios: list[Scenario], chunk: int | None = None,
                   progress: Callable[[int], None] | None = None, ring_method: str = "auto",
-                  workers: int | None = 1, engine: str = "batched") -> list[SimulationResult]:
+                  workers: int | None = 1, engine: str = "batched", dask: str | None = None) -> list[SimulationResult]:
     """Run several scenario points, their run chunks spread over ``workers``
     processes (None = every core).
 
     ``chunk`` bounds how many runs are batched at once (default
     :func:`default_chunk`); ``engine`` is ``"batched"`` or ``"online"`` (every
     run through :class:`massol.Agent`).  ``progress(n)`` is called with the
-    number of run-steps just completed.
+    number of run-steps just completed.  ``dask`` (``"local"`` or
+    ``tcp://HOST:PORT``) runs the chunks as Dask tasks instead
+    (:mod:`massol.sim.dask_executor`); the results are the same.
     """
     if engine not in ENGINES:
         raise ConfigError(f"engine must be one of {ENGINES}, got {engine!r}")
@@ -90,7 +92,9 @@ def simulate_many(scenarios: list[Scenario], chunk: int | None = None,
             chunks.append((i, np.arange(start, min(sc.runs, start + size))))
     calls = [(tasks[i].run_chunk, (scenarios[i], ids, contexts[i], engine, ring_method)) for i, ids in chunks]
     collected: list[list] = [[] for _ in scenarios]
-    for (i, ids), out in zip(chunks, executors.execute(calls, workers)):
+    costs = [len(ids) * scenarios[i].steps * (scenarios[i].rows * scenarios[i].cols * scenarios[i].headings
+                                             * scenarios[i].agents + 2000) for i, ids in chunks]
+    for (i, ids), out in zip(chunks, executors.execute(calls, workers, dask=dask, costs=costs)):
         collected[i].append((len(ids), out))
         if progress is not None:
             progress(len(ids) * scenarios[i].steps)

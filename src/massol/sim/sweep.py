@@ -30,15 +30,17 @@ def total_work(sweep: Sweep) -> int:
 
 
 def run_sweep(sweep: Sweep, progress: Callable[[int], None] | None = None, workers: int | None = None,
-              engine: str = "batched") -> SweepResult:
+              engine: str = "batched", dask: str | None = None) -> SweepResult:
     """Run every point of a sweep; ``workers`` processes (None = every core).
 
     ``engine`` is ``"batched"`` (runs and agents as leading array axes) or
     ``"online"`` (every run through :class:`massol.Agent`, one agent and one
-    step at a time); both give the same results."""
+    step at a time); both give the same results.  ``dask`` (``"local"`` or
+    ``tcp://HOST:PORT``) runs the chunks as Dask tasks (same results)."""
     swept = tuple(k for k in sweep.axes if k != "agents")
     points = sweep.points()
-    results = simulate_many([sc for _, sc in points], progress=progress, workers=workers, engine=engine)
+    results = simulate_many([sc for _, sc in points], progress=progress, workers=workers, engine=engine,
+                            dask=dask)
     rows, series = [], []
     for (values, sc), res in zip(points, results):
         summary = res.summary()
