@@ -62,6 +62,9 @@ def test_demo_writes_report_plots_and_animation(tmp_path):
     rows = json.loads((out / "ch6_real_10x10.json").read_text())["results"]
     assert {"agents", "steps", "landing_distance", "landing_distance_floor"} <= set(rows[0])
     assert (out / "landing_map.png").exists()
+    page = (out / "report.html").read_text()
+    assert page.count('<table class="results">') == 4 and page.count("data:image/gif;base64,") == 1
+    assert page.count('class="plot"') >= 4 and "ch5_real_best_10x10" in page
 
 
 def test_landing_choose_from_an_odometric_database(tmp_path, capsys):

@@ -4,7 +4,7 @@ Build a semantic map of real satellite imagery (Longmont, CO), judge it,
 localize 1-4 agents on it (chapter 5) with the dissertation's sensor and the
 best one, run the chapter-6 landing experiment, animate four agents' beliefs,
 and finish with a small figure 3-3 on synthetic set worlds.  Everything goes
-into one folder: ``report.md``, ``semantic_map.png``, ``map_evaluation.json``,
+into one folder: ``report.md``, ``report.html`` (one self-contained page), ``semantic_map.png``, ``map_evaluation.json``,
 ``landing_map.png``, ``beliefs.gif``, one ``NAME.json`` and ``plots_NAME/``
 per experiment.
 """
@@ -98,6 +98,11 @@ def run_demo(out_dir: str | Path = "massol-demo", runs: int = 200, real_runs: in
     report = out / "report.md"
     report.write_text("\n".join(lines))
     files.append(report)
+    from massol.app.reports import write_html_report
+
+    say("writing report.html (tables, plots, configs and the animation on one page) ...")
+    files.append(write_html_report([out / f"{name}.json" for name in experiments], out / "report.html",
+                                   gifs=[out / "beliefs.gif"], title="massol demo"))
     return DemoResult(out, report, experiments, tuple(files))
 
 

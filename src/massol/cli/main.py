@@ -93,7 +93,17 @@ def cmd_demo(args) -> int:
     if args.runs < 1 or args.real_runs < 1:
         raise ConfigError(f"--runs and --real-runs must be >= 1, got {args.runs} and {args.real_runs}")
     result = run_demo(args.out, runs=args.runs, real_runs=args.real_runs, quiet=args.quiet)
-    print(f"\nwrote {result.out_dir}/report.md, semantic_map.png, landing_map.png, beliefs.gif, *.json and plots_*/ ")
+    print(f"\nwrote {result.out_dir}/report.md, report.html, semantic_map.png, landing_map.png, beliefs.gif, *.json and plots_*/ ")
+    return 0
+
+
+def cmd_report(args) -> int:
+    from massol.app.reports import write_html_report
+
+    if not args.html:
+        raise ConfigError("massol report needs --html OUT.html (the page to write)")
+    out = write_html_report(args.results, args.html, gifs=args.gif or (), title=args.title)
+    print(f"wrote {out}")
     return 0
 
 
@@ -311,6 +321,14 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument("--mpp", type=float, default=1.0, help="metres per output pixel")
     cp.add_argument("--heading-up", action="store_true", help="keep the heading at the top instead of north")
     cp.set_defaults(func=cmd_camera_project)
+
+    rep = sub.add_parser("report", help="one self-contained HTML page of result files (tables, plots, configs, GIFs)")
+    rep.add_argument("results", nargs="+", metavar="RESULTS.json", help="files written by massol simulate --json")
+    rep.add_argument("--html", help="the page to write (OUT.html)")
+    rep.add_argument("--gif", action="append", metavar="GIF", help="embed this animation too (repeatable; a NAME.gif "
+                     "beside a NAME.json is embedded with it anyway)")
+    rep.add_argument("--title", default="massol results", help="page title")
+    rep.set_defaults(func=cmd_report)
 
     ent = sub.add_parser("entropy", help="chapter-4 entropy analysis of a set environment")
     ent.add_argument("--env", required=True, help="text grid of set labels, one row per line, labels separated by spaces")
