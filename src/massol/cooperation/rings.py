@@ -314,3 +314,63 @@ def dense_ring_weights(q: np.ndarray, distance: float, epsilon: float) -> np.nda
                     if abs(np.hypot(r - r2, c - c2) - distance) <= epsilon + DIST_TOL:
                         w[r, c] += q[r2, c2]
     return w
+
+
+def ring_offsets(distance: float, epsilon: float, rows: int, cols: int) -> np.ndarray:
+    """``(n, 2)`` tile offsets ``(d_row, d_col)`` on the bounded ring of eq. 3.13.
+
+    The offsets with ``|dist(offset) - distance| <= epsilon`` (plus
+    ``DIST_TOL``) and ``|d_row| < rows``, ``|d_col| < cols``: exactly the
+    offsets of the distance classes ``RingGeometry.ring_bounds(distance,
+    epsilon)``, found row by row in O(ring) without the geometry's
+    ``(2H-1) x (2W-1)`` tables, for maps of any size.
+    """
+    hi = float(distance) + epsilon + DIST_TOL
+    lo = float(distance) - epsilon - DIST_TOL
+    if hi < 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    R = int(min(np.floor(hi), rows - 1))
+    dr = np.arange(-R, R + 1)
+    # candidate |d_col| per row, a little wider than the ring; the exact test below decides
+    cmax = np.minimum(np.floor(np.sqrt(np.maximum(hi * hi - dr * dr, 0.0))).astype(np.int64) + 1, cols - 1)
+    cmin = np.maximum(np.ceil(np.sqrt(np.maximum(lo * lo - dr * dr, 0.0))).astype(np.int64) - 1, 0) if lo > 0 \
+        else np.zeros_like(dr)
+    cmin = np.minimum(cmin, cmax + 1)
+    counts = cmax - cmin + 1
+    rows_rep = np.repeat(dr, counts)
+    dc = np.repeat(cmin, counts) + (np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts))
+    rows_rep = np.concatenate([rows_rep, rows_rep[dc > 0]])
+    dc = np.concatenate([dc, -dc[dc > 0]])
+    # the same float test as the class table: class_distance = sqrt(integer squared distance)
+    s = np.sqrt((rows_rep * rows_rep + dc * dc).astype(float))
+    keep = (s >= lo) & (s <= hi)
+    return np.stack([rows_rep[keep], dc[keep]], axis=1).astype(np.int64)
+
+
+def ring_weights_at(q: np.ndarray, tile_rows: np.ndarray, tile_cols: np.ndarray, distance: float, epsilon: float,
+                    max_block: int = 2**22) -> np.ndarray:
+    """Eq. 3.13 with bounded noise at some listener tiles only: ``w(i) = sum_{j on the ring around i} q(j)``.
+
+    ``q`` ``(H, W)`` the broadcaster's tile distribution; ``tile_rows``,
+    ``tile_cols`` ``(n,)`` the listener tiles wanted.  Returns ``(n,)``, the
+    values :func:`ring_weights` gives at those tiles (up to the order of
+    summation), in O(n x ring) work and at most ``max_block`` gathered
+    values in memory at once: no map-sized kernel, no FFT.
+    """
+    q = np.asarray(q, dtype=float)
+    H, W = q.shape
+    off = ring_offsets(distance, epsilon, H, W)
+    tile_rows, tile_cols = np.asarray(tile_rows, np.int64), np.asarray(tile_cols, np.int64)
+    n = len(tile_rows)
+    out = np.zeros(n)
+    if len(off) == 0 or n == 0:
+        return out
+    flat = q.ravel()
+    step = max(1, max_block // len(off))
+    for a in range(0, n, step):
+        r = tile_rows[a:a + step, None] + off[None, :, 0]
+        c = tile_cols[a:a + step, None] + off[None, :, 1]
+        inside = (r >= 0) & (r < H) & (c >= 0) & (c < W)
+        idx = np.where(inside, r * W + c, 0)
+        out[a:a + step] = np.where(inside, flat[idx], 0.0).sum(axis=1)
+    return out

@@ -1,0 +1,209 @@
+"""A sparse belief for big maps: only the states that hold non-negligible mass (eqs. 3.6, 3.7).
+
+On a 1000 x 1000 x 8 map a belief has 8 million states, but after one
+sensing step almost all of its mass sits on a few thousand of them.  A
+:class:`SparseBelief` keeps those states as sorted flat indices
+``(row * W + col) * D + heading`` with their masses, and the filter runs on
+them: prediction is a scatter of each state's mass along its legal moves
+(the transition of :func:`massol.core.motion.predict`, O(kept states x
+moves)), an update multiplies by the likelihood at the kept states only
+(through :func:`massol.core.filter.update`, the one Bayes step), and
+:func:`truncate` drops the smallest states.  Nothing here is ``N x N`` or
+map-sized except :func:`to_dense` and a prediction of a belief that still
+covers more than ``DENSE_FRACTION`` of the map (done densely, exactly).
+
+What truncation drops, and the bound (``SparseBelief.bound``)
+    :func:`truncate` drops the smallest states whose total mass is at most
+    ``delta``: the renormalised belief is then within total variation
+    ``m <= delta`` of the belief before the cut (``m`` the mass dropped:
+    ``||b - b~||_1 = 2 m``).  Over many steps the cuts add up through the
+    filter, and the bound carried is the a-posteriori one below.
+
+    Claim.  Run the exact filter and the truncated one on the same inputs,
+    with every likelihood ``L`` scaled into ``[0, 1]`` on *all* states (the
+    set sensor's likelihood divided by its map-wide maximum; ring weights,
+    which are sums of a distribution's probabilities, unscaled).  Let
+    ``u_t`` and ``v_t`` be their unnormalised beliefs (``u_0 = v_0``),
+    ``e_s >= 0`` the part cut at step ``s`` and ``Z_t = |v_t|``.  Then the
+    normalised beliefs satisfy ``TV(u_t/|u_t|, v_t/|v_t|) <= sum_s |e_s| /
+    Z_t``.
+
+    Proof.  Prediction ``T`` (left-stochastic, every state's legal moves
+    carry its whole mass) and the update ``x -> L * x`` are linear and
+    non-negative, and ``|L T x| <= |x|`` for ``x >= 0``.  So ``u_t - v_t =
+    sum_s Phi_ts e_s >= 0`` with ``Phi_ts`` a product of such maps, hence
+    ``0 <= |u_t| - Z_t <= sum_s |e_s|``.  For ``0 <= v <= u``,
+    ``TV(u/|u|, v/|v|) <= 1 - |v|/|u| = (|u| - |v|)/|u| <= sum_s |e_s| / Z_t``.
+
+    ``bound`` is that ratio, kept in normalised form: after an update with
+    evidence ``E = sum v L`` (of the normalised belief) it is divided by
+    ``E``, and a cut of mass ``m`` (of the normalised belief) turns it into
+    ``(bound + m) / (1 - m)``.  It stays small while the evidence is not surprising; it is
+    what the tests check the truncated filter against (``tests/test_sparse.py``).
+    A conflict (evidence exactly zero on every kept state) is handled by the
+    filter's policy on the kept states only (``"reset"`` restarts on them),
+    and the bound is then infinite: the exact filter may have done otherwise.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from massol.core.filter import update, update_linear
+from massol.core.grid import FREE_STEPS, HEADING_STEPS, N_HEADINGS
+from massol.core.motion import MotionModel, predict as dense_predict
+
+# A prediction of a belief holding more than this fraction of the states runs densely (exact, linear in states).
+DENSE_FRACTION = 0.125
+
+
+class SparseBelief(NamedTuple):
+    """``index`` ``(n,)`` int64 sorted flat state indices ``(row * W + col) * D
+    + heading`` of the kept states, ``mass`` ``(n,)`` their probabilities
+    (summing to one), ``shape`` ``(H, W, D)``, and ``bound``, the total
+    variation bound against the untruncated filter (module docstring)."""
+
+    index: np.ndarray
+    mass: np.ndarray
+    shape: tuple[int, int, int]
+    bound: float = 0.0
+
+    @property
+    def tiles(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(row, col)`` ``(n,)`` of every kept state."""
+        H, W, D = self.shape
+        return np.divmod(self.index // D, W)
+
+    @property
+    def headings(self) -> np.ndarray:
+        return self.index % self.shape[2]
+
+
+def from_dense(belief: np.ndarray, delta: float = 0.0) -> SparseBelief:
+    """The states of an ``(H, W, D)`` belief with mass > 0, truncated by ``delta``."""
+    belief = np.asarray(belief, dtype=float)
+    if belief.ndim != 3:
+        raise ValueError(f"a sparse belief starts from one (H, W, D) belief, got shape {belief.shape}")
+    flat = belief.ravel()
+    index = np.flatnonzero(flat > 0)
+    return truncate(SparseBelief(index, flat[index] / flat[index].sum(), belief.shape), delta)
+
+
+def to_dense(sb: SparseBelief) -> np.ndarray:
+    """The ``(H, W, D)`` belief (zero off the kept states)."""
+    out = np.zeros(int(np.prod(sb.shape)))
+    out[sb.index] = sb.mass
+    return out.reshape(sb.shape)
+
+
+def truncate(sb: SparseBelief, delta: float) -> SparseBelief:
+    """Drop the smallest states whose total mass is at most ``delta`` (in [0, 1)), renormalise.
+
+    The result is within total variation ``delta`` of ``sb``; ``bound``
+    grows as the module docstring says.
+    """
+    if not 0 <= delta < 1:
+        raise ValueError(f"truncation delta must lie in [0, 1), got {delta}")
+    keep = sb.mass > 0
+    if delta > 0 and keep.any():
+        order = np.argsort(sb.mass, kind="stable")
+        cut = np.cumsum(sb.mass[order]) <= delta
+        keep[order[cut]] = False
+    dropped = float(sb.mass[~keep].sum())
+    if dropped >= 1.0 or not keep.any():
+        raise ValueError("truncation would drop every state")
+    mass = sb.mass[keep]
+    return SparseBelief(sb.index[keep], mass / mass.sum(), sb.shape,
+                        (sb.bound + dropped) / (1.0 - dropped) if dropped else sb.bound)
+
+
+def _move_tables(model: MotionModel) -> tuple[np.ndarray, np.ndarray]:
+    """``(M, D, 2)`` tile offset and ``(M, D)`` new heading of move ``m`` from heading ``h``."""
+    D = model.headings
+    if model.kind == "free":
+        off = np.broadcast_to(FREE_STEPS[:, None, :], (len(FREE_STEPS), D, 2))
+        return np.ascontiguousarray(off), np.zeros((len(FREE_STEPS), D), dtype=np.int64)
+    mv = np.asarray(model.moves)
+    new_h = (np.arange(D)[None, :] + mv[:, 0, None]) % N_HEADINGS
+    off = mv[:, 1, None, None] * HEADING_STEPS[new_h]
+    return off.astype(np.int64), new_h.astype(np.int64)
+
+
+def predict(sb: SparseBelief, model: MotionModel, odometry: np.ndarray | None = None) -> SparseBelief:
+    """Prediction (eq. 3.7, with odometry as in section 5.6) of a sparse belief.
+
+    ``odometry`` ``(n_moves,)`` is ``P(m_obs | m)`` or None.  The transition
+    is :func:`massol.core.motion.predict`'s: ``T(x + m | x) = P(m_obs | m)
+    [m legal at x] / s(x)``, falling back to uniform legal moves where
+    ``s(x) = 0``.  O(n x moves) for ``n`` kept states; a belief covering more
+    than ``DENSE_FRACTION`` of the states is predicted densely (the same
+    numbers).  Mass is conserved; ``bound`` is unchanged.
+    """
+    H, W, D = model.shape
+    if tuple(sb.shape) != (H, W, D):
+        raise ValueError(f"belief has state shape {tuple(sb.shape)}, the motion model needs {(H, W, D)}")
+    if len(sb.index) > DENSE_FRACTION * H * W * D:
+        out = dense_predict(to_dense(sb), model, odometry)
+        dense = from_dense(out)
+        return dense._replace(bound=sb.bound)
+    off, new_h = _move_tables(model)  # (M, D, 2), (M, D)
+    r, c = sb.tiles
+    h = sb.headings
+    r2 = r[:, None] + off[:, h, 0].T  # (n, M)
+    c2 = c[:, None] + off[:, h, 1].T
+    legal = (r2 >= 0) & (r2 < H) & (c2 >= 0) & (c2 < W)
+    counts = legal.sum(axis=1, keepdims=True)
+    if odometry is None:
+        weight = legal / counts
+    else:
+        odometry = np.asarray(odometry, dtype=float)
+        if odometry.shape != (model.n_moves,):
+            raise ValueError(f"odometry must be ({model.n_moves},), got {odometry.shape}")
+        w = legal * odometry[None, :]
+        s = w.sum(axis=1, keepdims=True)  # s(x) = sum_m P(m_obs | m) [m legal at x]  (section 5.6)
+        stuck = s <= 0.0
+        weight = np.where(stuck, legal / counts, w / np.where(stuck, 1.0, s))
+    dest = ((r2 * W + c2) * D + new_h[:, h].T)[legal]
+    moved = (sb.mass[:, None] * weight)[legal]
+    index, inverse = np.unique(dest, return_inverse=True)
+    mass = np.bincount(inverse, weights=moved, minlength=len(index))
+    return SparseBelief(index, mass / mass.sum(), sb.shape, sb.bound)
+
+
+class SparseUpdate(NamedTuple):
+    """The posterior, ``log`` of the evidence ``sum b L`` (with ``L`` as scaled
+    for the bound), and whether the update hit the conflict policy."""
+
+    belief: SparseBelief
+    log_evidence: float
+    conflict: bool
+
+
+def update_log(sb: SparseBelief, log_likelihood: np.ndarray, log_scale: float = 0.0,
+               on_conflict: str = "reset") -> SparseUpdate:
+    """Measurement update (eq. 3.6) at the kept states.
+
+    ``log_likelihood`` ``(n,)`` at ``sb.index``; ``log_scale`` its maximum
+    over *all* states (so ``exp(log_likelihood - log_scale) <= 1``, as the
+    bound needs; 0 when the likelihood is already at most one).
+    """
+    res = update(sb.mass[None, None, :], np.asarray(log_likelihood, dtype=float)[None, None, :], on_conflict)
+    return _finish(sb, res, float(res.log_evidence) - log_scale)
+
+
+def update_weights(sb: SparseBelief, likelihood: np.ndarray, on_conflict: str = "reset") -> SparseUpdate:
+    """:func:`update_log` for a linear-scale likelihood ``(n,)`` at most one on
+    every state (ring weights, eq. 3.14)."""
+    likelihood = np.asarray(likelihood, dtype=float)
+    res = update_linear(sb.mass[None, None, :], likelihood[None, None, :], on_conflict)
+    return _finish(sb, res, float(res.log_evidence))
+
+
+def _finish(sb: SparseBelief, res, log_evidence: float) -> SparseUpdate:
+    conflict = bool(res.conflict)
+    posterior = res.posterior[0, 0]
+    keep = posterior > 0
+    bound = np.inf if conflict else sb.bound * float(np.exp(-log_evidence))
+    return SparseUpdate(SparseBelief(sb.index[keep], posterior[keep], sb.shape, bound), log_evidence, conflict)

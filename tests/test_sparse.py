@@ -1,0 +1,142 @@
+"""The sparse belief (massol.core.sparse, massol.agent.sparse) against the dense step and its bound."""
+
+import numpy as np
+import pytest
+
+from massol.agent import sparse as sparse_step
+from massol.agent import steps
+from massol.cooperation import RawBroadcast, RingGeometry
+from massol.cooperation.ranging import BoundedRanging
+from massol.cooperation.rings import ring_offsets, ring_weights, ring_weights_at
+from massol.core import motion, sparse
+from massol.core.filter import uniform_belief
+from massol.core.grid import correlated_world
+from massol.sensors.base import SetObservation
+from massol.sensors.sets import SetSensor
+
+
+def _random_sparse(rng, shape, n):
+    flat = np.zeros(int(np.prod(shape)))
+    idx = rng.choice(flat.size, n, replace=False)
+    flat[idx] = rng.random(n) ** 4
+    return flat.reshape(shape) / flat.sum()
+
+
+@pytest.mark.parametrize("kind,accuracy,n", [("nonholonomic", None, 60), ("nonholonomic", 0.8, 60),
+                                             ("nonholonomic", 1.0, 60), ("free", None, 30),
+                                             ("nonholonomic", 0.8, 700)])  # 700 of 1440 states: the dense route
+def test_sparse_predict_equals_dense(kind, accuracy, n):
+    rng = np.random.default_rng(3)
+    model = motion.MotionModel(9, 20, kind)
+    b = _random_sparse(rng, model.shape, min(n, int(np.prod(model.shape)) - 1))
+    for reported in range(model.n_moves):
+        odo = None if accuracy is None else motion.odometry_likelihood(reported, model.n_moves, accuracy)
+        dense = motion.predict(b, model, odo)
+        got = sparse.to_dense(sparse.predict(sparse.from_dense(b), model, odo))
+        np.testing.assert_allclose(got, dense, rtol=1e-12, atol=1e-15)
+
+
+def test_truncate_drops_at_most_delta_and_is_within_it():
+    rng = np.random.default_rng(4)
+    b = _random_sparse(rng, (6, 7, 8), 200)
+    sb = sparse.from_dense(b)
+    for delta in (0.0, 1e-6, 1e-3, 0.05, 0.3):
+        t = sparse.truncate(sb, delta)
+        # brute force: remove the smallest states one at a time while the removed total stays <= delta
+        order = np.argsort(sb.mass, kind="stable")
+        removed, total = [], 0.0
+        for i in order:
+            if total + sb.mass[i] > delta * (1 + 1e-12):
+                break
+            removed.append(i)
+            total += sb.mass[i]
+        assert len(sb.index) - len(t.index) == len(removed)
+        tv = 0.5 * np.abs(sparse.to_dense(t) - b).sum()
+        assert tv == pytest.approx(total, abs=1e-12) and tv <= delta + 1e-15
+        assert t.bound == pytest.approx(total / (1 - total), abs=1e-12)
+    with pytest.raises(ValueError, match="delta"):
+        sparse.truncate(sb, 1.0)
+
+
+@pytest.mark.parametrize("d,eps", [(0.0, 0.0), (1.0, 0.0), (1.5, 0.1), (2.3, 0.5), (6.0, 0.1), (9.9, 1.5), (40.0, 0.1)])
+def test_ring_offsets_and_weights_at_match_the_class_table(d, eps):
+    g = RingGeometry(13, 17)
+    lo, hi = g.ring_bounds(np.array([d]), eps)
+    ref = [tuple(o) for c in range(lo[0], hi[0]) for o in g.class_offsets(c).tolist()]
+    assert sorted(ref) == sorted(map(tuple, ring_offsets(d, eps, 13, 17).tolist()))
+    q = np.random.default_rng(5).random((13, 17))
+    q /= q.sum()
+    rr, cc = np.divmod(np.arange(13 * 17), 17)
+    w = ring_weights(q[None], np.array([d]), g, epsilon=eps, method="table")[0]
+    np.testing.assert_allclose(ring_weights_at(q, rr, cc, d, eps, max_block=40), w.ravel(), rtol=1e-12, atol=1e-16)
+
+
+def _flight(delta, steps_n=10, H=22, W=26, K=3, seed=8):
+    """Dense batched step (massol.agent.steps) and the sparse step on the same inputs;
+    yields per step the dense beliefs (K, H, W, D) and the sparse ones."""
+    rng = np.random.default_rng(seed)
+    world = correlated_world(H, W, 6, 2.0, rng)
+    sensor_b = SetSensor(world[None, None], 6, 0.75)
+    sensor_1 = SetSensor(world, 6, 0.75)
+    model = motion.MotionModel(H, W, "nonholonomic")
+    ranging = BoundedRanging(0.5)
+    geometry = RingGeometry(H, W)
+    broadcast = RawBroadcast()
+    dense = uniform_belief((1, K, H, W, 8))
+    sp = [sparse.from_dense(dense[0, k]) for k in range(K)]
+    pos = rng.integers(3, min(H, W) - 3, size=(K, 2))
+    kk, hh = np.nonzero(~np.eye(K, dtype=bool))
+    for t in range(steps_n):
+        reported = rng.integers(0, model.n_moves, size=(1, K))
+        labels = rng.integers(0, 6, size=(1, K, 10))
+        depth = 3 if t < steps_n // 2 else 1
+        if depth == 1:
+            labels = labels[..., :4]
+        dense = steps.predict(dense, model, reported, 0.9)
+        sensed = steps.sense(dense, sensor_b, SetObservation(labels, depth))
+        dense = sensed.posterior
+        q = broadcast.tile_distribution(broadcast.build(dense, sensed.likelihood))[0]
+        d = np.hypot(*(pos[kk] - pos[hh]).T) + rng.uniform(-0.4, 0.4, len(kk))
+        rings = steps.ring_likelihood(q, d, ranging, geometry, method="shift", source=hh)
+        per_pair = np.ones((1, K, K, H, W))
+        per_pair[0, kk, hh] = rings
+        dense = steps.fuse_rings(dense, per_pair.prod(axis=2)).posterior
+
+        likes, qs = [], []
+        for k in range(K):
+            sp[k] = sparse_step.predict(sp[k], model, int(reported[0, k]), 0.9)
+            res = sparse_step.sense(sp[k], sensor_1, SetObservation(labels[0, k], depth), delta=delta)
+            sp[k] = res.belief
+            qs.append(broadcast.tile_distribution(broadcast.build(None, res.likelihood)))
+        for k in range(K):
+            prod = np.ones(len(sp[k].index))
+            for j in np.flatnonzero(kk == k):
+                prod *= sparse_step.ring_likelihood(sp[k], qs[hh[j]], d[j], ranging)
+            sp[k], _ = sparse_step.fuse_rings(sp[k], prod, delta=delta)
+        yield dense[0], sp
+
+
+def test_sparse_step_without_truncation_is_the_dense_step():
+    for dense, sp in _flight(delta=0.0):
+        for k, sb in enumerate(sp):
+            np.testing.assert_allclose(sparse.to_dense(sb), dense[k], rtol=1e-9, atol=1e-13)
+            assert sb.bound == 0.0
+
+
+def test_truncated_step_stays_within_its_bound():
+    kept, bounds = [], []
+    for dense, sp in _flight(delta=1e-3):
+        for k, sb in enumerate(sp):
+            tv = 0.5 * np.abs(sparse.to_dense(sb) - dense[k]).sum()
+            assert tv <= sb.bound + 1e-12, (tv, sb.bound)
+            kept.append(len(sb.index) / dense[k].size)
+            bounds.append(sb.bound)
+    assert max(bounds) > 0 and min(kept) < 0.5  # truncation did something
+
+
+def test_sparse_step_refuses_gaussian_ranging():
+    from massol.cooperation.ranging import GaussianRanging
+
+    sb = sparse.from_dense(uniform_belief((4, 4, 8)))
+    with pytest.raises(ValueError, match="bounded"):
+        sparse_step.ring_likelihood(sb, np.full((4, 4), 1 / 16), 1.0, GaussianRanging(0.5))
