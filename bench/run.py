@@ -128,6 +128,94 @@ def bench_big_map(repeats: int = 3) -> float:
     return float(np.median(times[1:]))
 
 
+def bench_big_map_1000(repeats: int = 3, size: int = 1000, delta: float = 1e-9, warmup: int = 1) -> dict:
+    """One agent step of the sparse step (massol.agent.sparse) for 4 agents on a
+    ``size x size`` x 8 map: predict with odometry, depth-3 set sensing, 3 raw
+    messages each, states holding all but ``delta`` of the mass kept.
+
+    Unlike :func:`bench_big_map` (random labels), the agents fly: each walks
+    legal random moves, reports its odometry (accuracy 0.9) and observes its
+    seen tiles' sets through the sensor (p = 0.7), and the ranges are the
+    true distances plus bounded noise, so the belief concentrates as in a
+    flight.  The first step starts from the uniform belief (every state kept)
+    and is not timed, as in :func:`bench_big_map`; the median of the next
+    ``repeats`` steps is.  Peak memory: the largest total of live numpy and
+    Python allocations (tracemalloc) during one more step, and the process's
+    peak RSS (which includes the first, map-wide step)."""
+    import resource
+    import tracemalloc
+
+    from massol.agent import sparse as sparse_step
+    from massol.cooperation import RawBroadcast
+    from massol.cooperation.ranging import BoundedRanging
+    from massol.core import motion, sparse
+    from massol.core.grid import correlated_world
+    from massol.sensors.adjacent import seen_tiles
+    from massol.sensors.base import SetObservation
+    from massol.sensors.sets import SetSensor, observe_sets
+
+    rng = np.random.default_rng(1)
+    H = W = size
+    K, D, sets, p, eps = 4, 8, 8, 0.7, 0.1
+    world = correlated_world(H, W, sets, 6.0, rng)
+    sensor = SetSensor(world, sets, p)
+    broadcast = RawBroadcast()
+    ranging = BoundedRanging(eps)
+    model = motion.MotionModel(H, W, "nonholonomic")
+    truth = [[int(x) for x in rng.integers(size // 4, 3 * size // 4, size=2)] + [int(rng.integers(0, D))]
+             for _ in range(K)]
+    start = sparse.SparseBelief(np.arange(H * W * D), np.full(H * W * D, 1.0 / (H * W * D)), (H, W, D))
+    beliefs = [start] * K
+    kk, hh = np.nonzero(~np.eye(K, dtype=bool))
+
+    def fly(k):
+        r, c, h = truth[k]
+        legal = [m for m in range(model.n_moves)
+                 if 0 <= r + model.move_offset(m, h)[0] < H and 0 <= c + model.move_offset(m, h)[1] < W]
+        m = int(rng.choice(legal))
+        dr, dc = model.move_offset(m, h)
+        truth[k] = [r + dr, c + dc, (h + model.move_turn(m)) % D]
+        reported = int(motion.report_odometry(np.array(m), model.n_moves, 0.9, rng.random(), rng.random()))
+        tr, tc, on = seen_tiles(H, W, truth[k][0], truth[k][1], truth[k][2], 3)
+        true_sets = np.where(on, world[np.clip(tr, 0, H - 1), np.clip(tc, 0, W - 1)], 0)
+        labels = np.where(on, observe_sets(true_sets, sets, p, rng.random(on.shape), rng.random(on.shape)), -1)
+        return reported, SetObservation(labels, 3)
+
+    def step(beliefs):
+        qs, out = [], []
+        for k in range(K):
+            reported, observation = fly(k)
+            b = sparse_step.predict(beliefs[k], model, reported, 0.9)
+            res = sparse_step.sense(b, sensor, observation, delta=delta)
+            qs.append(broadcast.tile_distribution(broadcast.build(None, res.likelihood)))
+            out.append(res.belief)
+        pos = np.array([t[:2] for t in truth])
+        d = np.hypot(*(pos[kk] - pos[hh]).T) + rng.uniform(-eps, eps, len(kk))
+        for k in range(K):
+            prod = np.ones(len(out[k].index))
+            for j in np.flatnonzero(kk == k):
+                prod *= sparse_step.ring_likelihood(out[k], qs[hh[j]], d[j], ranging)
+            out[k], _ = sparse_step.fuse_rings(out[k], prod, delta=delta)
+        return out
+
+    times = []
+    for _ in range(repeats + warmup):
+        t0 = time.perf_counter()
+        beliefs = step(beliefs)
+        times.append(time.perf_counter() - t0)
+    tracemalloc.start()
+    beliefs = step(beliefs)
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    true_index = [(t[0] * W + t[1]) * D + t[2] for t in truth]
+    return {"big_map_1000_step_s": float(np.median(times[warmup:])), "big_map_1000_first_step_s": times[0],
+            "big_map_1000_peak_mb": peak / 2**20,
+            "big_map_1000_rss_peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+            "big_map_1000_kept_states": int(np.mean([len(b.index) for b in beliefs])),
+            "big_map_1000_truth_kept": int(sum(i in set(b.index.tolist()) for i, b in zip(true_index, beliefs))),
+            "big_map_1000_tv_bound": float(max(b.bound for b in beliefs))}
+
+
 def bench_classifier(n: int = 256) -> dict:
     from massol.vision.classifier import EfficientNetLite0Classifier
     from massol.vision.datasets import longmont_pair
@@ -186,6 +274,13 @@ def main(argv=None) -> int:
     print(f"fig3_3_sweep_s   {out['fig3_3_sweep_s']:8.1f} s   (target <= 60; ratio {out['fig3_3_sweep_s'] / 60:.2f} of target)", flush=True)
     out["ch5_sweep_s"] = bench_sweep("ch5_synthetic", runs)
     print(f"ch5_sweep_s      {out['ch5_sweep_s']:8.1f} s   (target <= 180; ratio {out['ch5_sweep_s'] / 180:.2f} of target)", flush=True)
+    out["fig3_6_sweep_s"] = bench_sweep("fig3_6", runs)
+    print(f"fig3_6_sweep_s   {out['fig3_6_sweep_s']:8.1f} s   (target <= 40; ratio {out['fig3_6_sweep_s'] / 40:.2f} of target)", flush=True)
+    big = bench_big_map_1000(size=200 if args.quick else 1000)
+    out.update(big)
+    print(f"big_map_1000_step_s {big['big_map_1000_step_s']:6.2f} s (target <= 1.5; sparse step, {big['big_map_1000_kept_states']} "
+          f"states kept per agent, tracemalloc peak {big['big_map_1000_peak_mb']:.0f} MB, RSS peak "
+          f"{big['big_map_1000_rss_peak_mb']:.0f} MB{', 200x200 under --quick' if args.quick else ''})", flush=True)
     out["quick"] = bool(args.quick)
     Path(args.json).write_text(json.dumps(out, indent=1))
     return 0

@@ -21,12 +21,15 @@ from typing import NamedTuple
 import numpy as np
 
 from massol.cooperation.ranging import BoundedRanging
-from massol.cooperation.rings import ring_weights_at
+from massol.cooperation.rings import RingGeometry, ring_offsets, ring_weights, ring_weights_at
 from massol.core import motion as motion_model
 from massol.core import sparse
 from massol.core.sparse import SparseBelief
 
 DEFAULT_DELTA = 1e-9
+# The FFT ring is taken once gathering at the kept tiles would read more than this many values per
+# L1 L2 log2(L1 L2) of the FFT grid (a gathered value costs about 5 times an FFT operation here).
+FFT_GATHER_RATIO = 0.2
 
 
 def predict(sb: SparseBelief, model: motion_model.MotionModel, reported_move: int | None = None,
@@ -64,15 +67,29 @@ def sense(sb: SparseBelief, sensor, observation, on_conflict: str = "reset", del
     return SparseSense(sparse.truncate(res.belief, delta), likelihood, res.conflict)
 
 
-def ring_likelihood(sb: SparseBelief, q: np.ndarray, distance: float, ranging: BoundedRanging) -> np.ndarray:
+def ring_likelihood(sb: SparseBelief, q: np.ndarray, distance: float, ranging: BoundedRanging,
+                    geometry: RingGeometry | None = None) -> np.ndarray:
     """Ring weights of eq. 3.13 at the kept states, ``(n,)``, unscaled (a sum of
-    ``q``'s probabilities, so at most one on every state, as the bound needs)."""
+    ``q``'s probabilities, so at most one on every state, as the bound needs).
+
+    Read at the kept tiles (:func:`massol.cooperation.rings.ring_weights_at`,
+    kept tiles x ring offsets) unless the map-wide FFT ring
+    (:func:`massol.cooperation.rings.ring_weights`, ``method="fft"``) costs
+    less, as on a first step that still covers the map; ``geometry`` (of the
+    map; made when None) serves the FFT.
+    """
     if not isinstance(ranging, BoundedRanging):
         raise ValueError(f"the sparse step supports bounded ranging noise only, got {type(ranging).__name__}")
-    D = sb.shape[2]
+    H, W, D = sb.shape
     tiles, inverse = np.unique(sb.index // D, return_inverse=True)
-    W = sb.shape[1]
-    w = ring_weights_at(q, tiles // W, tiles % W, float(distance), ranging.epsilon)
+    n_offsets = len(ring_offsets(float(distance), ranging.epsilon, H, W))
+    geometry = geometry or RingGeometry(H, W)
+    L1, L2 = geometry.fft_shape
+    if len(tiles) * n_offsets > FFT_GATHER_RATIO * L1 * L2 * np.log2(L1 * L2):
+        w = ring_weights(np.asarray(q, dtype=float)[None], np.array([float(distance)]), geometry, epsilon=ranging.epsilon,
+                         method="fft")[0].ravel()[tiles]
+    else:
+        w = ring_weights_at(q, tiles // W, tiles % W, float(distance), ranging.epsilon)
     return w[inverse]
 
 

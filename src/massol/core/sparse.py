@@ -108,7 +108,9 @@ def truncate(sb: SparseBelief, delta: float) -> SparseBelief:
         raise ValueError(f"truncation delta must lie in [0, 1), got {delta}")
     keep = sb.mass > 0
     if delta > 0 and keep.any():
-        order = np.argsort(sb.mass, kind="stable")
+        # only states of mass <= delta can be dropped: sort those alone
+        small = np.flatnonzero(sb.mass <= delta)
+        order = small[np.argsort(sb.mass[small], kind="stable")]
         cut = np.cumsum(sb.mass[order]) <= delta
         keep[order[cut]] = False
     dropped = float(sb.mass[~keep].sum())
