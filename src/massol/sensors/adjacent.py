@@ -92,6 +92,8 @@ def combine_log_observations(log_maps: np.ndarray, seen: np.ndarray, log_neutral
     lead = tuple(lead)
     if depth > 0 and headings != N_HEADINGS:
         raise ValueError("adjacent-tile sensing needs the 8-heading (nonholonomic) state")
+    if depth > 0 and Dm == 1 and lead:
+        return _combine_batch_last(log_maps[..., 0], seen, log_neutral, depth, headings)
     own = np.moveaxis(log_maps[..., 0, :, :, :], -1, -3)  # (..., Dm, H, W)
     out = np.array(np.broadcast_to(own, lead + (headings, H, W)))  # heading-major
     if depth == 0:
@@ -119,3 +121,34 @@ def combine_log_observations(log_maps: np.ndarray, seen: np.ndarray, log_neutral
             else:
                 out[..., h, :, :] += pj[..., pad + dr:pad + dr + H, pad + dc:pad + dc + W, h]
     return np.moveaxis(out, -3, -1)
+
+
+def _combine_batch_last(log_maps: np.ndarray, seen: np.ndarray, log_neutral: np.ndarray, depth: int,
+                        headings: int) -> np.ndarray:
+    """:func:`combine_log_observations` for heading-free maps ``(..., n, H, W)``
+    with batch axes, computed with the batch as the last (contiguous) axis:
+    each slice-add then runs over ``W x batch`` contiguous values instead of
+    ``W``.  The same additions in the same order, so the same numbers."""
+    *lead, n, H, W = log_maps.shape
+    lead = tuple(lead)
+    B = int(np.prod(lead))
+    pad = depth
+    maps = log_maps.reshape((B, n, H, W))
+    seen_t = np.ascontiguousarray(np.broadcast_to(seen, lead + (n,)).reshape(B, n)[:, 1:].T)  # (n - 1, B)
+    neutral_t = np.broadcast_to(log_neutral, lead + (n,)).reshape(B, n)[:, 1:].T
+    padded = np.empty((n - 1, H + 2 * pad, W + 2 * pad, B))
+    padded[:] = neutral_t[:, None, None, :]
+    padded[:, pad:pad + H, pad:pad + W, :] = np.moveaxis(maps[:, 1:], 0, -1)
+    padded = np.where(seen_t[:, None, None, :], padded, 0.0)  # an unseen tile adds nothing
+    out = np.empty((headings, H, W, B))
+    out[:] = np.moveaxis(maps[:, 0], 0, -1)
+    offsets = adjacent_offsets(depth)
+    for j in range(n - 1):
+        if not seen_t[j].any():
+            continue
+        pj = padded[j]
+        for h in range(headings):
+            dr, dc = offsets[h, j]
+            # value at the tile (r + dr, c + dc) predicted by hypothesis (r, c, h)
+            out[h] += pj[pad + dr:pad + dr + H, pad + dc:pad + dc + W]
+    return np.ascontiguousarray(np.transpose(out, (3, 1, 2, 0))).reshape(lead + (H, W, headings))
