@@ -132,7 +132,8 @@ def bench_big_map(repeats: int = 3) -> float:
 def bench_big_map_1000(repeats: int = 3, size: int = 1000, delta: float = 1e-9, warmup: int = 1) -> dict:
     """One agent step of the sparse step (massol.agent.sparse) for 4 agents on a
     ``size x size`` x 8 map: predict with odometry, depth-3 set sensing, 3 raw
-    messages each, states holding all but ``delta`` of the mass kept.
+    messages each (ring evidence with the outlier floor, trust 0.9, as in
+    :func:`bench_big_map`), states holding all but ``delta`` of the mass kept.
 
     Unlike :func:`bench_big_map` (random labels), the agents fly: each walks
     legal random moves, reports its odometry (accuracy 0.9) and observes its
@@ -147,7 +148,7 @@ def bench_big_map_1000(repeats: int = 3, size: int = 1000, delta: float = 1e-9, 
     import tracemalloc
 
     from massol.agent import sparse as sparse_step
-    from massol.cooperation import RawBroadcast
+    from massol.cooperation import RawBroadcast, RingGeometry
     from massol.cooperation.ranging import BoundedRanging
     from massol.core import motion, sparse
     from massol.core.grid import correlated_world
@@ -163,6 +164,7 @@ def bench_big_map_1000(repeats: int = 3, size: int = 1000, delta: float = 1e-9, 
     broadcast = RawBroadcast()
     ranging = BoundedRanging(eps)
     model = motion.MotionModel(H, W, "nonholonomic")
+    geometry = RingGeometry(H, W)
     truth = [[int(x) for x in rng.integers(size // 4, 3 * size // 4, size=2)] + [int(rng.integers(0, D))]
              for _ in range(K)]
     start = sparse.SparseBelief(np.arange(H * W * D), np.full(H * W * D, 1.0 / (H * W * D)), (H, W, D))
@@ -195,7 +197,8 @@ def bench_big_map_1000(repeats: int = 3, size: int = 1000, delta: float = 1e-9, 
         for k in range(K):
             prod = np.ones(len(out[k].index))
             for j in np.flatnonzero(kk == k):
-                prod *= sparse_step.ring_likelihood(out[k], qs[hh[j]], d[j], ranging)
+                ev, _ = sparse_step.trusted(sparse_step.ring_evidence(out[k], qs[hh[j]], d[j], ranging, geometry), 0.9)
+                prod *= ev.at_states()
             out[k], _ = sparse_step.fuse_rings(out[k], prod, delta=delta)
         return out
 

@@ -97,9 +97,10 @@ def _flight(delta, steps_n=10, H=22, W=26, K=3, seed=8):
         dense = sensed.posterior
         q = broadcast.tile_distribution(broadcast.build(dense, sensed.likelihood))[0]
         d = np.hypot(*(pos[kk] - pos[hh]).T) + rng.uniform(-0.4, 0.4, len(kk))
-        rings = steps.ring_likelihood(q, d, ranging, geometry, method="shift", source=hh)
+        evidence = steps.ring_evidence(q, d, ranging, geometry, method="shift", source=hh)
+        mixture, trust_dense = steps.trusted_evidence(evidence, dense[0, kk].sum(axis=-1), np.full(len(kk), 0.9))
         per_pair = np.ones((1, K, K, H, W))
-        per_pair[0, kk, hh] = rings
+        per_pair[0, kk, hh] = steps.scaled(mixture)
         dense = steps.fuse_rings(dense, per_pair.prod(axis=2)).posterior
 
         likes, qs = [], []
@@ -108,11 +109,17 @@ def _flight(delta, steps_n=10, H=22, W=26, K=3, seed=8):
             res = sparse_step.sense(sp[k], sensor_1, SetObservation(labels[0, k], depth), delta=delta)
             sp[k] = res.belief
             qs.append(broadcast.tile_distribution(broadcast.build(None, res.likelihood)))
+        trust_sparse = np.zeros(len(kk))
         for k in range(K):
             prod = np.ones(len(sp[k].index))
             for j in np.flatnonzero(kk == k):
-                prod *= sparse_step.ring_likelihood(sp[k], qs[hh[j]], d[j], ranging)
+                ev = sparse_step.ring_evidence(sp[k], qs[hh[j]], d[j], ranging, geometry)
+                ev, trust_sparse[j] = sparse_step.trusted(ev, 0.9)
+                assert ev.evidence.max() <= ev.upper
+                prod *= ev.at_states()
             sp[k], _ = sparse_step.fuse_rings(sp[k], prod, delta=delta)
+        if delta == 0:
+            np.testing.assert_allclose(trust_sparse, trust_dense, rtol=1e-9)
         yield dense[0], sp
 
 
@@ -139,4 +146,4 @@ def test_sparse_step_refuses_gaussian_ranging():
 
     sb = sparse.from_dense(uniform_belief((4, 4, 8)))
     with pytest.raises(ValueError, match="bounded"):
-        sparse_step.ring_likelihood(sb, np.full((4, 4), 1 / 16), 1.0, GaussianRanging(0.5))
+        sparse_step.ring_evidence(sb, np.full((4, 4), 1 / 16), 1.0, GaussianRanging(0.5))

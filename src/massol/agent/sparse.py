@@ -5,7 +5,9 @@ build the message, fold in the rings of the messages received), for one
 agent whose belief is a :class:`massol.core.sparse.SparseBelief`: only the
 states holding all but ``delta`` of the mass are kept after each update, and
 the ring weights are evaluated at the kept tiles only
-(:func:`massol.cooperation.rings.ring_weights_at`).  Memory and work are
+(:func:`massol.cooperation.rings.ring_weights_at`), as the evidence of
+:func:`massol.agent.steps.ring_evidence` (against an empty message, with the
+outlier floor) and, optionally, the sender-trust mixture.  Memory and work are
 linear in the map (the sensor's likelihood map, a message) and in the kept
 states times the ring, never ``N x N``; the equations are those of the
 dense step (``tests/test_sparse.py`` checks both against each other, and the
@@ -20,6 +22,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from massol.agent import steps
 from massol.cooperation.ranging import BoundedRanging
 from massol.cooperation.rings import RingGeometry, ring_offsets, ring_weights, ring_weights_at
 from massol.core import motion as motion_model
@@ -67,35 +70,74 @@ def sense(sb: SparseBelief, sensor, observation, on_conflict: str = "reset", del
     return SparseSense(sparse.truncate(res.belief, delta), likelihood, res.conflict)
 
 
-def ring_likelihood(sb: SparseBelief, q: np.ndarray, distance: float, ranging: BoundedRanging,
-                    geometry: RingGeometry | None = None) -> np.ndarray:
-    """Ring weights of eq. 3.13 at the kept states, ``(n,)``, unscaled (a sum of
-    ``q``'s probabilities, so at most one on every state, as the bound needs).
+def _ring_at_tiles(q: np.ndarray, tiles: np.ndarray, distance: float, epsilon: float, shape, geometry) -> np.ndarray:
+    """Eq. 3.13's ring ``w_q`` at the flat tiles ``tiles``: gathered at the tiles
+    (:func:`massol.cooperation.rings.ring_weights_at`, tiles x ring offsets)
+    unless the map-wide FFT ring (:func:`massol.cooperation.rings.ring_weights`)
+    costs less, as on a first step that still covers the map."""
+    H, W, _ = shape
+    n_offsets = len(ring_offsets(distance, epsilon, H, W))
+    L1, L2 = geometry.fft_shape
+    if len(tiles) * n_offsets > FFT_GATHER_RATIO * L1 * L2 * np.log2(L1 * L2):
+        return ring_weights(np.asarray(q, dtype=float)[None], np.array([distance]), geometry, epsilon=epsilon,
+                            method="fft")[0].ravel()[tiles]
+    return ring_weights_at(q, tiles // W, tiles % W, distance, epsilon)
 
-    Read at the kept tiles (:func:`massol.cooperation.rings.ring_weights_at`,
-    kept tiles x ring offsets) unless the map-wide FFT ring
-    (:func:`massol.cooperation.rings.ring_weights`, ``method="fft"``) costs
-    less, as on a first step that still covers the map; ``geometry`` (of the
-    map; made when None) serves the FFT.
+
+class TileEvidence(NamedTuple):
+    """A message's evidence at the kept tiles: ``evidence`` ``(n_tiles,)``,
+    ``upper`` a bound on it over *every* tile of the map, ``inverse`` ``(n,)``
+    the tile of each kept state and ``tile_belief`` ``(n_tiles,)`` the belief's
+    tile marginal there."""
+
+    evidence: np.ndarray
+    upper: float
+    inverse: np.ndarray
+    tile_belief: np.ndarray
+
+    def at_states(self) -> np.ndarray:
+        """``(n,)`` the evidence of each kept state divided by ``upper`` (at most one on every state)."""
+        return self.evidence[self.inverse] / self.upper
+
+
+def ring_evidence(sb: SparseBelief, q: np.ndarray, distance: float, ranging: BoundedRanging,
+                  geometry: RingGeometry | None = None) -> TileEvidence:
+    """:func:`massol.agent.steps.ring_evidence` at the kept tiles: ``l(i) = (1 - o)
+    w_q(i) / w_u(i) + o``, the ring of ``q`` against the ring of an empty
+    (uniform) message, floored by the ranging model's outlier weight ``o``.
+
+    ``upper = (1 - o) H W max(q) + o`` bounds ``l`` on every tile (``w_q(i) <=
+    max(q) n_i`` and ``w_u(i) = n_i / (H W)`` for the ``n_i`` tiles on the ring),
+    as the bound of :mod:`massol.core.sparse` needs.  Bounded ranging only;
+    ``geometry`` (of the map; made when None) serves the FFT route.
     """
     if not isinstance(ranging, BoundedRanging):
         raise ValueError(f"the sparse step supports bounded ranging noise only, got {type(ranging).__name__}")
     H, W, D = sb.shape
-    tiles, inverse = np.unique(sb.index // D, return_inverse=True)
-    n_offsets = len(ring_offsets(float(distance), ranging.epsilon, H, W))
+    q = np.asarray(q, dtype=float)
     geometry = geometry or RingGeometry(H, W)
-    L1, L2 = geometry.fft_shape
-    if len(tiles) * n_offsets > FFT_GATHER_RATIO * L1 * L2 * np.log2(L1 * L2):
-        w = ring_weights(np.asarray(q, dtype=float)[None], np.array([float(distance)]), geometry, epsilon=ranging.epsilon,
-                         method="fft")[0].ravel()[tiles]
-    else:
-        w = ring_weights_at(q, tiles // W, tiles % W, float(distance), ranging.epsilon)
-    return w[inverse]
+    tiles, inverse = np.unique(sb.index // D, return_inverse=True)
+    d, eps, o = float(distance), ranging.epsilon, ranging.outlier
+    w = _ring_at_tiles(q, tiles, d, eps, sb.shape, geometry)
+    w_u = _ring_at_tiles(np.full((H, W), 1.0 / (H * W)), tiles, d, eps, sb.shape, geometry)
+    ratio = np.divide(w, w_u, out=np.zeros_like(w), where=w_u > 1e-300)
+    evidence = (1.0 - o) * ratio + o
+    tile_belief = np.bincount(inverse, weights=sb.mass, minlength=len(tiles))
+    return TileEvidence(evidence, (1.0 - o) * H * W * float(q.max()) + o, inverse, tile_belief)
+
+
+def trusted(ev: TileEvidence, trust: float) -> tuple[TileEvidence, float]:
+    """:func:`massol.agent.steps.trusted_evidence` at the kept tiles: the mixture
+    ``trust l + (1 - trust)`` and the sender's posterior trust."""
+    mixture, posterior = steps.trusted_evidence(ev.evidence[None, None, :], ev.tile_belief[None, None, :],
+                                                np.array([float(trust)]))
+    return ev._replace(evidence=mixture[0, 0], upper=trust * ev.upper + (1.0 - trust)), float(posterior[0])
 
 
 def fuse_rings(sb: SparseBelief, ring_product: np.ndarray, on_conflict: str = "reset",
                delta: float = DEFAULT_DELTA) -> tuple[SparseBelief, bool]:
-    """Eq. 3.14: one update with the product ``(n,)`` of every received ring,
+    """Eq. 3.14: one update with the product ``(n,)`` of every received message's
+    :meth:`TileEvidence.at_states` (each at most one on every state),
     then truncation; returns the belief and whether it hit the conflict policy."""
     res = sparse.update_weights(sb, ring_product, on_conflict)
     return sparse.truncate(res.belief, delta), res.conflict
