@@ -76,7 +76,8 @@ def cmd_simulate(args) -> int:
     if args.workers is not None and args.workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {args.workers}")
     sweep = load_scenario(args.config, overrides)
-    exp = run_experiment(sweep, title=sweep.base.name, workers=args.workers, engine=args.engine, quiet=args.quiet)
+    exp = run_experiment(sweep, title=sweep.base.name, workers=args.workers, engine=args.engine, quiet=args.quiet,
+                         **({"dask": args.dask} if args.dask else {}))
     exp.save(json_out=_optional_path(args.json))
     if not args.quiet:
         print(exp.headline())
@@ -92,7 +93,17 @@ def cmd_demo(args) -> int:
     if args.runs < 1 or args.real_runs < 1:
         raise ConfigError(f"--runs and --real-runs must be >= 1, got {args.runs} and {args.real_runs}")
     result = run_demo(args.out, runs=args.runs, real_runs=args.real_runs, quiet=args.quiet)
-    print(f"\nwrote {result.out_dir}/report.md, semantic_map.png, landing_map.png, beliefs.gif, *.json and plots_*/ ")
+    print(f"\nwrote {result.out_dir}/report.md, report.html, semantic_map.png, landing_map.png, beliefs.gif, *.json and plots_*/ ")
+    return 0
+
+
+def cmd_report(args) -> int:
+    from massol.app.reports import write_html_report
+
+    if not args.html:
+        raise ConfigError("massol report needs --html OUT.html (the page to write)")
+    out = write_html_report(args.results, args.html, gifs=args.gif or (), title=args.title)
+    print(f"wrote {out}")
     return 0
 
 
@@ -273,6 +284,9 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--engine", choices=ENGINES, default="batched",
                      help="batched: runs and agents as array axes (default); online: every run through massol.Agent, "
                           "one agent and one step at a time (same results)")
+    sim.add_argument("--dask", metavar="local|tcp://HOST:PORT",
+                     help="run the chunks as Dask tasks: 'local' starts a LocalCluster (--workers processes, default 2), "
+                          "tcp://HOST:PORT uses a running scheduler (same results; needs massol[dask])")
     sim.set_defaults(func=cmd_simulate)
 
     data = sub.add_parser("data", help="check the packaged imagery (and classify it into cached semantic maps)")
@@ -368,6 +382,14 @@ def build_parser() -> argparse.ArgumentParser:
     ag.add_argument("--key", required=True, help="file holding the swarm's shared key (at least 16 bytes)")
     ag.add_argument("--idle-timeout", type=float, default=30.0, help="exit after this many silent seconds")
     ag.set_defaults(func=cmd_agent)
+
+    rep = sub.add_parser("report", help="one self-contained HTML page of result files (tables, plots, configs, GIFs)")
+    rep.add_argument("results", nargs="+", metavar="RESULTS.json", help="files written by massol simulate --json")
+    rep.add_argument("--html", help="the page to write (OUT.html)")
+    rep.add_argument("--gif", action="append", metavar="GIF", help="embed this animation too (repeatable; a NAME.gif "
+                     "beside a NAME.json is embedded with it anyway)")
+    rep.add_argument("--title", default="massol results", help="page title")
+    rep.set_defaults(func=cmd_report)
 
     ent = sub.add_parser("entropy", help="chapter-4 entropy analysis of a set environment")
     ent.add_argument("--env", required=True, help="text grid of set labels, one row per line, labels separated by spaces")
