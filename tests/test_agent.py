@@ -30,6 +30,10 @@ CASES = {
                                   cols=12, inner=(4, 4), seed=9),
     "exact-ranging-p1": Scenario(p=1.0, agents=4, runs=3, steps=20, epsilon=0.0, seed=4, on_conflict="keep"),
     "big-map-shift-rings": Scenario(p=0.7, agents=2, runs=2, steps=12, rows=18, cols=18, seed=6),
+    "guidance-information": Scenario(p=0.6, agents=2, runs=3, steps=16, motion="nonholonomic", odometry_accuracy=0.9,
+                                     adjacent_depth=2, broadcast="raw", world_kind="correlated", seed=7,
+                                     guidance="information"),
+    "guidance-cooperative": Scenario(p=0.7, agents=3, runs=2, steps=14, seed=8, drop_rate=0.2, guidance="cooperative"),
 }
 
 

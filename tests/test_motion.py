@@ -29,9 +29,10 @@ def test_predict_equals_dense_transition(kind, moves):
 
 
 @pytest.mark.parametrize("accuracy", [0.7, 1.0])
-def test_predict_with_odometry_equals_dense(accuracy):
+@pytest.mark.parametrize("kind", ["nonholonomic", "free"])
+def test_predict_with_odometry_equals_dense(accuracy, kind):
     rng = np.random.default_rng(2)
-    model = MotionModel(3, 4, "nonholonomic")
+    model = MotionModel(3, 4, kind)
     b = _random_belief(rng, model.shape)
     for reported in range(model.n_moves):
         odo = odometry_likelihood(np.array(reported), model.n_moves, accuracy)

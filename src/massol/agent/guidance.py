@@ -1,20 +1,83 @@
 """Guidance: which move an agent flies next.
 
-A guidance policy chooses a move index among the legal moves of the motion
-model at the agent's state.  The dissertation's agents take random walks
-(:class:`RandomWalk`); better policies are options of the same interface.
+A guidance policy chooses a body-frame move index (a turn/advance of the
+motion model, :mod:`massol.core.motion`) for every agent.  The dissertation's
+agents take random walks (:class:`RandomWalk`, sections 3.6.2 and 5.9) and
+name guidance as future work; the other policies fly to localize.
+
+* ``information`` (:class:`InformationGain`): active Markov localization
+  (Burgard, Fox and Thrun) with a one-step lookahead.  For every candidate
+  move ``m`` the agent predicts its belief as if it flew ``m`` exactly,
+  ``b_m = predict(b, m)`` (eq. 3.7 with an exact odometry likelihood,
+  eq. 5.6 at accuracy 1), and scores the expected entropy of its belief
+  after the next observation,
+
+      E[H(X | Z)] ~= H(b_m) - sum_j I_j(b_m),
+
+  where ``I_j`` is the mutual information between the state and the reading
+  of the ``j``-th tile it will see (own tile first, then the adjacent tiles of
+  the sensing schedule, section 5.8), under the sensor's reading channel
+  (:class:`massol.sensors.base.ReadingChannel`).  The observations of the
+  seen tiles are independent given the state, so the sum is an upper bound
+  on their joint information (exact for the own tile alone).  It flies the
+  move with the lowest score.
+* ``cooperative`` (:class:`CooperativeInformation`): the same score minus
+  the information the rings of the others' next messages would carry
+  (eq. 3.13): for each agent heard at the previous step, the mutual
+  information between the listener's tile after the move and the distance
+  to that broadcaster, whose tile is distributed as its last message says
+  (:meth:`MessageKind.tile_distribution`, eq. 3.13), with distances rounded
+  to bins of at least one tile.  A move scores well where a ring would split
+  the belief's modes.
+
+What a policy may use: the agent's belief, its map (the sensor model), its
+motion model and the messages it received; never the true state.  The
+truth then applies the chosen move at the true state: when that move is
+illegal there (off the map, or outside the inner region of the edge-free
+setup) the agent flies its best-scored legal move instead (the map's edge
+as a geofence).  Scores within ``tolerance`` (nats) of the best legal score
+are ties, broken by the walk's uniform draw (``StepDraws.walk``), so both
+simulator engines choose the same move although their arithmetic differs
+by round-off.
+
+Approximations, stated: one step of lookahead; the move is assumed flown
+exactly (the filter itself still predicts with the scenario's odometry
+model, and without odometry with the random-walk prior); a view of the
+descriptor sensor is reduced to the map tile it matches best (a lower bound
+on the soft likelihood's information); the others are assumed to stay
+where their last message puts them.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Protocol
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import NamedTuple, Protocol
 
 import numpy as np
+import scipy.fft
 
-from massol.core.motion import sample_moves
+from massol.core import motion
+from massol.core.grid import add_shifted
+from massol.core.motion import MotionModel, sample_moves
+from massol.sensors.adjacent import adjacent_offsets
+from massol.sensors.base import ReadingChannel
 
-GUIDANCE_POLICIES = ("random",)
+GUIDANCE_POLICIES = ("random", "information", "cooperative")
+TIE_TOLERANCE = 1e-9  # nats
+MAX_DISTANCE_BINS = 32
+
+
+class Heard(NamedTuple):
+    """The messages an agent heard at the previous step.
+
+    ``q`` ``(..., Kh, H, W)``: each broadcaster's tile distribution
+    (:meth:`massol.cooperation.messages.MessageKind.tile_distribution`);
+    ``received`` ``(..., K, Kh)`` bool: listener ``k`` heard broadcaster ``h``.
+    """
+
+    q: np.ndarray
+    received: np.ndarray
 
 
 class Guidance(Protocol):
@@ -22,10 +85,13 @@ class Guidance(Protocol):
 
     name: str
 
-    def choose(self, legal: np.ndarray, u: np.ndarray, belief: np.ndarray | None = None) -> np.ndarray:
-        """Move indices ``(...)`` from the legal moves ``(..., n_moves)`` bool at
-        the true state, uniforms ``u`` ``(...)`` and, for policies that use
-        it, the agent's belief ``(..., H, W, D)``."""
+    def choose(self, legal: np.ndarray, u: np.ndarray, belief: np.ndarray | None = None, *, depth: int = 0,
+               heard: Heard | None = None) -> np.ndarray:
+        """Move indices ``(..., K)`` from the legal moves ``(..., K, n_moves)``
+        bool at the true state, uniforms ``u`` ``(..., K)`` (tie-breaking) and,
+        for policies that use them, the agents' beliefs ``(..., K, H, W, D)``
+        before the step's prediction, the adjacent-sensing depth of the
+        coming observation and the messages heard at the previous step."""
         ...
 
 
@@ -35,12 +101,184 @@ class RandomWalk:
 
     name: str = "random"
 
-    def choose(self, legal: np.ndarray, u: np.ndarray, belief: np.ndarray | None = None) -> np.ndarray:
+    def choose(self, legal: np.ndarray, u: np.ndarray, belief: np.ndarray | None = None, *, depth: int = 0,
+               heard: Heard | None = None) -> np.ndarray:
         return sample_moves(legal, u)
 
 
-def guidance_policy(name: str) -> Guidance:
-    """The guidance policy called ``name``."""
+def entropy_nats(p: np.ndarray, axis=-1) -> np.ndarray:
+    """Shannon entropy in nats over ``axis`` (0 log 0 = 0; tiny negative round-off counts as 0)."""
+    p = np.asarray(p, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        terms = np.where(p > 0, -p * np.log(np.where(p > 0, p, 1.0)), 0.0)
+    return terms.sum(axis=axis)
+
+
+def predict_moves(belief: np.ndarray, model: MotionModel) -> np.ndarray:
+    """The belief after each candidate move flown exactly: ``(..., n_moves, H, W, D)``.
+
+    Eq. 3.7 with the exact odometry likelihood of each move (eq. 5.6 at
+    accuracy 1, :func:`massol.core.motion.predict`); a state where the move
+    is illegal falls back to the uniform legal moves, as the filter does.
+    """
+    n = model.n_moves
+    return motion.predict(np.asarray(belief, dtype=float)[..., None, :, :, :], model, np.eye(n))
+
+
+def seen_mass(pred: np.ndarray, depth: int, channel_headings: int) -> np.ndarray:
+    """Mass of the belief on the tile seen at each slot, ``(..., J, H * W, Dc)``.
+
+    ``pred`` ``(..., H, W, D)``; slot ``j`` is the own tile (``j = 0``) or
+    an adjacent tile of depth ``depth`` (:func:`massol.sensors.adjacent.adjacent_offsets`),
+    ``J = 1 + 3 * depth``.  State ``(r, c, h)`` sees the tile
+    ``(r, c) + offset_j(h)`` at camera heading ``h``; ``Dc = 1`` sums over
+    headings, ``Dc = 8`` keeps them.  Mass whose seen tile is off the map is dropped.
+    """
+    *lead, H, W, D = pred.shape
+    J = 1 + 3 * depth
+    offsets = adjacent_offsets(depth) if depth > 0 else None
+    out = np.zeros(tuple(lead) + (J, H, W, channel_headings))
+    heads = np.moveaxis(pred, -1, -3)  # (..., D, H, W) view
+    for j in range(J):
+        for h in range(D):
+            dst = out[..., j, :, :, h if channel_headings > 1 else 0]
+            dr, dc = (0, 0) if j == 0 else offsets[h, j - 1]
+            add_shifted(dst, heads[..., h, :, :], int(dr), int(dc))
+    return out.reshape(tuple(lead) + (J, H * W, channel_headings))
+
+
+def reading_information(pred: np.ndarray, channel: ReadingChannel, depth: int) -> np.ndarray:
+    """``I_j`` (nats) of each seen tile's reading about the state, summed over slots: ``(...,)``.
+
+    ``pred`` ``(..., H, W, D)`` (normalised); ``channel`` as
+    :class:`~massol.sensors.base.ReadingChannel` with leading axes that
+    broadcast against ``pred``'s.  A hypothesis whose seen tile lies off
+    the map reads uniformly (the filter gives it the neutral factor).
+    ``I = H(Z) - H(Z | X)`` with ``P(z) = sum_x b(x) P(z | x)``.
+    """
+    D = pred.shape[-1]
+    prob, ent = channel.prob, channel.entropy  # (..., T, Dc, Z), (..., T, Dc)
+    Z = prob.shape[-1]
+    if D == 1 and prob.shape[-2] > 1:  # heading-free motion: the camera looks north-up
+        prob, ent = prob[..., :1, :], ent[..., :1]
+    Dc = prob.shape[-2]
+    mass = seen_mass(pred, depth, Dc)  # (..., J, T, Dc)
+    *lead, J, T, _ = mass.shape
+    flat = mass.reshape(tuple(lead) + (J, T * Dc))
+    off = np.clip(pred.sum(axis=(-3, -2, -1))[..., None] - flat.sum(axis=-1), 0.0, None)  # (..., J)
+    pz = flat @ prob.reshape(prob.shape[:-3] + (T * Dc, Z)) + off[..., None] / Z
+    h_cond = (flat @ ent.reshape(ent.shape[:-2] + (T * Dc, 1)))[..., 0] + off * np.log(Z)
+    return np.clip(entropy_nats(pz) - h_cond, 0.0, None).sum(axis=-1)
+
+
+def expected_entropy(belief: np.ndarray, model: MotionModel, channel: ReadingChannel, depth: int = 0):
+    """One-step lookahead: expected posterior entropy (nats) of every move and
+    the predicted beliefs, ``((..., n_moves), (..., n_moves, H, W, D))``.
+
+    ``E[H] ~= H(b_m) - sum_j I_j(b_m)`` (module docstring); ``channel``'s
+    leading axes broadcast against ``belief``'s leading axes.
+    """
+    pred = predict_moves(belief, model)
+    chan = ReadingChannel(channel.prob[..., None, :, :, :], channel.entropy[..., None, :, :])  # a move axis
+    return entropy_nats(pred, axis=(-3, -2, -1)) - reading_information(pred, chan, depth), pred
+
+
+def best_legal(score: np.ndarray, legal: np.ndarray, u: np.ndarray, tolerance: float = TIE_TOLERANCE) -> np.ndarray:
+    """The legal move with the lowest score ``(..., n_moves)``; scores within
+    ``tolerance`` of the best are ties, chosen among by the uniforms ``u`` ``(...)``."""
+    s = np.where(legal, score, np.inf)
+    near = legal & (s <= s.min(axis=-1, keepdims=True) + tolerance)
+    return sample_moves(near, u)
+
+
+@dataclass(frozen=True)
+class InformationGain:
+    """Fly the move that minimises the expected entropy after the next
+    observation (one-step lookahead; module docstring).
+
+    ``model``: the agent's motion model; ``channel``: its sensor's reading
+    channel (:meth:`SetSensor.reading_channel`, :meth:`DescriptorSensor.reading_channel`),
+    with leading axes broadcasting against the beliefs' ``(..., K)``.
+    """
+
+    model: MotionModel
+    channel: ReadingChannel = field(repr=False)
+    tolerance: float = TIE_TOLERANCE
+    name: str = "information"
+
+    def scores(self, belief: np.ndarray, depth: int = 0, heard: Heard | None = None) -> np.ndarray:
+        """Expected posterior entropy (nats) of every move, ``(..., K, n_moves)``."""
+        return expected_entropy(belief, self.model, self.channel, depth)[0]
+
+    def choose(self, legal: np.ndarray, u: np.ndarray, belief: np.ndarray | None = None, *, depth: int = 0,
+               heard: Heard | None = None) -> np.ndarray:
+        if belief is None:
+            raise ValueError(f"guidance policy {self.name!r} needs the agents' beliefs")
+        return best_legal(self.scores(belief, depth, heard), legal, u, self.tolerance)
+
+
+@dataclass(frozen=True)
+class CooperativeInformation(InformationGain):
+    """:class:`InformationGain` minus the information of the rings to come
+    from the agents heard at the previous step (module docstring)."""
+
+    name: str = "cooperative"
+
+    @cached_property
+    def _distance_spectra(self) -> tuple[np.ndarray, tuple[int, int]]:
+        """Spectra of the distance-bin indicators on the circular ``(2H-1, 2W-1)`` grid."""
+        H, W = self.model.rows, self.model.cols
+        dr = np.fft.ifftshift(np.arange(-(H - 1), H))
+        dc = np.fft.ifftshift(np.arange(-(W - 1), W))
+        dist = np.hypot(dr[:, None], dc[None, :])
+        width = max(1.0, float(dist.max()) / MAX_DISTANCE_BINS)
+        bins = np.rint(dist / width).astype(np.int64)
+        kernels = (bins[None] == np.arange(bins.max() + 1)[:, None, None]).astype(float)
+        shape = kernels.shape[-2:]
+        return scipy.fft.rfft2(kernels), shape
+
+    def distance_channel(self, q: np.ndarray) -> np.ndarray:
+        """``A[..., b, x] = P(bin of |x - Y| = b)``, ``Y ~ q``: ``(..., B, H, W)``
+        for tile distributions ``q`` ``(..., H, W)`` (a convolution, as eq. 3.13's ring)."""
+        spectra, shape = self._distance_spectra
+        H, W = q.shape[-2:]
+        conv = scipy.fft.irfft2(scipy.fft.rfft2(q, s=shape)[..., None, :, :] * spectra, s=shape)
+        return np.clip(conv[..., :H, :W], 0.0, None)
+
+    def ring_information(self, pred: np.ndarray, heard: Heard) -> np.ndarray:
+        """Nats the heard broadcasters' next rings tell each listener about its
+        tile after each move, summed over broadcasters: ``(..., K, n_moves)``.
+
+        ``pred`` ``(..., K, n_moves, H, W, D)``; ``I = H(B) - H(B | X)`` per broadcaster.
+        """
+        *lead, K, n, H, W, D = pred.shape
+        tiles = pred.sum(axis=-1).reshape(tuple(lead) + (1, K * n, H * W))
+        A = self.distance_channel(np.asarray(heard.q, dtype=float))  # (..., Kh, B, H, W)
+        A = A.reshape(A.shape[:-2] + (H * W,))
+        pb = tiles @ np.swapaxes(A, -1, -2)  # (..., Kh, K * n, B)
+        h_cond = (tiles @ entropy_nats(A, axis=-2)[..., None])[..., 0]  # (..., Kh, K * n)
+        info = np.clip(entropy_nats(pb) - h_cond, 0.0, None)
+        info = np.moveaxis(info.reshape(info.shape[:-1] + (K, n)), -3, -1)  # (..., K, n, Kh)
+        return (info * np.asarray(heard.received, bool)[..., None, :]).sum(axis=-1)
+
+    def scores(self, belief: np.ndarray, depth: int = 0, heard: Heard | None = None) -> np.ndarray:
+        own, pred = expected_entropy(belief, self.model, self.channel, depth)
+        if heard is None or not np.asarray(heard.received).any():
+            return own
+        return own - self.ring_information(pred, heard)
+
+
+def guidance_policy(name: str, model: MotionModel | None = None, sensor=None) -> Guidance:
+    """The guidance policy called ``name``; ``information`` and ``cooperative``
+    need the agents' motion model and sensor (one with ``reading_channel()``)."""
     if name == "random":
         return RandomWalk()
-    raise ValueError(f"guidance policy must be one of {GUIDANCE_POLICIES}, got {name!r}")
+    if name not in GUIDANCE_POLICIES:
+        raise ValueError(f"guidance policy must be one of {GUIDANCE_POLICIES}, got {name!r}")
+    if model is None or sensor is None:
+        raise ValueError(f"guidance policy {name!r} needs the agents' motion model and sensor")
+    if not hasattr(sensor, "reading_channel"):
+        raise ValueError(f"guidance policy {name!r} needs a sensor with a reading channel "
+                         f"(the set or view-table sensor), got {type(sensor).__name__}")
+    cls = InformationGain if name == "information" else CooperativeInformation
+    return cls(model, sensor.reading_channel())

@@ -73,6 +73,8 @@ def cmd_simulate(args) -> int:
         overrides["seed"] = args.seed
     if args.agents is not None:
         overrides["agents"] = _parse_agents(args.agents)
+    if args.guidance is not None:
+        overrides["guidance.policy"] = args.guidance
     if args.workers is not None and args.workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {args.workers}")
     sweep = load_scenario(args.config, overrides)
@@ -238,6 +240,9 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--engine", choices=ENGINES, default="batched",
                      help="batched: runs and agents as array axes (default); online: every run through massol.Agent, "
                           "one agent and one step at a time (same results)")
+    sim.add_argument("--guidance", metavar="POLICY",
+                     help="how the agents fly: random (the dissertation's walk), information (expected entropy, "
+                          "one-step lookahead) or cooperative (plus the others' rings); overrides [guidance] policy")
     sim.set_defaults(func=cmd_simulate)
 
     data = sub.add_parser("data", help="check the packaged imagery (and classify it into cached semantic maps)")

@@ -200,6 +200,14 @@ def predict(belief: np.ndarray, model: MotionModel, odometry: np.ndarray | None 
 def _apply_moves(scaled: np.ndarray, model: MotionModel, odometry: np.ndarray | None) -> np.ndarray:
     """``sum_m odometry[m] * shift_m(scaled)``; odometry None means weight 1."""
     H, W, D = model.shape
+    if model.kind == "free" and odometry is not None:
+        # Weighted moves (a known move, for guidance lookahead): one shifted add per move.
+        src = np.moveaxis(scaled, -1, -3)  # (..., D, H, W)
+        lead = np.broadcast_shapes(src.shape[:-3], odometry.shape[:-1])
+        out = np.zeros(lead + src.shape[-3:])
+        for m, (dr, dc) in enumerate(FREE_STEPS):
+            add_shifted(out, src * odometry[..., m, None, None, None], int(dr), int(dc))
+        return np.moveaxis(out, -3, -1)
     if model.kind == "free":
         # The 9 moves (stay + 8 neighbours) form a 3x3 box: two separable passes.
         src = np.moveaxis(scaled, -1, -3)  # a view: (..., D, H, W)

@@ -55,6 +55,28 @@ class DescriptorObservation(NamedTuple):
     depth: int
 
 
+class ReadingChannel(NamedTuple):
+    """What one seen tile tells, as a discrete channel (for guidance lookahead).
+
+    ``prob`` ``(..., H * W, Dc, Z)``: ``P(reading z | the seen tile, the
+    camera heading)``, tile-major; ``Dc = 1`` when the reading does not
+    depend on the heading, 8 when it does.  ``entropy`` ``(..., H * W, Dc)``:
+    each row's entropy in nats.  Leading axes broadcast like the sensor's
+    (one map per run in the simulator).
+    """
+
+    prob: np.ndarray
+    entropy: np.ndarray
+
+    @classmethod
+    def of(cls, prob: np.ndarray) -> "ReadingChannel":
+        """The channel with rows ``prob`` and their entropies (0 log 0 = 0)."""
+        prob = np.asarray(prob, dtype=float)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            terms = np.where(prob > 0, -prob * np.log(np.where(prob > 0, prob, 1.0)), 0.0)
+        return cls(prob, terms.sum(axis=-1))
+
+
 @runtime_checkable
 class Sensor(Protocol):
     """A sensor model over an ``H x W`` map with ``D`` headings."""

@@ -26,7 +26,7 @@ from scipy.special import logsumexp
 
 from massol.sensors import descriptor as dsc
 from massol.sensors.adjacent import combine_log_observations
-from massol.sensors.base import DescriptorObservation, ViewObservation
+from massol.sensors.base import DescriptorObservation, ReadingChannel, ViewObservation
 from massol.world.semantic_map import MapError, SemanticMap, check_compatible
 
 DESCRIPTORS = ("probs", "embedding")
@@ -158,6 +158,21 @@ class DescriptorSensor:
         log_neutral = self.world.log_neutral.reshape(-1)[view]
         return combine_log_observations(log_maps, np.asarray(observation.seen), log_neutral, observation.depth,
                                         headings)
+
+    def reading_channel(self) -> ReadingChannel:
+        """The view table as a hard-decision channel: the reading of a view is
+        the map tile it matches best (the maximum of its likelihood row, over
+        headings too when matching is heading-aware), each in-flight variant
+        equally likely: ``(H * W, 8, H * W)`` over (seen tile, camera heading).
+        A lower bound on what the soft likelihood tells (data processing)."""
+        table = self.world.log_likelihood  # (N, V, 8, H, W, Dm)
+        N, V = table.shape[:2]
+        best = table.max(axis=-1).reshape(N, V, 8, N).argmax(axis=-1)  # (N, V, 8)
+        prob = np.zeros((N, 8, N))
+        n, c = np.meshgrid(np.arange(N), np.arange(8), indexing="ij")
+        for v in range(V):  # a handful of in-flight variants
+            np.add.at(prob, (n, c, best[:, v]), 1.0 / V)
+        return ReadingChannel.of(prob)
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,7 @@ import numpy as np
 
 from massol.core import confusion
 from massol.sensors.adjacent import combine_log_observations
-from massol.sensors.base import SetObservation
+from massol.sensors.base import ReadingChannel, SetObservation
 
 
 def set_loglik_table(world: np.ndarray, sets: int, p: float) -> np.ndarray:
@@ -87,3 +87,11 @@ class SetSensor:
         log_neutral = np.full(lead + (n,), -np.log(self.sets))
         return combine_log_observations(log_maps[..., None], np.broadcast_to(seen, lead + (n,)), log_neutral,
                                         observation.depth, headings)
+
+    def reading_channel(self) -> ReadingChannel:
+        """The set sensor as a channel from the seen tile to the observed set
+        (eq. 4.2): ``P(z | tile) = C[z, S(tile)]``, ``(..., H * W, 1, M)``."""
+        c = confusion.confusion_matrix(self.sets, self.p)  # [observed, true]
+        labels = np.asarray(self.labels)
+        flat = labels.reshape(labels.shape[:-2] + (-1,))
+        return ReadingChannel.of(c.T[flat][..., None, :])

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from massol.agent.guidance import Guidance, guidance_policy
+from massol.agent.guidance import Guidance, Heard, guidance_policy
 from massol.cooperation.ranging import Ranging, ranging_model
 from massol.core import grid, motion
 from massol.sensors import adjacent
@@ -61,11 +61,12 @@ class Flight:
     """
 
     def __init__(self, sc: Scenario, run_ids: np.ndarray, guidance: Guidance | None = None,
-                 block: int = DEFAULT_BLOCK):
+                 block: int = DEFAULT_BLOCK, sensor=None):
         self.sc = sc
         self.run_ids = np.asarray(run_ids)
         self.model = motion.MotionModel(sc.rows, sc.cols, sc.motion, sc.moves)
-        self.guidance = guidance if guidance is not None else guidance_policy("random")
+        # The scenario's policy (``sensor``: the agents' sensor, which the information policies need)
+        self.guidance = guidance if guidance is not None else guidance_policy(sc.guidance, self.model, sensor)
         self.ranging = filter_ranging(sc)  # the truth's ranging noise is the model's
         self.truth_legal = self.model.legal(grid.region_mask(sc.rows, sc.cols, sc.inner))
         self.schedule = adjacent.depth_schedule(sc.steps, sc.adjacent_depth, sc.adjacent_schedule)
@@ -88,10 +89,13 @@ class Flight:
             self._draws, self._step = self._streams.at(t), t
         return self._draws
 
-    def move(self, t: int) -> np.ndarray:
-        """Every agent flies the move its guidance chooses at step ``t``; returns the moves ``(R, K)``."""
+    def move(self, t: int, belief: np.ndarray | None = None, heard: Heard | None = None) -> np.ndarray:
+        """Every agent flies the move its guidance chooses at step ``t`` from its
+        belief ``(R, K, H, W, D)`` before the step's prediction and the messages
+        it heard at step ``t - 1``; returns the moves ``(R, K)``."""
         s = self.state
-        moves = self.guidance.choose(self.truth_legal[s.row, s.col, s.heading], self.draws(t).walk)
+        moves = self.guidance.choose(self.truth_legal[s.row, s.col, s.heading], self.draws(t).walk, belief,
+                                     depth=int(self.schedule[t]), heard=heard)
         row, col, heading = motion.apply_moves(self.model, s.row, s.col, s.heading, moves)
         self.state = TrueState(row, col, heading)
         return moves

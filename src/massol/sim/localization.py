@@ -24,6 +24,7 @@ import numpy as np
 
 from massol.agent import steps
 from massol.agent.agent import Agent
+from massol.agent.guidance import Heard
 from massol.cooperation.rings import RingGeometry
 from massol.core.filter import uniform_belief
 from massol.sim.flight import Flight
@@ -47,17 +48,18 @@ def run_batched(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str
                 record: bool = False) -> ChunkResult:
     """All runs and agents of the chunk as leading array axes."""
     R, K, T = len(run_ids), sc.agents, sc.steps
-    fl = Flight(sc, run_ids)
-    model, D = fl.model, fl.model.headings
     runs = world_model.runs(run_ids)
     sensor, broadcast = runs.sensor(), runs.broadcast()
+    fl = Flight(sc, run_ids, sensor=sensor)
+    model, D = fl.model, fl.model.headings
     geometry = RingGeometry(sc.rows, sc.cols)
     belief = uniform_belief((R, K) + model.shape)
     metrics = LocalizationMetrics(R, K, T, sc.rows, sc.cols, D)
     conflicts = 0
     recorded = {"belief": [], "position": [], "heading": []} if record else None
+    heard = None  # the messages of the previous step, for the cooperative guidance
     for t in range(T):
-        moves = fl.move(t)
+        moves = fl.move(t, belief, heard)
         belief = steps.predict(belief, model, fl.odometry(moves, t), sc.odometry_accuracy)
         depth, tr, tc, on_map, u = fl.seen(t)
         observation = runs.observe(tr, tc, on_map, fl.state.heading, u, depth)
@@ -66,7 +68,8 @@ def run_batched(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str
         if K > 1:
             q = broadcast.tile_distribution(broadcast.build(belief, sensed.likelihood))  # (R, K, H, W)
             distances = fl.ranges(t)
-            rr, kk, hh = np.nonzero(fl.received(t))
+            heard = Heard(q, fl.received(t))
+            rr, kk, hh = np.nonzero(heard.received)
             if len(rr):
                 rings = steps.ring_likelihood(q.reshape((R * K,) + q.shape[2:]), distances[rr, kk, hh], fl.ranging,
                                               geometry, ring_method, source=rr * K + hh)
@@ -90,14 +93,16 @@ def run_online(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str 
     parts, series, conflicts = [], [], 0
     geometry = RingGeometry(sc.rows, sc.cols)
     for run in run_ids:
-        fl = Flight(sc, np.array([run]), block=1)  # step-by-step draws: the same numbers as the batched blocks
         world = world_model.runs(np.array([run]))
+        # step-by-step draws: the same numbers as the batched blocks
+        fl = Flight(sc, np.array([run]), block=1, sensor=world.sensor())
         agents = [Agent(fl.model, world.sensor(0), world.broadcast(0), fl.ranging,
                         odometry_accuracy=sc.odometry_accuracy, on_conflict=sc.on_conflict,
                         ring_method=ring_method, geometry=geometry) for _ in range(K)]
         metrics = LocalizationMetrics(1, K, T, sc.rows, sc.cols, fl.model.headings)
+        heard = None
         for t in range(T):
-            moves = fl.move(t)
+            moves = fl.move(t, np.stack([a.belief for a in agents])[None], heard)
             reported = fl.odometry(moves, t)
             depth, tr, tc, on_map, u = fl.seen(t)
             observation = world.observe(tr, tc, on_map, fl.state.heading, u, depth)
@@ -107,6 +112,7 @@ def run_online(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str 
             if K > 1:
                 messages = [agent.message() for agent in agents]
                 distances, received = fl.ranges(t), fl.received(t)
+                heard = Heard(np.stack([agents[0].broadcast.tile_distribution(m) for m in messages])[None], received)
                 for k, agent in enumerate(agents):
                     for h in range(K):
                         if received[0, k, h]:

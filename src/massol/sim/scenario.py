@@ -22,6 +22,7 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+from massol.agent.guidance import GUIDANCE_POLICIES
 from massol.cooperation.messages import BROADCAST_MODES
 from massol.cooperation.rings import NOISE_MODELS
 from massol.core.filter import CONFLICT_POLICIES
@@ -87,6 +88,8 @@ class Scenario:
     join_after: float = 0.25
     # [filter]
     on_conflict: str = "reset"
+    # [guidance]
+    guidance: str = "random"
 
     @property
     def headings(self) -> int:
@@ -135,6 +138,7 @@ _KEYS: dict[str, tuple[str, str, str]] = {
     "cooperation.late_agents": ("late_agents", "int", "an integer in 0..agents"),
     "cooperation.join_after": ("join_after", "float", "a fraction of the flight in [0, 1]"),
     "filter.on_conflict": ("on_conflict", "str", f"one of {CONFLICT_POLICIES}"),
+    "guidance.policy": ("guidance", "str", f"one of {GUIDANCE_POLICIES}"),
 }
 SECTIONS = sorted({k.split(".")[0] for k in _KEYS if "." in k})
 
@@ -358,6 +362,11 @@ def validate_scenario(sc: Scenario) -> Scenario:
             _fail(key, getattr(sc, attr))
     if sc.on_conflict not in CONFLICT_POLICIES:
         _fail("filter.on_conflict", sc.on_conflict)
+    if sc.guidance not in GUIDANCE_POLICIES:
+        _fail("guidance.policy", sc.guidance)
+    if sc.guidance != "random" and sc.task != "localization":
+        raise ConfigError(f"key 'guidance.policy' = {sc.guidance!r} needs task = 'localization' "
+                          "(the policy flies on the agents' beliefs; the landing task keeps none)")
     return sc
 
 
