@@ -17,6 +17,8 @@ filterpy_ratio >= 20, fig3_3_sweep_s <= 60, ch5_sweep_s <= 180, big_map_step_s <
   dissertation's Places-CNN took 300 ms per image on a laptop GPU).
 * likelihood_ms_20x20: one observation's descriptor (1000 category probabilities) against a 400-tile
   map: Euclidean distances and eq. 5.2's likelihood.
+* guidance_ms_10x10, guidance_ms_200x200: one information-guidance decision (one-step lookahead over the
+  6 unicycle moves, depth-3 set sensing) for one agent on a 10x10 x 8 and a 200x200 x 8 map.
 * big_map_step_s: one filter step (predict with odometry, depth-3 sensing, 3 incoming raw messages
   each) for 4 agents on a 200x200 x 8 map.
 --quick scales the runs down (for a smoke test) and says so in the output.
@@ -128,6 +130,30 @@ def bench_big_map(repeats: int = 3) -> float:
     return float(np.median(times[1:]))
 
 
+def bench_guidance(rows: int, cols: int, repeats: int = 5) -> float:
+    """Milliseconds of one information-guidance decision (massol.agent.guidance,
+    one-step lookahead over the 6 unicycle moves, depth-3 set sensing) for one
+    agent on a rows x cols x 8 map, with a belief concentrated on a few hundred states."""
+    from massol.agent.guidance import guidance_policy
+    from massol.core import motion
+    from massol.core.grid import correlated_world
+    from massol.sensors.sets import SetSensor
+
+    rng = np.random.default_rng(3)
+    world = correlated_world(rows, cols, 5, 1.5, rng)
+    model = motion.MotionModel(rows, cols, "nonholonomic")
+    policy = guidance_policy("information", model, SetSensor(world[None, None], 5, 0.6))
+    belief = rng.random((1, 1, rows, cols, 8)) ** 16
+    belief /= belief.sum()
+    legal = np.ones((1, 1, model.n_moves), bool)
+    times = []
+    for _ in range(repeats + 1):
+        t0 = time.perf_counter()
+        policy.choose(legal, np.full((1, 1), 0.5), belief, depth=3)
+        times.append(time.perf_counter() - t0)
+    return 1e3 * float(np.median(times[1:]))
+
+
 def bench_classifier(n: int = 256) -> dict:
     from massol.vision.classifier import EfficientNetLite0Classifier
     from massol.vision.datasets import longmont_pair
@@ -180,6 +206,10 @@ def main(argv=None) -> int:
               f"dissertation 300 ms, ratio {300 / out['classify_ms_per_image']:.0f}x)", flush=True)
     except ImportError as e:
         print(f"classify_ms_per_image skipped: {e} (install the vision extra)")
+    out["guidance_ms_10x10"] = bench_guidance(10, 10)
+    out["guidance_ms_200x200"] = bench_guidance(200, 200, repeats=3)
+    print(f"guidance_ms_10x10 {out['guidance_ms_10x10']:8.2f} ms, guidance_ms_200x200 {out['guidance_ms_200x200']:8.1f} ms "
+          f"(one information-guidance decision, one agent, depth-3 sensing)", flush=True)
     out["likelihood_ms_20x20"] = bench_likelihood()
     print(f"likelihood_ms_20x20 {out['likelihood_ms_20x20']:6.3f} ms (one observation against 400 tiles)", flush=True)
     out["fig3_3_sweep_s"] = bench_sweep("fig3_3", runs)

@@ -137,14 +137,14 @@ def seen_mass(pred: np.ndarray, depth: int, channel_headings: int) -> np.ndarray
     *lead, H, W, D = pred.shape
     J = 1 + 3 * depth
     offsets = adjacent_offsets(depth) if depth > 0 else None
-    out = np.zeros(tuple(lead) + (J, H, W, channel_headings))
-    heads = np.moveaxis(pred, -1, -3)  # (..., D, H, W) view
+    out = np.zeros(tuple(lead) + (J, channel_headings, H, W))  # heading-major: contiguous slices
+    heads = np.ascontiguousarray(np.moveaxis(pred, -1, -3))  # (..., D, H, W)
     for j in range(J):
         for h in range(D):
-            dst = out[..., j, :, :, h if channel_headings > 1 else 0]
+            dst = out[..., j, h if channel_headings > 1 else 0, :, :]
             dr, dc = (0, 0) if j == 0 else offsets[h, j - 1]
             add_shifted(dst, heads[..., h, :, :], int(dr), int(dc))
-    return out.reshape(tuple(lead) + (J, H * W, channel_headings))
+    return np.moveaxis(out, -3, -1).reshape(tuple(lead) + (J, H * W, channel_headings))
 
 
 def reading_information(pred: np.ndarray, channel: ReadingChannel, depth: int) -> np.ndarray:
