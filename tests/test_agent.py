@@ -34,6 +34,11 @@ CASES = {
                                     truth_sigma=0.06, truth_outlier_rate=0.1, misleading_agents=1, seed=8),
     "exact-odometry": Scenario(p=0.6, agents=2, runs=3, steps=20, motion="nonholonomic", odometry_accuracy=0.8,
                                odometry_model="exact", adjacent_depth=1, broadcast="raw", seed=10),
+
+    "guidance-information": Scenario(p=0.6, agents=2, runs=3, steps=16, motion="nonholonomic", odometry_accuracy=0.9,
+                                     adjacent_depth=2, broadcast="raw", world_kind="correlated", seed=7,
+                                     guidance="information"),
+    "guidance-cooperative": Scenario(p=0.7, agents=3, runs=2, steps=14, seed=8, drop_rate=0.2, guidance="cooperative"),
 }
 
 

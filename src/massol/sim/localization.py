@@ -24,6 +24,7 @@ import numpy as np
 
 from massol.agent import steps
 from massol.agent.agent import Agent
+from massol.agent.guidance import Heard
 from massol.cooperation.rings import RingGeometry
 from massol.core.filter import uniform_belief
 from massol.sim.flight import Flight, filter_ranging, misleading_beliefs
@@ -49,10 +50,10 @@ def run_batched(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str
                 record: bool = False) -> ChunkResult:
     """All runs and agents of the chunk as leading array axes."""
     R, K, T = len(run_ids), sc.agents, sc.steps
-    fl = Flight(sc, run_ids)
-    model, D = fl.model, fl.model.headings
     runs = world_model.runs(run_ids)
     sensor, broadcast = runs.sensor(), runs.broadcast()
+    fl = Flight(sc, run_ids, sensor=sensor)
+    model, D = fl.model, fl.model.headings
     geometry = RingGeometry(sc.rows, sc.cols)
     ranging = filter_ranging(sc)
     belief = uniform_belief((R, K) + model.shape)
@@ -62,8 +63,9 @@ def run_batched(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str
     metrics = LocalizationMetrics(R, K, T, sc.rows, sc.cols, D)
     conflicts = 0
     recorded = {"belief": [], "position": [], "heading": []} if record else None
+    heard = None  # the messages of the previous step, for the cooperative guidance
     for t in range(T):
-        moves = fl.move(t)
+        moves = fl.move(t, belief, heard)
         belief = steps.predict(belief, model, fl.odometry(moves, t), sc.odometry_accuracy, sc.odometry_model)
         depth, tr, tc, on_map, u = fl.seen(t)
         observation = runs.observe(tr, tc, on_map, fl.state.heading, u, depth)
@@ -77,7 +79,8 @@ def run_batched(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str
                 lies = misleading_beliefs(sc, fl.state)
                 q[:, fl.misleading] = broadcast.tile_distribution(broadcast.build(lies, lies))[:, fl.misleading]
             distances = fl.ranges(t)
-            rr, kk, hh = np.nonzero(fl.received(t))
+            heard = Heard(q, fl.received(t))
+            rr, kk, hh = np.nonzero(heard.received)
             if len(rr):
                 evidence = steps.ring_evidence(q.reshape((R * K,) + q.shape[2:]), distances[rr, kk, hh], ranging,
                                                geometry, ring_method, source=rr * K + hh)
@@ -104,16 +107,18 @@ def run_online(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str 
     parts, pooled, series, conflicts = [], [], [], 0
     geometry = RingGeometry(sc.rows, sc.cols)
     for run in run_ids:
-        fl = Flight(sc, np.array([run]), block=1)  # step-by-step draws: the same numbers as the batched blocks
         world = world_model.runs(np.array([run]))
+        # step-by-step draws: the same numbers as the batched blocks
+        fl = Flight(sc, np.array([run]), block=1, sensor=world.sensor())
         agents = [Agent(fl.model, world.sensor(0), world.broadcast(0), filter_ranging(sc),
                         odometry_accuracy=sc.odometry_accuracy, odometry_model=sc.odometry_model,
                         trust=sc.trust, trust_forgetting=sc.trust_forgetting, repeats=sc.repeats,
                         on_conflict=sc.on_conflict,
                         ring_method=ring_method, geometry=geometry) for _ in range(K)]
         metrics = LocalizationMetrics(1, K, T, sc.rows, sc.cols, fl.model.headings)
+        heard = None
         for t in range(T):
-            moves = fl.move(t)
+            moves = fl.move(t, np.stack([a.belief for a in agents])[None], heard)
             reported = fl.odometry(moves, t)
             depth, tr, tc, on_map, u = fl.seen(t)
             observation = world.observe(tr, tc, on_map, fl.state.heading, u, depth)
@@ -127,6 +132,7 @@ def run_online(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str 
                     kind = world.broadcast(0)
                     messages = [kind.build(lies[h], lies[h]) if fl.misleading[h] else m for h, m in enumerate(messages)]
                 distances, received = fl.ranges(t), fl.received(t)
+                heard = Heard(np.stack([agents[0].broadcast.tile_distribution(m) for m in messages])[None], received)
                 for k, agent in enumerate(agents):
                     for h in range(K):
                         if received[0, k, h]:

@@ -26,6 +26,7 @@ import numpy as np
 
 from massol.errors import MassolError
 
+from massol.agent.guidance import GUIDANCE_POLICIES
 from massol.cooperation.messages import BROADCAST_MODES
 from massol.cooperation.rings import NOISE_MODELS
 from massol.core.filter import CONFLICT_POLICIES
@@ -126,6 +127,9 @@ class Scenario:
     radio_range_limit: float | None = None
     radio_window: float = 0.01
 
+    # [guidance]
+    guidance: str = "random"
+
     @property
     def headings(self) -> int:
         return 1 if self.motion == "free" else 8
@@ -198,6 +202,8 @@ _KEYS: dict[str, tuple[str, str, str]] = {
     "radio.reorder": ("radio_reorder", "float", "a probability in [0, 1]"),
     "radio.range_limit": ("radio_range_limit", "float", "a number > 0 (tiles); omit for no limit"),
     "radio.window": ("radio_window", "float", "a number of seconds >= 0 a step stays open for late messages"),
+
+    "guidance.policy": ("guidance", "str", f"one of {GUIDANCE_POLICIES}"),
 }
 SECTIONS = sorted({k.split(".")[0] for k in _KEYS if "." in k})
 
@@ -457,6 +463,12 @@ def validate_scenario(sc: Scenario) -> Scenario:
             _fail(key, getattr(sc, _KEYS[key][0]))
     if sc.radio_range_limit is not None and not sc.radio_range_limit > 0:
         _fail("radio.range_limit", sc.radio_range_limit)
+
+    if sc.guidance not in GUIDANCE_POLICIES:
+        _fail("guidance.policy", sc.guidance)
+    if sc.guidance != "random" and sc.task != "localization":
+        raise ConfigError(f"key 'guidance.policy' = {sc.guidance!r} needs task = 'localization' "
+                          "(the policy flies on the agents' beliefs; the landing task keeps none)")
     return sc
 
 
