@@ -138,7 +138,7 @@ def cmd_map_build(args) -> int:
     if args.onnx and not args.labels:
         raise ConfigError("--onnx needs --labels FILE (one category name per line)")
     classifier = classifier_for(onnx=args.onnx, labels=args.labels, places365=args.places365,
-                                caffe=tuple(args.caffe) if args.caffe else None)
+                                caffe=tuple(args.caffe) if args.caffe else None, name=args.classifier)
     m = build_map_file(args.image, rows, cols, args.out, classifier, like=args.like, headings=not args.no_headings)
     print(f"wrote {args.out}: {rows}x{cols} tiles" + (f" of {m.tile_size_m:.1f} m" if m.tile_size_m else "")
           + f", {len(m.categories)} categories ({m.classifier}); most present: {', '.join(most_present(m))}")
@@ -148,8 +148,10 @@ def cmd_map_build(args) -> int:
 def cmd_map_show(args) -> int:
     from massol.app.maps import show_map
 
-    show_map(args.map, args.out, top=args.top)
-    print(f"wrote {args.out}")
+    if args.out is None and args.json is None:
+        raise ConfigError("give --out PNG and/or --json OUT")
+    show_map(args.map, args.out, top=args.top, json_out=_optional_path(args.json))
+    print("wrote " + " and ".join(str(p) for p in (args.out, args.json) if p))
     return 0
 
 
@@ -258,10 +260,13 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--places365", help="classify with a CSAIL Places365 ResNet-18 checkpoint (.pth.tar)")
     b.add_argument("--caffe", nargs=2, metavar=("PROTOTXT", "CAFFEMODEL"),
                    help="classify with a Caffe network through OpenCV (e.g. the Places205 release)")
+    b.add_argument("--classifier", choices=("imagenet", "landcover"), default="imagenet",
+                   help="built-in classifier: imagenet (default, EfficientNet-Lite0) or landcover (terrain classes)")
     b.set_defaults(func=cmd_map_build)
     sh = msub.add_parser("show", help="draw the top categories of every tile")
     sh.add_argument("map")
-    sh.add_argument("--out", required=True, help="PNG to write")
+    sh.add_argument("--out", help="PNG to write")
+    sh.add_argument("--json", help="write {categories, probs (rows x cols x C), bounds, crs} here")
     sh.add_argument("--top", type=int, default=1, help="categories per tile (default 1)")
     sh.set_defaults(func=cmd_map_show)
     ev = msub.add_parser("evaluate", help="recall and likelihood quality of queries against a map")

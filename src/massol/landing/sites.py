@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-BUILTIN_TABLES = ("places205", "places365", "imagenet1k")
+BUILTIN_TABLES = ("places205", "places365", "imagenet1k", "landcover")
 
 
 class LandingError(MassolError):

@@ -132,14 +132,39 @@ def draw_entropy(curves: dict, axes=None, title: str = ""):
     return fig
 
 
-def plot_semantic_map(m, path: str | Path, top: int = 1) -> Path:
+def plot_semantic_map(m, path: str | Path, top: int = 1, background=None) -> Path:
     """Figures 5-1/5-2 analogue: each tile coloured by its top category,
     labelled with its ``top`` categories and their probabilities, beside the
-    map-wide mean of the most present categories."""
-    return _save(draw_semantic_map(m, top=top), path, dpi=100)
+    map-wide mean of the most present categories.  ``background``: the map's
+    imagery, ``(h, w, 3)`` uint8, drawn under a translucent class layer with a legend."""
+    return _save(draw_semantic_map(m, top=top, background=background), path, dpi=100)
 
 
-def draw_semantic_map(m, top: int = 1, axes=None):
+CLASS_COLOURS = {"water": "#1f6fd6", "trees": "#0b6b1f", "grass": "#8fd14f", "bare soil": "#b5834a",
+                 "road": "#7a7a7a", "building": "#e0312b", "shadow": "#222222"}
+
+
+def _class_layer(m, background, a1):
+    """Imagery under a translucent layer of each tile's top category, with a legend."""
+    import numpy as np
+    from matplotlib.colors import to_rgb
+    from matplotlib.patches import Patch
+
+    best = m.probs.argmax(axis=-1)
+    present = [int(i) for i in np.unique(best)]
+    cmap = _pyplot().get_cmap("tab20")
+    colour = {i: to_rgb(CLASS_COLOURS.get(m.categories[i], cmap(k % 20))) for k, i in enumerate(present)}
+    layer = np.zeros(best.shape + (4,))
+    for i in present:
+        layer[best == i] = (*colour[i], 0.45)
+    extent = (-0.5, m.cols - 0.5, m.rows - 0.5, -0.5)
+    a1.imshow(background, extent=extent, interpolation="bilinear")
+    a1.imshow(layer, extent=extent, interpolation="nearest")
+    a1.legend(handles=[Patch(color=colour[i], label=m.categories[i][:24]) for i in present],
+              loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, framealpha=0.9)
+
+
+def draw_semantic_map(m, top: int = 1, axes=None, background=None):
     """The two panels of :func:`plot_semantic_map` into ``axes`` (a pair; a new
     figure when None); returns the figure."""
     import numpy as np
@@ -149,12 +174,18 @@ def draw_semantic_map(m, top: int = 1, axes=None):
     a1, a2 = axes
     probs = m.probs
     best = probs.argmax(axis=-1)
-    uniq, idx = np.unique(best, return_inverse=True)
-    a1.imshow(idx.reshape(best.shape), cmap="tab20", interpolation="nearest")
+    if background is not None:
+        _class_layer(m, background, a1)
+        top = 0 if top <= 1 else top
+    else:
+        uniq, idx = np.unique(best, return_inverse=True)
+        a1.imshow(idx.reshape(best.shape), cmap="tab20", interpolation="nearest")
     size = max(4, 9 - max(m.rows, m.cols) // 3)
     for r in range(m.rows):
         for c in range(m.cols):
             order = np.argsort(-probs[r, c])[:top]
+            if not len(order):
+                continue
             a1.text(c, r, "\n".join(f"{m.categories[i][:12]} {probs[r, c, i]:.2f}" for i in order),
                     ha="center", va="center", fontsize=size)
     a1.set_title(f"top categories per tile ({m.classifier})")
