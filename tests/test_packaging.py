@@ -40,6 +40,7 @@ def _installed(rel: str):
     "landing/places205.toml",
     "landing/places365.toml",
     "landing/imagenet1k.toml",
+    "landing/landcover.toml",
     "places205_categories.txt",
     "places365_categories.txt",
 ])
@@ -49,6 +50,13 @@ def test_named_data_file_is_installed(rel):
         tomllib.loads(text)
     else:
         assert text.split(), f"massol/data/{rel} is empty {_where()}"
+
+
+def test_landcover_weights_are_installed():
+    import numpy as np
+
+    with _installed("landcover/landcover.npz").open("rb") as f, np.load(f) as z:
+        assert {"mean", "std", "w1", "b1", "w2", "b2", "classes"} <= set(z.files), f"landcover.npz incomplete {_where()}"
 
 
 def test_every_repository_config_is_installed():

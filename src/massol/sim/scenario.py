@@ -29,7 +29,7 @@ from massol.core.motion import MOTION_KINDS, MOVE_SETS
 from massol.sensors.adjacent import MAX_ADJACENT_DEPTH, SCHEDULES
 
 WORLD_KINDS = ("uniform", "correlated", "homogeneous", "semantic")
-DESCRIPTOR_CHOICES = ("probs", "embedding")
+DESCRIPTOR_CHOICES = ("probs", "embedding", "landcover")
 DISTANCE_CHOICES = ("euclidean", "hellinger", "cosine")
 LIKELIHOOD_CHOICES = ("inverse", "exponential")
 

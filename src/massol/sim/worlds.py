@@ -114,17 +114,35 @@ class DescriptorWorldModel:
         return DescriptorRuns(self.world, len(run_ids))
 
 
+def uses_landcover(sc: Scenario) -> bool:
+    """Whether a semantic scenario wants land-cover maps: ``sensing.descriptor = "landcover"``
+    (the land-cover composition of each view) or ``landing.weights = "landcover"``."""
+    return sc.descriptor == "landcover" or sc.landing_weights == "landcover"
+
+
 def load_semantic_maps(sc: Scenario):
     """(map, [query maps]) of a semantic scenario."""
+    landcover = uses_landcover(sc)
     if sc.semantic_map == "longmont" and not sc.semantic_queries:
         from massol.vision.datasets import longmont_maps
 
-        world_map, queries = longmont_maps(sc.rows, sc.cols)
+        clf = None
+        if landcover:
+            from massol.vision.landcover import LandcoverClassifier
+
+            clf = LandcoverClassifier()
+        world_map, queries = longmont_maps(sc.rows, sc.cols, classifier=clf)
     else:
         from massol.world.semantic_map import load_map
 
         world_map = load_map(sc.semantic_map)
         queries = [load_map(q) for q in sc.semantic_queries]
+    if landcover:
+        from massol.vision.spectral import CLASSES
+
+        if any(tuple(m.categories) != CLASSES for m in [world_map, *queries]):
+            raise ConfigError("sensing.descriptor / landing.weights = 'landcover' need maps built with "
+                              "massol map build --classifier landcover")
     if (world_map.rows, world_map.cols) != (sc.rows, sc.cols):
         raise ConfigError(f"key 'world.rows'/'world.cols' say {sc.rows}x{sc.cols} but the map is "
                           f"{world_map.rows}x{world_map.cols}")
@@ -136,7 +154,8 @@ def descriptor_world(sc: Scenario) -> DescriptorWorld:
     from massol.sensors.descriptor_world import build_descriptor_world
 
     world_map, queries = load_semantic_maps(sc)
-    return build_descriptor_world(world_map, queries, sc.descriptor, sc.distance, sc.likelihood, sc.heading_aware,
+    kind = "probs" if sc.descriptor == "landcover" else sc.descriptor  # the land-cover composition
+    return build_descriptor_world(world_map, queries, kind, sc.distance, sc.likelihood, sc.heading_aware,
                                   sc.tau, sc.ann_candidates)
 
 
