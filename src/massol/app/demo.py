@@ -85,6 +85,18 @@ def run_demo(out_dir: str | Path = "massol-demo", runs: int = 200, real_runs: in
     lines += [f"## {LANDING_EXPERIMENT}: landing scores shared by Algorithm 2, {real_runs} runs\n",
               exp.sweep.base.description.replace("\n", " ") + "\n", exp.format_table(markdown=True), ""]
 
+    say("4/6 land-cover map of Longmont (terrain classes from true colour) and its landing map ...")
+    from massol.vision.landcover import LandcoverClassifier
+
+    lc_map, _ = longmont_maps(10, 10, classifier=LandcoverClassifier())
+    sat_rgb = longmont_pair().satellite.rgb
+    files.append(plot_semantic_map(lc_map, out / "landcover_map.png", background=sat_rgb))
+    lc_w, _, _ = load_weights("landcover").vector(lc_map.categories)
+    files.append(plot_landing_map(goodness(lc_map.probs, lc_w), out / "landcover_landing_map.png", background=sat_rgb,
+                                  title="landing goodness, land-cover classes (10x10)"))
+    lines += ["## Land cover (docs/terrain.md)\n", "`landcover_map.png`: each tile's most probable terrain class over the "
+              "WorldView-3 image; `landcover_landing_map.png`: its landing goodness (table `landcover`).\n"]
+
     say("5/6 animation of four agents' beliefs ...")
     sc = replace(builtin_sweep("ch5_real_10x10").base, agents=4, steps=120)
     files.append(belief_animation(trace(sc), out / "beliefs.gif", background=longmont_pair().satellite.rgb, every=3,

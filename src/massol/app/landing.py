@@ -52,7 +52,9 @@ def landing_map(map_file: str | Path, out: str | Path, weights: str | Path = "im
     g = goodness(m.probs, w)
     from massol.report.plots import plot_landing_map
 
-    plot_landing_map(g, out, title=f"landing goodness, {m.rows}x{m.cols}, {table.name}")
+    from massol.app.maps import map_background
+
+    plot_landing_map(g, out, title=f"landing goodness, {m.rows}x{m.cols}, {table.name}", background=map_background(m))
     flat_probs = m.probs.reshape(-1, len(m.categories))
     best = [{"row": int(i // m.cols), "col": int(i % m.cols), "goodness": float(g.ravel()[i]),
              "top_categories": [m.categories[j] for j in np.argsort(-flat_probs[i])[:3]]}

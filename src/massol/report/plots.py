@@ -243,12 +243,14 @@ def _belief_alpha(b):
     return np.clip(b / max(float(b.max()), 1e-300), 0.0, 1.0) * 0.85
 
 
-def plot_landing_map(g, path: str | Path, title: str = "") -> Path:
-    """Figure 6-1 analogue: lighter tiles are better landing sites; ranks written in."""
-    return _save(draw_landing_map(g, title=title), path, dpi=100)
+def plot_landing_map(g, path: str | Path, title: str = "", background=None) -> Path:
+    """Figure 6-1 analogue: lighter tiles are better landing sites; ranks written in.
+    ``background``: the map's imagery ``(h, w, 3)`` uint8, drawn under a translucent
+    red (bad) to green (good) goodness layer."""
+    return _save(draw_landing_map(g, title=title, background=background), path, dpi=100)
 
 
-def draw_landing_map(g, ax=None, title: str = ""):
+def draw_landing_map(g, ax=None, title: str = "", background=None):
     """:func:`plot_landing_map` into ``ax`` (a new figure when None); returns the figure."""
     import numpy as np
 
@@ -258,7 +260,12 @@ def draw_landing_map(g, ax=None, title: str = ""):
     g = np.asarray(g)
     ranks = np.empty(g.size, int)
     ranks[np.argsort(-g.ravel())] = np.arange(1, g.size + 1)
-    im = ax.imshow(g, cmap="gray", interpolation="nearest")
+    if background is not None:
+        extent = (-0.5, g.shape[1] - 0.5, g.shape[0] - 0.5, -0.5)
+        ax.imshow(background, extent=extent, interpolation="bilinear")
+        im = ax.imshow(g, cmap="RdYlGn", vmin=0.0, vmax=1.0, alpha=0.5, extent=extent, interpolation="nearest")
+    else:
+        im = ax.imshow(g, cmap="gray", interpolation="nearest")
     if g.size <= 400:
         for (r, c), v in np.ndenumerate(ranks.reshape(g.shape)):
             ax.text(c, r, str(v), ha="center", va="center", fontsize=7, color="red")
