@@ -230,3 +230,34 @@ def test_landcover_landing_table_weights_every_class():
     assert value["grass"] >= value["bare soil"] > value["road"] > value["trees"] == value["water"] == value["building"]
     pure = np.eye(len(sp.CLASSES))
     assert goodness(pure, w).argmax() == sp.CLASSES.index("grass")
+
+
+def test_landcover_descriptor_scenario_needs_landcover_maps_and_localizes(tmp_path):
+    from massol.app.maps import build_map_file
+    from massol.sim.harness import simulate
+    from massol.sim.scenario import ConfigError, parse_sweep
+    from massol.sim.worlds import descriptor_world
+
+    rng = np.random.default_rng(5)
+    # a 4x4 patchwork of terrain-like colours (grass, trees, asphalt, roof, water), so tiles differ
+    colours = np.array([[90, 140, 60], [30, 70, 30], [110, 110, 115], [200, 190, 185], [30, 50, 80]])
+    cells = colours[rng.integers(0, len(colours), size=(8, 8))]
+    img = np.repeat(np.repeat(cells, 16, 0), 16, 1).transpose(2, 0, 1) * 10 + rng.integers(0, 60, size=(3, 128, 128))
+    tif = _geotiff(tmp_path / "t.tif", img)
+    m = tmp_path / "m.npz"
+    build_map_file(tif, 4, 4, m, classifier=LandcoverClassifier())
+    raw = {"p": 1.0, "agents": 1, "runs": 10, "steps": 20, "world": {"kind": "semantic", "map": str(m), "queries": [str(m)],
+           "rows": 4, "cols": 4}, "motion": {"model": "nonholonomic"},
+           "sensing": {"descriptor": "landcover", "likelihood": "exponential"}, "cooperation": {"broadcast": "raw"}}
+    sc = parse_sweep(raw).base
+    assert descriptor_world(sc) is not None
+    assert simulate(sc).summary()["fraction_correct_tile"] > 1 / 16  # identical views: better than chance
+    other = tmp_path / "o.npz"
+    from massol.world.semantic_map import SemanticMap, load_map
+
+    lm = load_map(m)
+    SemanticMap(probs=lm.probs, categories=tuple(f"c{i}" for i in range(len(sp.CLASSES))), classifier="x",
+                heading_probs=lm.heading_probs).save(other)
+    bad = parse_sweep({**raw, "world": {**raw["world"], "map": str(other), "queries": [str(other)]}}).base
+    with pytest.raises(ConfigError, match="classifier landcover"):
+        descriptor_world(bad)
