@@ -154,8 +154,11 @@ def descriptor_world(sc: Scenario) -> DescriptorWorld:
     from massol.sensors.descriptor_world import build_descriptor_world
 
     world_map, queries = load_semantic_maps(sc)
-    kind = "probs" if sc.descriptor == "landcover" else sc.descriptor  # the land-cover composition
-    return build_descriptor_world(world_map, queries, kind, sc.distance, sc.likelihood, sc.heading_aware,
+    if sc.descriptor == "landcover":  # the land-cover composition: the probabilities of land-cover maps
+        from dataclasses import replace
+
+        sc = replace(sc, descriptor="probs")
+    return build_descriptor_world(world_map, queries, sc.descriptor, sc.distance, sc.likelihood, sc.heading_aware,
                                   sc.tau, sc.ann_candidates)
 
 
