@@ -168,6 +168,8 @@ def test_reports_and_envelopes_survive_the_wire():
 def test_every_shipped_message_fits_in_64_bytes():
     """The largest broadcast each shipped configuration can make (the deepest adjacent sensing)."""
     for name in builtin_names():
+        if name.startswith("fly_"):
+            continue  # continuous flights (massol fly) broadcast through their own radio, not massol swarm
         sweep = load_scenario(name)
         for _, sc in (sweep.points() or [({}, sweep.base)]):
             n = 1 + 3 * sc.adjacent_depth
