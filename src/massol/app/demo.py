@@ -11,13 +11,13 @@ per experiment.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
 from massol.app.experiments import Experiment, builtin_sweep, run_experiment
 from massol.app.maps import DEMO_EVALUATION_METRICS, format_evaluation
+from massol.files import write_json, write_text
 
 REAL_EXPERIMENTS = ("ch5_real_10x10", "ch5_real_best_10x10")
 LANDING_EXPERIMENT = "ch6_real_10x10"
@@ -66,7 +66,7 @@ def run_demo(out_dir: str | Path = "massol-demo", runs: int = 200, real_runs: in
 
     say("2/6 judging the map: descriptor x distance x likelihood x matching ...")
     rows = evaluate_queries(world_map, queries[0])
-    (out / "map_evaluation.json").write_text(json.dumps(rows, indent=1))
+    write_json(out / "map_evaluation.json", rows)
     files.append(out / "map_evaluation.json")
     lines += ["## Map evaluation (WorldView-2 multispectral queries against the WorldView-3 map, 10x10)\n",
               format_evaluation(rows, DEMO_EVALUATION_METRICS, markdown=True), ""]
@@ -96,7 +96,7 @@ def run_demo(out_dir: str | Path = "massol-demo", runs: int = 200, real_runs: in
               exp.format_table(markdown=True), ""]
 
     report = out / "report.md"
-    report.write_text("\n".join(lines))
+    write_text(report, "\n".join(lines))
     files.append(report)
     return DemoResult(out, report, experiments, tuple(files))
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -11,6 +10,7 @@ import numpy as np
 
 from massol.analysis.entropy import p_curves, read_environment, summarize_curves
 from massol.errors import MassolError
+from massol.files import write_json
 from massol.sim.scenario import ConfigError
 
 
@@ -70,8 +70,7 @@ def entropy_analysis(env_file: str | Path, agent_k: tuple[int, int], agent_h: tu
     payload = {**curves, "summary": summary, "agent_k": [agent_k[0] + 1, agent_k[1] + 1],
                "agent_h": [agent_h[0] + 1, agent_h[1] + 1], "environment": labels.tolist()}
     if json_out is not None:
-        Path(json_out).parent.mkdir(parents=True, exist_ok=True)
-        Path(json_out).write_text(json.dumps(payload, indent=1))
+        write_json(json_out, payload)
     if plot is not None:
         from massol.report.plots import plot_entropy
 

@@ -7,7 +7,6 @@ here sniffs result keys.  Printing is left to the caller: an
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 import tomllib
@@ -19,6 +18,7 @@ from typing import Any, Callable, Iterator
 
 import massol.sim.sweep as sim_sweep
 from massol.core.metrics import TABLE_METRICS
+from massol.files import write_json
 from massol.report.plots import format_table, plot_metrics
 from massol.sim.scenario import ConfigError, Sweep, load_sweep, parse_sweep
 
@@ -128,9 +128,7 @@ class Experiment:
         """Write the JSON results and one PNG per table metric; returns the files written."""
         written = []
         if json_out is not None:
-            json_out = Path(json_out)
-            json_out.parent.mkdir(parents=True, exist_ok=True)
-            json_out.write_text(json.dumps(self.payload, indent=1))
+            json_out = write_json(json_out, self.payload)
             written.append(json_out)
         if plot_dir is not None:
             written += plot_metrics(self.rows, self.table_keys, plot_dir, title=self.title, metrics=self.table.metrics)

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from massol.files import write_json
 from massol.landing.sites import LandingError, Parafoil, choose_site, goodness, load_weights
 from massol.world.semantic_map import check_probability_rows, load_map
 
@@ -74,7 +74,7 @@ def landing_map(map_file: str | Path, out: str | Path, weights: str | Path = "im
         payload["rank_correlation_with_finer"] = float(spearmanr(averaged.ravel(), g.ravel()).statistic)
         finer_shape = (fine.rows, fine.cols)
     if json_out is not None:
-        Path(json_out).write_text(json.dumps(payload, indent=1))
+        write_json(json_out, payload)
     return LandingMap(payload, (m.rows, m.cols), finer_shape)
 
 
@@ -126,5 +126,5 @@ def choose_landing_site(altitude: float, sink_rate: float = 4.0, glide_ratio: fl
     out = {"frame": frame, "glide_distance_m": para.glide_distance_m, "decision": why,
            "site": None if site is None else {**site.__dict__, "reasons": [list(r) for r in site.reasons]}}
     if json_out is not None:
-        Path(json_out).write_text(json.dumps(out, indent=1))
+        write_json(json_out, out)
     return out

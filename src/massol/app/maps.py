@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any, Sequence
 
+from massol.files import write_json
 from massol.report.plots import format_table, plot_semantic_map
 from massol.world.semantic_map import MapError, SemanticMap, load_map
 
@@ -68,7 +68,7 @@ def evaluate_map(map_file: str | Path, queries_file: str | Path, json_out: str |
 
     rows = evaluate_queries(load_map(map_file), load_map(queries_file))
     if json_out is not None:
-        Path(json_out).write_text(json.dumps(rows, indent=1))
+        write_json(json_out, rows)
     return rows
 
 

@@ -199,10 +199,13 @@ def belief_animation(trace: dict, path: str | Path, background=None, every: int 
 
     anim = FuncAnimation(fig, draw, frames=frames, blit=False)
     fig.set_dpi(80)
+    from massol.files import write_with
+
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    anim.save(path, writer=PillowWriter(fps=fps))
-    plt.close(fig)
+    try:  # atomically (massol.files)
+        write_with(path, lambda tmp: anim.save(tmp, writer=PillowWriter(fps=fps)), "animation")
+    finally:
+        plt.close(fig)
     return path
 
 
@@ -247,9 +250,12 @@ def _pyplot():
 
 
 def _save(fig, path: str | Path, dpi: int) -> Path:
+    from massol.files import write_with
+
     fig.tight_layout()
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=dpi)
-    _pyplot().close(fig)
+    try:  # atomically: a temporary file in the same folder, then os.replace (massol.files)
+        write_with(path, lambda tmp: fig.savefig(tmp, dpi=dpi, format=path.suffix[1:].lower() or "png"), "plot")
+    finally:
+        _pyplot().close(fig)
     return path

@@ -78,6 +78,10 @@ def simulate_many(scenarios: list[Scenario], chunk: int | None = None,
     """
     if engine not in ENGINES:
         raise ConfigError(f"engine must be one of {ENGINES}, got {engine!r}")
+    from massol.sim.memory import check_scenario_memory
+
+    for sc in scenarios:  # refuse, before any work, a point that would not fit in memory
+        check_scenario_memory(sc, workers, chunk or default_chunk(sc))
     tasks = [task_of(sc) for sc in scenarios]
     for sc, task in zip(scenarios, tasks):
         if engine not in task.engines:

@@ -17,6 +17,7 @@ from __future__ import annotations
 from massol.errors import MassolError
 
 import itertools
+import math
 import tomllib
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -32,6 +33,12 @@ WORLD_KINDS = ("uniform", "correlated", "homogeneous", "semantic")
 DESCRIPTOR_CHOICES = ("probs", "embedding")
 DISTANCE_CHOICES = ("euclidean", "hellinger", "cosine")
 LIKELIHOOD_CHOICES = ("inverse", "exponential")
+
+
+# Upper bounds of the counts (validate_scenario); memory is checked separately, per run (massol.sim.memory).
+LIMITS = {"agents": 1000, "runs": 10**7, "steps": 10**6, "world.rows": 10**4, "world.cols": 10**4,
+          "sensing.ann_candidates": 10**6}
+MAX_TILES = 10**7
 
 
 class ConfigError(MassolError):
@@ -240,8 +247,8 @@ def _coerce(key: str, kind: str, allowed: str, v: Any) -> Any:
             raise bad
         return v
     if kind == "float":
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise bad
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise bad  # NaN and infinity are never a meaningful knob (inf would also slip past range checks)
         return float(v)
     if kind == "bool":
         if not isinstance(v, bool):
@@ -353,6 +360,17 @@ def validate_scenario(sc: Scenario) -> Scenario:
     for key, attr in [("cooperation.silent_agents", "silent_agents"), ("cooperation.late_agents", "late_agents")]:
         if not 0 <= getattr(sc, attr) <= sc.agents:
             raise ConfigError(f"key '{key}' must be an integer in 0..agents (= {sc.agents}), got {getattr(sc, attr)}")
+    if sc.silent_agents + sc.late_agents > sc.agents:
+        raise ConfigError(f"keys 'cooperation.silent_agents' ({sc.silent_agents}) + 'cooperation.late_agents' "
+                          f"({sc.late_agents}) exceed agents (= {sc.agents}); an agent is silent or late, not both")
+    for key, limit in LIMITS.items():  # upper bounds: beyond these a run is a typo, not an experiment
+        if getattr(sc, _KEYS[key][0]) > limit:
+            raise ConfigError(f"key '{key}' must be at most {limit}, got {getattr(sc, _KEYS[key][0])}")
+    if sc.correlation_length > max(sc.rows, sc.cols):
+        raise ConfigError(f"key 'world.correlation_length' must be at most the map's longer side "
+                          f"({max(sc.rows, sc.cols)} tiles; longer gives one patch), got {sc.correlation_length}")
+    if sc.rows * sc.cols > MAX_TILES:
+        raise ConfigError(f"keys 'world.rows' x 'world.cols' = {sc.rows * sc.cols} tiles; at most {MAX_TILES}")
     for key, attr in [("cooperation.silent_after", "silent_after"), ("cooperation.join_after", "join_after")]:
         if not 0 <= getattr(sc, attr) <= 1:
             _fail(key, getattr(sc, attr))

@@ -86,8 +86,9 @@ class SemanticMap:
         return arr
 
     def save(self, path: str | Path) -> Path:
+        from massol.files import save_npz
+
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
         header = {"format": FORMAT, "categories": list(self.categories), "classifier": self.classifier,
                   "tile_size_m": self.tile_size_m, "bounds": self.bounds, "crs": self.crs, "source": self.source,
                   "notes": self.notes}
@@ -95,10 +96,8 @@ class SemanticMap:
         for name in ("embedding", "heading_probs", "heading_embedding"):
             if getattr(self, name) is not None:
                 arrays[name] = getattr(self, name)
-        tmp = path.with_name(path.name + ".tmp.npz")
-        np.savez_compressed(tmp, header=np.array(json.dumps(header)), **arrays)
-        tmp.replace(path)  # never leave a half-written map where a good one was
-        return path
+        # atomically: never leave a half-written map (or a temporary file) where a good one was
+        return save_npz(path, "semantic map", header=np.array(json.dumps(header)), **arrays)
 
 
 def validate_map(m: SemanticMap) -> None:
