@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 from massol.files import write_json
 from massol.report.plots import format_table, plot_semantic_map
@@ -32,21 +32,33 @@ def classifier_for(onnx: str | None = None, labels: str | None = None, places365
 
 
 def build_map_file(image: str | Path, rows: int, cols: int, out: str | Path, classifier=None,
-                   like: str | Path | None = None, headings: bool = True) -> SemanticMap:
+                   like: str | Path | None = None, headings: bool = True, bands: tuple[int, int, int] | None = None,
+                   announce: Callable[[str], None] | None = None) -> SemanticMap:
     """Cut ``image`` into ``rows x cols`` tiles, classify every tile and save the
-    semantic map to ``out``; ``like`` a map whose georeferenced bounds to read
-    the image by (to build queries aligned with it)."""
+    semantic map to ``out`` (atomically); ``like`` a map whose georeferenced
+    bounds (and CRS: the image is reprojected to it) to read the image by, to
+    build queries aligned with it; the image must cover those bounds.
+    ``bands`` the 1-based bands read as R, G, B (default announced);
+    ``announce(line)`` is told what was chosen (bands, reprojection, tiles
+    marked unobserved for nodata)."""
+    from massol.files import check_output_path
     from massol.vision.imagery import read_raster
     from massol.vision.mapping import build_map
 
-    bounds = None
+    check_output_path(out, (".npz",), "semantic map")
+    bounds = crs = None
     if like is not None:
         ref = load_map(like)
         if ref.bounds is None:
             raise MapError(f"{like}: that map has no georeference to copy")
-        bounds = ref.bounds
-    raster = read_raster(image, bounds=bounds)
+        bounds, crs = ref.bounds, ref.crs
+    raster = read_raster(image, bands=bands, bounds=bounds, crs=crs)
     m = build_map(raster, rows, cols, classifier if classifier is not None else classifier_for(), headings=headings)
+    if announce is not None:
+        for line in raster.notes:
+            announce(f"{image}: {line}")
+        if m.observed is not None:
+            announce(f"{image}: {int((~m.observed).sum())} of {rows * cols} tiles are mostly nodata, marked unobserved")
     m.save(out)
     return m
 

@@ -106,10 +106,34 @@ def build_descriptor_world(world_map: SemanticMap, queries: list[SemanticMap], d
     for v, q in enumerate(queries):
         qd = q.descriptor(descriptor, per_heading=True).reshape(N * 8, -1)  # (tile, heading) rows
         maps, neutral = log_likelihood_maps(qd, ref, H, W, distance, likelihood, tau, index)
+        maps, neutral = neutral_where_unobserved(maps, neutral, world_map.observed, q.observed)
         table[:, v] = maps.reshape(N, 8, H, W, Dm)
         log_neutral[:, v] = neutral.reshape(N, 8)
     desc = f"{descriptor}/{distance}/{likelihood}" + ("/heading-aware" if heading_aware else "")
     return DescriptorWorld(table, log_neutral, H, W, heading_aware, tau, desc)
+
+
+def neutral_where_unobserved(maps: np.ndarray, neutral: np.ndarray, map_observed: np.ndarray | None,
+                             query_observed: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """Unobserved tiles (mostly nodata in the imagery, :attr:`SemanticMap.observed`) carry no evidence.
+
+    ``maps`` ``(N * 8, H, W, Dm)`` log-likelihoods of the queries of every
+    tile at every heading (tile-major), ``neutral`` ``(N * 8,)``.  A map tile
+    that is unobserved gets, as a hypothesis, the neutral factor of each query
+    (the same as a hypothesis off the map); a query tile that is unobserved
+    observes nothing: its rows are flat (zero) and its neutral factor is zero.
+    Returns new arrays; unchanged when both masks are None.
+    """
+    if map_observed is None and query_observed is None:
+        return maps, neutral
+    maps, neutral = maps.copy(), neutral.copy()
+    if map_observed is not None and not map_observed.all():
+        maps[:, ~np.asarray(map_observed, bool), :] = neutral[:, None, None]
+    if query_observed is not None and not query_observed.all():
+        rows = np.repeat(~np.asarray(query_observed, bool).ravel(), 8)  # (N * 8,), tile-major then heading
+        maps[rows] = 0.0
+        neutral[rows] = 0.0
+    return maps, neutral
 
 
 def log_likelihood_maps(query: np.ndarray, reference: np.ndarray, rows: int, cols: int, distance: str,

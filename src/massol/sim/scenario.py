@@ -180,10 +180,34 @@ def load_sweep(path: str | Path, overrides: dict[str, Any] | None = None) -> Swe
         raise ConfigError(f"{path}: no such scenario file") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML: {e}") from None
+    _resolve_relative_paths(raw, path.parent)
     try:
         return parse_sweep(raw, overrides)
     except ConfigError as e:
         raise ConfigError(f"{path}: {e}") from None
+
+
+DATASET_NAMES = ("longmont",)
+
+
+def _resolve_relative_paths(raw: dict[str, Any], folder: Path) -> None:
+    """Map and query paths in a scenario file (``world.map``, ``world.queries``) are
+    relative to the file's folder, not to the current one; dataset names stay."""
+    world = raw.get("world")
+    if not isinstance(world, dict):
+        return
+
+    def fix(v: Any) -> Any:
+        if isinstance(v, list):
+            return [fix(x) for x in v]
+        if isinstance(v, str) and v and v not in DATASET_NAMES:
+            p = Path(v).expanduser()
+            return str(p if p.is_absolute() else folder / p)
+        return v
+
+    for key in ("map", "queries"):
+        if key in world:
+            world[key] = fix(world[key])
 
 
 def parse_sweep(raw: dict[str, Any], overrides: dict[str, Any] | None = None) -> Sweep:

@@ -42,6 +42,78 @@ class Raster:
     crs: str | None
     pixel_m: float | None
     source: str
+    valid: np.ndarray | None = None  # (height, width) bool, False = nodata; None = every pixel valid
+    bands: tuple[int, ...] | None = None  # the 1-based bands read as R, G, B
+    notes: tuple[str, ...] = ()  # what was chosen or done silently before (default bands, reprojection)
+
+
+def parse_bands(text: str) -> tuple[int, int, int]:
+    """``"R,G,B"`` (1-based band numbers, e.g. ``"5,3,2"``) as a tuple; ImageError otherwise."""
+    try:
+        bands = tuple(int(x) for x in str(text).split(","))
+    except ValueError:
+        bands = ()
+    if len(bands) != 3 or min(bands) < 1:
+        raise ImageError(f"--bands must be three 1-based band numbers R,G,B such as 5,3,2, got {text!r}")
+    return bands  # type: ignore[return-value]
+
+
+def default_bands(count: int) -> tuple[tuple[int, int, int], str]:
+    """The bands read as R, G, B when none are chosen, and why."""
+    if count == 8:
+        return WORLDVIEW8_RGB, "8 bands read as WorldView-2/3 (red 5, green 3, blue 2)"
+    if count >= 3:
+        return (1, 2, 3), f"{count} bands, bands 1, 2, 3 read as red, green, blue"
+    return (1, 1, 1), f"{count} band(s), band 1 read as grey"
+
+
+PIXEL_BYTES = 8 * 4  # float64 per band and the working copies of the stretch
+
+
+def _check_pixels(path: Path, pixels: int, bands: int) -> None:
+    """Refuse an image whose read would not fit in memory (the header's size, before decoding)."""
+    from massol.checks import InputError, check_memory
+
+    try:
+        check_memory(pixels * bands * PIXEL_BYTES, f"reading {path} ({pixels / 1e6:.0f} Mpx)")
+    except InputError as e:
+        raise ImageError(str(e)) from None
+
+
+def _check_complete_picture(path: Path, driver: str) -> None:
+    """A truncated PNG or JPEG reads without complaint in GDAL; decode it fully with Pillow."""
+    if driver not in ("PNG", "JPEG"):
+        return
+    from PIL import Image
+
+    try:
+        with Image.open(path) as im:
+            im.load()
+    except (OSError, SyntaxError, ValueError, Image.DecompressionBombError) as e:
+        raise ImageError(f"{path}: a damaged, truncated or oversized {driver} image ({e})") from None
+
+
+def _crs(text: str, path: Path):
+    from rasterio.crs import CRS
+    from rasterio.errors import CRSError
+
+    try:
+        return CRS.from_user_input(text)
+    except CRSError as e:
+        raise ImageError(f"the map's CRS {text!r} (to read {path} in) is not a CRS rasterio knows ({e})") from None
+
+
+def _coverage_shortfall(want: tuple[float, float, float, float], have: tuple[float, float, float, float],
+                        slack: float) -> tuple[float, list[str]]:
+    """Fraction of ``want``'s area outside ``have`` (both left, bottom, right, top) and the
+    sides where ``want`` reaches out by more than ``slack`` (same units)."""
+    l, b, r, t = want
+    L, B, R, T = have
+    area = max(r - l, 0.0) * max(t - b, 0.0)
+    inter = max(min(r, R) - max(l, L), 0.0) * max(min(t, T) - max(b, B), 0.0)
+    sides = [name for name, gap in (("west", L - l), ("south", B - b), ("east", r - R), ("north", t - T))
+             if gap > slack]
+    return (1.0 - inter / area if area > 0 else 1.0), sides
 
 
 def stretch_to_uint8(bands: np.ndarray, low: float = 2.0, high: float = 98.0) -> np.ndarray:
@@ -61,57 +133,120 @@ def stretch_to_uint8(bands: np.ndarray, low: float = 2.0, high: float = 98.0) ->
 
 
 def read_raster(path: str | Path, bands: tuple[int, ...] | None = None,
-                bounds: tuple[float, float, float, float] | None = None) -> Raster:
+                bounds: tuple[float, float, float, float] | None = None, crs: str | None = None) -> Raster:
     """Read an image as RGB.
 
     Parameters
     ----------
     path : GeoTIFF, PNG or JPEG.
-    bands : 1-based band indices to use as R, G, B; default: (5, 3, 2) for
-        8-band WorldView data, (1, 2, 3) for 3- or 4-band images, the single
-        band repeated for panchromatic data.
-    bounds : read only this window (left, bottom, right, top) in the
-        raster's CRS.
+    bands : 1-based band indices to use as R, G, B; default (:func:`default_bands`,
+        announced in ``Raster.notes``): (5, 3, 2) for 8-band WorldView data,
+        (1, 2, 3) for 3- or more band images, the single band repeated for
+        panchromatic data.
+    bounds : read only this window (left, bottom, right, top), in ``crs``
+        (default: the raster's CRS).  The image must cover it (half a pixel
+        of slack); otherwise ImageError says how much is missing and where.
+    crs : the CRS of ``bounds``; an image in another CRS is reprojected to it
+        (rasterio WarpedVRT), or refused naming both CRSs.
+
+    Nodata (the file's nodata value or mask) is honoured: ``Raster.valid`` is
+    False there; an image (or window) with no valid pixel is refused.
     """
     import rasterio
-    from rasterio.errors import NotGeoreferencedWarning, RasterioIOError
+    from rasterio.errors import CRSError, NotGeoreferencedWarning, RasterioIOError
     from rasterio.windows import from_bounds
 
     path = Path(path)
     if not path.is_file():
         raise ImageError(f"{path}: no such image file")
+    if path.stat().st_size == 0:
+        raise ImageError(f"{path}: empty file, not an image")
+    notes: list[str] = []
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", NotGeoreferencedWarning)
-            with rasterio.open(path) as ds:
-                count = ds.count
-                if bands is None:
-                    bands = WORLDVIEW8_RGB if count == 8 else (1, 2, 3) if count >= 3 else (1, 1, 1)
-                if len(bands) != 3 or any(not 1 <= b <= count for b in bands):
-                    raise ImageError(f"{path}: has {count} band(s); cannot use bands {tuple(bands)} as RGB")
-                georef = ds.crs is not None and not ds.transform.is_identity
-                window = None
-                if bounds is not None:
-                    if not georef:
-                        raise ImageError(f"{path}: not georeferenced, cannot read by bounds")
-                    window = from_bounds(*bounds, transform=ds.transform).round_offsets().round_lengths()
-                data = ds.read(list(bands), window=window)
-                if georef:
-                    b = ds.window_bounds(window) if window is not None else tuple(ds.bounds)
-                    crs, pixel = ds.crs.to_string(), float(abs(ds.transform.a))
-                else:
-                    b, crs, pixel = None, None, None
-    except RasterioIOError as e:
+            with rasterio.open(path) as src:
+                if src.driver in ("PNG", "JPEG"):  # decoded whole, here and by Pillow
+                    _check_pixels(path, src.width * src.height, 3)
+                _check_complete_picture(path, src.driver)
+                ds, vrt = src, None
+                if bounds is not None and crs is not None and src.crs is not None and src.crs != _crs(crs, path):
+                    from rasterio.vrt import WarpedVRT
+
+                    try:
+                        vrt = WarpedVRT(src, crs=crs)
+                    except (CRSError, RasterioIOError, ValueError) as e:
+                        raise ImageError(f"{path}: the image is in {src.crs.to_string()} and the map in {crs}; "
+                                         f"cannot reproject between them ({e})") from None
+                    ds = vrt
+                    notes.append(f"reprojected from {src.crs.to_string()} to the map's {crs}")
+                try:
+                    count = ds.count
+                    if bands is None:
+                        bands, why = default_bands(count)
+                        notes.append(f"bands {','.join(map(str, bands))}: {why} (choose with --bands R,G,B)")
+                    bands = tuple(int(b) for b in bands)
+                    if len(bands) != 3 or any(not 1 <= b <= count for b in bands):
+                        raise ImageError(f"{path}: has {count} band(s); cannot use bands {bands} as RGB "
+                                         f"(1-based, each in 1..{count})")
+                    georef = ds.crs is not None and not ds.transform.is_identity
+                    window = None
+                    if bounds is not None:
+                        if not georef:
+                            raise ImageError(f"{path}: not georeferenced, cannot read by bounds")
+                        missing, sides = _coverage_shortfall(tuple(bounds), tuple(ds.bounds),
+                                                             slack=0.5 * abs(ds.transform.a))
+                        if sides:
+                            raise ImageError(f"{path}: the image does not cover the map's bounds: {missing:.1%} of "
+                                             f"the map's area is missing (short on the {', '.join(sides)} side"
+                                             f"{'s' if len(sides) > 1 else ''}); image bounds {tuple(round(x, 1) for x in ds.bounds)}, "
+                                             f"map bounds {tuple(round(x, 1) for x in bounds)}")
+                        window = from_bounds(*bounds, transform=ds.transform).round_offsets().round_lengths()
+                    n_pixels = (int(window.width) * int(window.height)) if window is not None else ds.width * ds.height
+                    _check_pixels(path, n_pixels, 3)
+                    data = ds.read(list(bands), window=window)
+                    mask = ds.dataset_mask(window=window) if data.size else None
+                    if georef:
+                        b = ds.window_bounds(window) if window is not None else tuple(ds.bounds)
+                        out_crs, pixel = ds.crs.to_string(), float(abs(ds.transform.a))
+                    else:
+                        b, out_crs, pixel = None, None, None
+                finally:
+                    if vrt is not None:
+                        vrt.close()
+    except (RasterioIOError, CRSError) as e:
         raise ImageError(f"{path}: not a readable image ({e})") from None
     if data.size == 0:
         raise ImageError(f"{path}: the requested window is empty")
+    valid = None if mask is None or mask.all() else mask > 0
+    if valid is not None and not valid.any():
+        raise ImageError(f"{path}: every pixel is nodata" + (" in the map's bounds" if bounds is not None else ""))
     if data.dtype == np.uint8:
         rgb = np.moveaxis(data, 0, -1).copy()
     else:
-        if not np.isfinite(data.astype(np.float64)).all():
-            raise ImageError(f"{path}: contains NaN or infinite pixels")
-        rgb = stretch_to_uint8(data)
-    return Raster(rgb=rgb, bounds=tuple(map(float, b)) if b is not None else None, crs=crs, pixel_m=pixel, source=str(path))
+        finite = np.isfinite(data.astype(np.float64))
+        if not finite[:, valid if valid is not None else slice(None)].all():
+            raise ImageError(f"{path}: contains NaN or infinite pixels (not marked nodata)")
+        data = np.where(finite, data, 0)
+        rgb = stretch_to_uint8(data if valid is None else np.where(valid, data, 0))
+    if valid is not None:
+        rgb[~valid] = 0
+    return Raster(rgb=rgb, bounds=tuple(map(float, b)) if b is not None else None, crs=out_crs, pixel_m=pixel,
+                  source=str(path), valid=valid, bands=bands, notes=tuple(notes))
+
+
+def tile_valid_fraction(valid: np.ndarray | None, rows: int, cols: int) -> np.ndarray:
+    """Fraction of valid (not nodata) pixels in each of the ``rows x cols`` tiles, ``(rows, cols)``."""
+    if valid is None:
+        return np.ones((rows, cols))
+    H, W = valid.shape
+    ys = np.round(np.arange(rows + 1) * H / rows).astype(int)
+    xs = np.round(np.arange(cols + 1) * W / cols).astype(int)
+    csum = np.pad(valid.astype(np.int64).cumsum(0).cumsum(1), ((1, 0), (1, 0)))
+    total = csum[ys[1:, None], xs[None, 1:]] - csum[ys[:-1, None], xs[None, 1:]] \
+        - csum[ys[1:, None], xs[None, :-1]] + csum[ys[:-1, None], xs[None, :-1]]
+    area = (ys[1:] - ys[:-1])[:, None] * (xs[1:] - xs[:-1])[None, :]
+    return total / np.maximum(area, 1)
 
 
 def common_bounds(*rasters_bounds: tuple[float, float, float, float], square: bool = True) -> tuple[float, float, float, float]:

@@ -19,7 +19,7 @@ import numpy as np
 
 from massol.sensors import descriptor as dsc
 from massol.vision.classifier import Classifier
-from massol.vision.imagery import Raster, cut_tiles, rotate_to_heading
+from massol.vision.imagery import Raster, cut_tiles, rotate_to_heading, tile_valid_fraction
 from massol.sensors.descriptor_world import calibrate_temperature  # noqa: F401  (re-exported)
 from massol.world.semantic_map import SemanticMap, check_compatible
 
@@ -45,15 +45,42 @@ def classify_tiles(raster: Raster, rows: int, cols: int, classifier: Classifier,
     return probs[:, :, 0], (emb[:, :, 0] if emb is not None else None), None, None
 
 
+UNOBSERVED_BELOW = 0.5  # a tile with less than this fraction of valid (not nodata) pixels is unobserved
+
+
 def build_map(raster: Raster, rows: int, cols: int, classifier: Classifier, headings: bool = True) -> SemanticMap:
+    """Classify the ``rows x cols`` tiles of ``raster`` into a :class:`SemanticMap`.
+
+    Nodata: a tile with less than :data:`UNOBSERVED_BELOW` valid pixels is
+    marked unobserved (``SemanticMap.observed`` False) and its probability
+    rows (north-up and per heading) are set uniform; its embedding is zero.
+    """
     probs, emb, hprobs, hemb = classify_tiles(raster, rows, cols, classifier, headings)
+    observed = None
+    if raster.valid is not None:
+        observed = tile_valid_fraction(raster.valid, rows, cols) >= UNOBSERVED_BELOW
+        if not observed.any():
+            from massol.vision.imagery import ImageError
+
+            raise ImageError(f"{raster.source}: every tile of the {rows}x{cols} grid is mostly nodata")
+        if observed.all():
+            observed = None
+        else:
+            C = probs.shape[-1]
+            probs = np.where(observed[..., None], probs, 1.0 / C)
+            if hprobs is not None:
+                hprobs = np.where(observed[..., None, None], hprobs, 1.0 / C)
+            if emb is not None:
+                emb = np.where(observed[..., None], emb, 0.0)
+            if hemb is not None:
+                hemb = np.where(observed[..., None, None], hemb, 0.0)
     tile_m = None
     if raster.bounds is not None:
         left, bottom, right, top = raster.bounds
         tile_m = float(((right - left) / cols + (top - bottom) / rows) / 2)
     return SemanticMap(probs=probs, categories=tuple(classifier.categories), classifier=classifier.name,
                        tile_size_m=tile_m, bounds=raster.bounds, crs=raster.crs, embedding=emb, heading_probs=hprobs,
-                       heading_embedding=hemb, source=raster.source)
+                       heading_embedding=hemb, source=raster.source, observed=observed)
 
 
 def _flat(a: np.ndarray) -> np.ndarray:

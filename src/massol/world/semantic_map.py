@@ -7,6 +7,13 @@ classifier's pooled embedding ``(H, W, E)``, optionally the same per heading
 category names, the classifier's name, the tile size in metres and the
 georeference.  Saved as a compressed ``.npz`` with a JSON header.
 
+Unobserved tiles: ``observed`` is an optional ``(H, W)`` boolean mask (array
+``observed`` in the file); ``False`` marks a tile whose imagery is mostly
+nodata.  Its ``probs`` row is still a probability vector (uniform by
+convention) so every reader stays valid, and the descriptor sensor gives
+such a tile a neutral likelihood (:func:`massol.sensors.descriptor_world.
+neutral_where_unobserved`).  ``None`` (no array in the file) = all observed.
+
 Loading checks everything (shapes, finiteness, non-negative rows that sum
 to one, category names) and says what is wrong; :func:`check_compatible`
 refuses to compare maps built with different category sets.
@@ -62,6 +69,7 @@ class SemanticMap:
     heading_embedding: np.ndarray | None = None
     source: str = ""
     notes: dict = field(default_factory=dict)
+    observed: np.ndarray | None = None  # (H, W) bool: False = tile mostly nodata (unobserved); None = all observed
 
     def __post_init__(self):
         validate_map(self)
@@ -93,7 +101,7 @@ class SemanticMap:
                   "tile_size_m": self.tile_size_m, "bounds": self.bounds, "crs": self.crs, "source": self.source,
                   "notes": self.notes}
         arrays = {"probs": self.probs}
-        for name in ("embedding", "heading_probs", "heading_embedding"):
+        for name in ("embedding", "heading_probs", "heading_embedding", "observed"):
             if getattr(self, name) is not None:
                 arrays[name] = getattr(self, name)
         # atomically: never leave a half-written map (or a temporary file) where a good one was
@@ -123,30 +131,78 @@ def validate_map(m: SemanticMap) -> None:
                 raise MapError(f"{name} must be {want} + (features,), got {e.shape}")
             if not np.isfinite(e).all():
                 raise MapError(f"{name} contains NaN or infinite values")
-    if m.tile_size_m is not None and not m.tile_size_m > 0:
+    if m.observed is not None:
+        o = np.asarray(m.observed)
+        if o.shape != p.shape[:2] or o.dtype != bool:
+            raise MapError(f"observed must be a boolean (rows, cols) = {p.shape[:2]} mask, got {o.dtype} {o.shape}")
+        if not o.any():
+            raise MapError("no tile of the map is observed (the imagery is all nodata)")
+    if m.tile_size_m is not None and not (isinstance(m.tile_size_m, (int, float)) and 0 < m.tile_size_m < np.inf):
         raise MapError(f"tile size must be > 0 m, got {m.tile_size_m}")
 
 
+ARRAYS = ("probs", "embedding", "heading_probs", "heading_embedding", "observed")
+_HEADER_TYPES = {"categories": (list,), "classifier": (str,), "tile_size_m": (int, float, type(None)),
+                 "bounds": (list, type(None)), "crs": (str, type(None)), "source": (str,), "notes": (dict,)}
+
+
 def load_map(path: str | Path) -> SemanticMap:
+    """Read a semantic map file (``.npz``, :data:`FORMAT`); every problem (not a
+    file, empty, truncated, missing ``probs`` or header fields, wrong types,
+    dtypes or shapes, NaN) raises :class:`MapError` naming the file."""
+    import zipfile
+
     path = Path(path)
     if not path.is_file():
         raise MapError(f"{path}: no such map file")
+    if path.stat().st_size == 0:
+        raise MapError(f"{path}: empty file, not a massol semantic map")
     try:
         with np.load(path, allow_pickle=False) as z:
+            if not hasattr(z, "files"):
+                raise MapError(f"{path}: a single .npy array, not a massol semantic map (.npz with a header)")
+            if "header" not in z.files:
+                raise MapError(f"{path}: no 'header' in the file; not a massol semantic map")
+            if "probs" not in z.files:
+                raise MapError(f"{path}: no 'probs' array (rows x cols x categories) in the map file")
             header = json.loads(str(z["header"]))
-            arrays = {k: z[k] for k in ("probs", "embedding", "heading_probs", "heading_embedding") if k in z.files}
-    except (OSError, ValueError, KeyError) as e:
-        raise MapError(f"{path}: not a massol semantic map ({e})") from None
+            arrays = {k: z[k] for k in ARRAYS if k in z.files}
+    except MapError:
+        raise
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zipfile.LargeZipFile, RuntimeError) as e:
+        raise MapError(f"{path}: not a massol semantic map, or a truncated one ({_one_line(e)})") from None
+    if not isinstance(header, dict):
+        raise MapError(f"{path}: the header is not a JSON object")
     if header.get("format") != FORMAT:
         raise MapError(f"{path}: unknown map format {header.get('format')!r} (expected {FORMAT})")
+    for key, types in _HEADER_TYPES.items():
+        if key in ("categories", "classifier") and key not in header:
+            raise MapError(f"{path}: header field '{key}' is missing")
+        if key in header and not isinstance(header[key], types) or isinstance(header.get(key), bool):
+            raise MapError(f"{path}: header field '{key}' has the wrong type ({type(header[key]).__name__})")
+    if not all(isinstance(c, str) for c in header["categories"]):
+        raise MapError(f"{path}: header field 'categories' must be a list of names (strings)")
+    bounds = header.get("bounds")
+    if bounds is not None and not (len(bounds) == 4 and all(isinstance(b, (int, float)) and not isinstance(b, bool)
+                                                            and np.isfinite(b) for b in bounds)):
+        raise MapError(f"{path}: header field 'bounds' must be [west, south, east, north] finite numbers, got {bounds!r}")
+    for name, a in arrays.items():
+        kind = "b" if name == "observed" else "fiu"
+        if a.dtype.kind not in kind:
+            raise MapError(f"{path}: array '{name}' has dtype {a.dtype}; expected "
+                           + ("bool" if name == "observed" else "real numbers"))
     try:
         return SemanticMap(
-            categories=tuple(header["categories"]), classifier=header["classifier"], tile_size_m=header["tile_size_m"],
-            bounds=tuple(header["bounds"]) if header["bounds"] else None, crs=header["crs"], source=header.get("source", ""),
-            notes=header.get("notes", {}), **arrays,
+            categories=tuple(header["categories"]), classifier=header["classifier"],
+            tile_size_m=header.get("tile_size_m"), bounds=tuple(bounds) if bounds else None, crs=header.get("crs"),
+            source=header.get("source", ""), notes=header.get("notes", {}), **arrays,
         )
     except MapError as e:
         raise MapError(f"{path}: {e}") from None
+
+
+def _one_line(e: BaseException) -> str:
+    return " ".join(str(e).split()) or type(e).__name__
 
 
 def check_compatible(a: SemanticMap, b: SemanticMap, what: str = "queries") -> None:
