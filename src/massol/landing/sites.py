@@ -93,7 +93,10 @@ def load_weights(spec: str | Path) -> WeightTable:
         path = Path(spec)
         if not path.is_file():
             raise LandingError(f"{path}: no such weight table (built-in tables: {', '.join(BUILTIN_TABLES)})")
-        text, source = path.read_text(), str(path)
+        try:
+            text, source = path.read_text(), str(path)
+        except (OSError, UnicodeDecodeError) as e:
+            raise LandingError(f"{path}: cannot read the weight table ({e})") from None
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
@@ -102,14 +105,31 @@ def load_weights(spec: str | Path) -> WeightTable:
     extra = set(raw) - allowed
     if extra:
         raise LandingError(f"{source}: unknown key(s) {sorted(extra)}; allowed: {sorted(allowed)}")
-    default = float(raw.get("default", 0.5))
-    good_w, bad_w = float(raw.get("good_weight", 1.0)), float(raw.get("bad_weight", 0.0))
+    def number(key: str, value, fallback: float) -> float:
+        value = raw.get(key, fallback) if value is None else value
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
+            raise LandingError(f"{source}: {key} must be a finite number in [0, 1], got {value!r}")
+        return float(value)
+
+    def names(key: str) -> list[str]:
+        value = raw.get(key, [])
+        if not isinstance(value, list) or not all(isinstance(n, str) for n in value):
+            raise LandingError(f"{source}: '{key}' must be a list of category names (strings), got {value!r}")
+        return value
+
+    if "name" in raw and not isinstance(raw["name"], str):
+        raise LandingError(f"{source}: 'name' must be a string, got {raw['name']!r}")
+    default = number("default", None, 0.5)
+    good_w, bad_w = number("good_weight", None, 1.0), number("bad_weight", None, 0.0)
     weights: dict[str, float] = {}
-    for names, value in ((raw.get("good", []), good_w), (raw.get("bad", []), bad_w)):
-        for n in names:
-            weights[str(n)] = value
-    for n, v in raw.get("weights", {}).items():
-        weights[str(n)] = float(v)
+    for listed, value in ((names("good"), good_w), (names("bad"), bad_w)):
+        for n in listed:
+            weights[n] = value
+    table = raw.get("weights", {})
+    if not isinstance(table, dict):
+        raise LandingError(f"{source}: [weights] must be a table of name = weight, got {table!r}")
+    for n, v in table.items():
+        weights[str(n)] = number(f"weights.{n}", v, 0.0)
     for n, v in [("default", default), *weights.items()]:
         if not 0.0 <= v <= 1.0:
             raise LandingError(f"{source}: weight of {n!r} is {v}; weights must lie in [0, 1] (section 6.1)")
@@ -145,6 +165,9 @@ class Parafoil:
     glide_ratio: float = 3.0
 
     def __post_init__(self):
+        for what, v in (("altitude", self.altitude), ("sink rate", self.sink_rate), ("glide ratio", self.glide_ratio)):
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+                raise LandingError(f"{what} must be a finite number, got {v!r}")
         if not self.altitude >= 0:
             raise LandingError(f"altitude must be >= 0 m, got {self.altitude}")
         if not self.sink_rate > 0:

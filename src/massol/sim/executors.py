@@ -17,11 +17,37 @@ def serial(calls: Iterable[tuple[Callable, tuple]]) -> Iterator[Any]:
         yield f(*args)
 
 
-def processes(calls: list[tuple[Callable, tuple]], workers: int) -> Iterator[Any]:
-    """Spread the calls over ``workers`` processes (joblib/loky), outputs in order."""
-    from joblib import Parallel, delayed
+PARENT_POLL_S = 0.5
 
-    return Parallel(n_jobs=workers, return_as="generator")(delayed(f)(*args) for f, args in calls)
+
+def _die_with_parent(parent: int) -> None:
+    """Worker initializer: exit as soon as the parent process is gone (SIGKILL
+    of the parent leaves no orphan computing for minutes).  A daemon thread
+    polls the parent id every :data:`PARENT_POLL_S` s; Ctrl-C is left to the
+    parent (the workers ignore SIGINT and are shut down by it)."""
+    import signal
+    import threading
+    import time
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    def watch() -> None:
+        while True:
+            if os.getppid() != parent:
+                os._exit(1)
+            time.sleep(PARENT_POLL_S)
+
+    threading.Thread(target=watch, name="massol-parent-watch", daemon=True).start()
+
+
+def processes(calls: list[tuple[Callable, tuple]], workers: int) -> Iterator[Any]:
+    """Spread the calls over ``workers`` processes (joblib/loky), outputs in order.
+    The workers die with this process (:func:`_die_with_parent`)."""
+    from joblib import Parallel, delayed, parallel_config
+
+    with parallel_config(backend="loky", initializer=_die_with_parent, initargs=(os.getpid(),)):
+        parallel = Parallel(n_jobs=workers, return_as="generator")
+    return parallel(delayed(f)(*args) for f, args in calls)
 
 
 def execute(calls: list[tuple[Callable, tuple]], workers: int | None = 1) -> Iterator[Any]:
