@@ -51,6 +51,7 @@ def atomic_path(path: str | Path, what: str = "output") -> Iterator[Path]:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent)
         os.close(fd)
+        os.chmod(tmp, 0o666 & ~_umask())  # the mode a plain open() would give, not mkstemp's 0600
     except OSError as e:
         raise OutputError(f"{path}: cannot write the {what} ({e.strerror or e})") from None
     tmp = Path(tmp)
@@ -63,6 +64,12 @@ def atomic_path(path: str | Path, what: str = "output") -> Iterator[Path]:
     except BaseException:
         _remove(tmp)
         raise
+
+
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def _remove(tmp: Path) -> None:

@@ -14,6 +14,9 @@ from massol.files import write_json
 from massol.sim.scenario import ConfigError
 
 
+MAX_POINTS = 100_000  # values of p; 1e5 takes about a second on a 10x10 environment
+
+
 @dataclass(frozen=True)
 class EntropyResult:
     """The p-curves of agent k alone and after agent h's message, their summary,
@@ -64,6 +67,8 @@ def entropy_analysis(env_file: str | Path, agent_k: tuple[int, int], agent_h: tu
                           "the agents must be on different tiles")
     if points < 1:
         raise ConfigError(f"the grid of p needs at least 1 point, got {points}")
+    if points > MAX_POINTS:
+        raise ConfigError(f"the grid of p has at most {MAX_POINTS} points, got {points}")
     ps = np.round(np.linspace(0.5, 1.0, points + 1)[1:], 10)
     curves = p_curves(labels, tuple(agent_k), tuple(agent_h), ps)
     summary = summarize_curves(curves)

@@ -30,12 +30,20 @@ class LandingMap:
 
 
 def _array(path: str | Path, what: str) -> np.ndarray:
+    """A real-valued ``.npy`` array (not pickled, not an ``.npz``), as float64."""
     try:
-        return np.load(path)
+        a = np.load(path, allow_pickle=False)
     except FileNotFoundError:
         raise LandingError(f"{path}: no such {what} file") from None
     except (OSError, ValueError, EOFError) as e:
-        raise LandingError(f"{path}: not a .npy array ({e})") from None
+        raise LandingError(f"{path}: not a .npy array ({' '.join(str(e).split())})") from None
+    if not isinstance(a, np.ndarray):
+        if hasattr(a, "close"):
+            a.close()
+        raise LandingError(f"{path}: an .npz archive; the {what} is a single .npy array")
+    if a.dtype.kind not in "fiub":
+        raise LandingError(f"{path}: the {what} has dtype {a.dtype}; expected real numbers")
+    return a.astype(np.float64)
 
 
 def landing_map(map_file: str | Path, out: str | Path, weights: str | Path = "imagenet1k", top: int = 5,
@@ -44,6 +52,11 @@ def landing_map(map_file: str | Path, out: str | Path, weights: str | Path = "im
     table ``weights``, drawn to the PNG ``out`` (figure 6-1), its ``top`` best
     sites; with ``finer`` (a finer map of the same ground) the finer goodness
     averaged down and its Spearman rank correlation with this one (figure 6-2)."""
+    from massol.files import check_output_path
+
+    check_output_path(out, (".png",), "landing map picture")
+    if isinstance(top, bool) or not isinstance(top, (int, np.integer)) or top < 1:
+        raise LandingError(f"top must be an integer >= 1 (best sites to list), got {top!r}")
     m = load_map(map_file)
     table = load_weights(weights)
     w, matched, unknown = table.vector(m.categories, strict=False)
@@ -89,6 +102,8 @@ def choose_landing_site(altitude: float, sink_rate: float = 4.0, glide_ratio: fl
     for unscored tiles) and the agent's 0-based ``position`` in it.  Returns the
     JSON document (``frame``, ``glide_distance_m``, ``decision``, ``site``)."""
     para = Parafoil(altitude=altitude, sink_rate=sink_rate, glide_ratio=glide_ratio)
+    if tile_m is not None and not (isinstance(tile_m, (int, float)) and 0 < tile_m < np.inf):
+        raise LandingError(f"tile size must be a finite number of metres > 0, got {tile_m!r}")
     probs = cats = w = None
     if map_file is not None:
         if belief_file is None:
@@ -112,6 +127,8 @@ def choose_landing_site(altitude: float, sink_rate: float = 4.0, glide_ratio: fl
             raise LandingError(f"{database_file}: a score database is a 2-D array of scores (NaN = unscored), "
                                f"got shape {db.shape}")
         g = db.astype(float)
+        if np.isinf(g).any() or ((g < 0) | (g > 1)).any():
+            raise LandingError(f"{database_file}: scores must be goodness values in [0, 1] or NaN (unscored)")
         if position is None:
             raise LandingError("a decision in the agent's own frame needs the agent's position in its database")
         pos = tuple(int(x) for x in position)

@@ -70,7 +70,13 @@ def most_present(m: SemanticMap, n: int = 5) -> list[str]:
 
 def show_map(map_file: str | Path, out: str | Path, top: int = 1) -> Path:
     """Draw the top ``top`` categories of every tile into the PNG ``out``."""
-    return plot_semantic_map(load_map(map_file), out, top=top)
+    from massol.files import check_output_path
+
+    check_output_path(out, (".png",), "map picture")
+    m = load_map(map_file)
+    if not 1 <= top <= len(m.categories):
+        raise MapError(f"top must be in 1..{len(m.categories)} (the map's categories), got {top}")
+    return plot_semantic_map(m, out, top=top)
 
 
 def evaluate_map(map_file: str | Path, queries_file: str | Path, json_out: str | Path | None = None) -> list[dict[str, Any]]:

@@ -15,11 +15,18 @@ import os
 import sys
 from pathlib import Path
 
+from massol.app.inputs import LIMITS
+from massol.app.inputs import check_output_path as _out_path
+from massol.app.inputs import count as _count
+from massol.app.inputs import finite as _finite
 from massol.errors import MassolError
 from massol.sim.scenario import ConfigError
 
 ENGINES = ("batched", "online")
 ISSUES = "the project's issue tracker"
+MAX_GRID_SIDE = 1000  # map build / data --prepare: tiles per side
+MAX_WORKERS = 1024
+MAX_POINTS = 100_000  # massol entropy --points
 
 
 # --- argument parsing -------------------------------------------------------------------------------------------
@@ -29,8 +36,8 @@ def _parse_agents(text: str) -> list[int]:
         values = [int(x) for x in text.split(",") if x.strip()]
     except ValueError:
         raise ConfigError(f"--agents must be a comma-separated list of integers >= 1, got {text!r}") from None
-    if not values or min(values) < 1:
-        raise ConfigError(f"--agents must be a comma-separated list of integers >= 1, got {text!r}")
+    if not values or min(values) < 1 or max(values) > LIMITS["agents"]:
+        raise ConfigError(f"--agents must be a comma-separated list of integers in 1..{LIMITS['agents']}, got {text!r}")
     return values
 
 
@@ -50,8 +57,8 @@ def _parse_grid(text: str) -> tuple[int, int]:
         r, c = (int(x) for x in text.lower().split("x"))
     except ValueError:
         raise ConfigError(f"--grid must be ROWSxCOLS, e.g. 10x10, got {text!r}") from None
-    if r < 1 or c < 1:
-        raise ConfigError(f"--grid must be at least 1x1, got {text!r}")
+    if r < 1 or c < 1 or max(r, c) > MAX_GRID_SIDE:
+        raise ConfigError(f"--grid must be between 1x1 and {MAX_GRID_SIDE}x{MAX_GRID_SIDE}, got {text!r}")
     return r, c
 
 
@@ -73,8 +80,12 @@ def cmd_simulate(args) -> int:
         overrides["seed"] = args.seed
     if args.agents is not None:
         overrides["agents"] = _parse_agents(args.agents)
-    if args.workers is not None and args.workers < 1:
-        raise ConfigError(f"--workers must be >= 1, got {args.workers}")
+    if args.workers is not None:
+        _count(args.workers, "--workers", 1, MAX_WORKERS)
+    if args.json:
+        _out_path(args.json, what="--json results")
+    if args.plots and Path(args.plots).exists() and not Path(args.plots).is_dir():
+        raise ConfigError(f"--plots {args.plots}: is a file; give a folder for the PNGs")
     sweep = load_scenario(args.config, overrides)
     exp = run_experiment(sweep, title=sweep.base.name, workers=args.workers, engine=args.engine, quiet=args.quiet)
     exp.save(json_out=_optional_path(args.json))
@@ -91,6 +102,10 @@ def cmd_demo(args) -> int:
 
     if args.runs < 1 or args.real_runs < 1:
         raise ConfigError(f"--runs and --real-runs must be >= 1, got {args.runs} and {args.real_runs}")
+    _count(args.runs, "--runs", 1, LIMITS["runs"])
+    _count(args.real_runs, "--real-runs", 1, LIMITS["runs"])
+    if Path(args.out).exists() and not Path(args.out).is_dir():
+        raise ConfigError(f"--out {args.out}: is a file; the demo writes into a folder")
     result = run_demo(args.out, runs=args.runs, real_runs=args.real_runs, quiet=args.quiet)
     print(f"\nwrote {result.out_dir}/report.md, semantic_map.png, landing_map.png, beliefs.gif, *.json and plots_*/ ")
     return 0
@@ -101,6 +116,11 @@ def cmd_entropy(args) -> int:
 
     k = _parse_position(args.agent_k, "--agent-k")
     h = _parse_position(args.agent_h, "--agent-h")
+    _count(args.points, "--points", 1, MAX_POINTS)
+    if args.json:
+        _out_path(args.json, what="--json curves")
+    if args.plot:
+        _out_path(args.plot, (".png",), "--plot")
     res = entropy_analysis(args.env, k, h, points=args.points, json_out=_optional_path(args.json),
                            plot=_optional_path(args.plot))
     H, W = res.labels.shape
@@ -134,12 +154,17 @@ def cmd_data(args) -> int:
 def cmd_map_build(args) -> int:
     from massol.app.maps import build_map_file, classifier_for, most_present
 
+    from massol.app.inputs import parse_bands
+
     rows, cols = _parse_grid(args.grid)
+    _out_path(args.out, (".npz",), "--out semantic map")
+    bands = parse_bands(args.bands) if args.bands else None
     if args.onnx and not args.labels:
         raise ConfigError("--onnx needs --labels FILE (one category name per line)")
     classifier = classifier_for(onnx=args.onnx, labels=args.labels, places365=args.places365,
                                 caffe=tuple(args.caffe) if args.caffe else None)
-    m = build_map_file(args.image, rows, cols, args.out, classifier, like=args.like, headings=not args.no_headings)
+    m = build_map_file(args.image, rows, cols, args.out, classifier, like=args.like, headings=not args.no_headings,
+                       bands=bands, announce=print)
     print(f"wrote {args.out}: {rows}x{cols} tiles" + (f" of {m.tile_size_m:.1f} m" if m.tile_size_m else "")
           + f", {len(m.categories)} categories ({m.classifier}); most present: {', '.join(most_present(m))}")
     return 0
@@ -148,6 +173,8 @@ def cmd_map_build(args) -> int:
 def cmd_map_show(args) -> int:
     from massol.app.maps import show_map
 
+    _out_path(args.out, (".png",), "--out")
+    _count(args.top, "--top", 1, 10_000)
     show_map(args.map, args.out, top=args.top)
     print(f"wrote {args.out}")
     return 0
@@ -156,6 +183,8 @@ def cmd_map_show(args) -> int:
 def cmd_map_evaluate(args) -> int:
     from massol.app.maps import evaluate_map, format_evaluation
 
+    if args.json:
+        _out_path(args.json, what="--json rows")
     rows = evaluate_map(args.map, args.queries, json_out=_optional_path(args.json))
     print(format_evaluation(rows))
     return 0
@@ -164,6 +193,10 @@ def cmd_map_evaluate(args) -> int:
 def cmd_landing_map(args) -> int:
     from massol.app.landing import landing_map
 
+    _out_path(args.out, (".png",), "--out")
+    _count(args.top, "--top", 1, 10**7)
+    if args.json:
+        _out_path(args.json, what="--json")
     res = landing_map(args.map, args.out, weights=args.weights, top=args.top, finer=args.finer,
                       json_out=_optional_path(args.json))
     p = res.payload
@@ -183,6 +216,13 @@ def cmd_landing_choose(args) -> int:
     from massol.app.landing import choose_landing_site
 
     position = None
+    _finite(args.altitude, "--altitude", 0, 1e5)
+    _finite(args.sink_rate, "--sink-rate", 0, 1e3, lo_open=True)
+    _finite(args.glide_ratio, "--glide-ratio", 0, 1e3, lo_open=True)
+    if args.tile_m is not None:
+        _finite(args.tile_m, "--tile-m", 0, 1e6, lo_open=True)
+    if args.json:
+        _out_path(args.json, what="--json")
     if args.map:
         if not args.belief:
             raise ConfigError("with --map give --belief FILE.npy (the agent's belief over the map)")
@@ -253,6 +293,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--out", required=True, help="semantic map file to write (.npz)")
     b.add_argument("--like", help="use the georeferenced bounds of this map (to build aligned queries)")
     b.add_argument("--no-headings", action="store_true", help="skip the 8 per-heading descriptors")
+    b.add_argument("--bands", metavar="R,G,B", help="1-based bands read as red, green, blue (default: 5,3,2 for "
+                                                    "8-band WorldView, else 1,2,3; the choice is printed)")
     b.add_argument("--onnx", help="classify with this ONNX model instead of the default")
     b.add_argument("--labels", help="labels file for --onnx, one category per line")
     b.add_argument("--places365", help="classify with a CSAIL Places365 ResNet-18 checkpoint (.pth.tar)")
