@@ -14,7 +14,10 @@ from massol.files import write_json
 from massol.sim.scenario import ConfigError
 
 
-MAX_POINTS = 100_000  # values of p; 1e5 takes about a second on a 10x10 environment
+# Bounds of the p grid: the curves are computed one p at a time (about 3 ms per p on a 10x10 environment,
+# 14 ms on 50x50, measured on a shared 2-core machine), so 10,000 points on 10x10 take about half a minute.
+MAX_POINTS = 10_000
+MAX_TILE_POINTS = 10**6
 
 
 @dataclass(frozen=True)
@@ -67,8 +70,10 @@ def entropy_analysis(env_file: str | Path, agent_k: tuple[int, int], agent_h: tu
                           "the agents must be on different tiles")
     if points < 1:
         raise ConfigError(f"the grid of p needs at least 1 point, got {points}")
-    if points > MAX_POINTS:
-        raise ConfigError(f"the grid of p has at most {MAX_POINTS} points, got {points}")
+    if points > MAX_POINTS or points * H * W > MAX_TILE_POINTS:
+        raise ConfigError(f"--points {points} on the {H}x{W} environment of {path} is too much work (the curve is "
+                          f"computed one p at a time): at most {MAX_POINTS} points and points x tiles <= "
+                          f"{MAX_TILE_POINTS:.0e}, here at most {min(MAX_POINTS, MAX_TILE_POINTS // (H * W))} points")
     ps = np.round(np.linspace(0.5, 1.0, points + 1)[1:], 10)
     curves = p_curves(labels, tuple(agent_k), tuple(agent_h), ps)
     summary = summarize_curves(curves)

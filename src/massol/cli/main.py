@@ -26,7 +26,7 @@ ENGINES = ("batched", "online")
 ISSUES = "the project's issue tracker"
 MAX_GRID_SIDE = 1000  # map build / data --prepare: tiles per side
 MAX_WORKERS = 1024
-MAX_POINTS = 100_000  # massol entropy --points
+MAX_POINTS = 10_000  # massol entropy --points (the work bound is checked with the environment, app.entropy)
 
 
 # --- argument parsing -------------------------------------------------------------------------------------------
