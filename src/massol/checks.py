@@ -78,6 +78,8 @@ def check_memory(estimate_bytes: float, what: str) -> None:
     """Refuse work whose estimated memory does not fit (:func:`memory_limit_bytes`)."""
     limit = memory_limit_bytes()
     if limit and estimate_bytes > limit:
-        raise InputError(f"{what} needs about {estimate_bytes / 1e9:.1f} GB of memory, more than the "
-                         f"{limit / 1e9:.1f} GB allowed on this machine (80 % of its memory; set "
-                         "MASSOL_MEMORY_LIMIT_GB to change it); use a smaller grid, fewer agents, runs or steps")
+        source = ("MASSOL_MEMORY_LIMIT_GB" if os.environ.get("MASSOL_MEMORY_LIMIT_GB", "").strip()
+                  else "80 % of its memory; set MASSOL_MEMORY_LIMIT_GB to change it")
+        raise InputError(f"{what} needs about {estimate_bytes / 1e9:.2g} GB of memory, more than the "
+                         f"{limit / 1e9:.2g} GB allowed on this machine ({source}); "
+                         "use a smaller grid, fewer agents, runs or steps")

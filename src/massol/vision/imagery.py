@@ -86,6 +86,11 @@ def _check_complete_picture(path: Path, driver: str) -> None:
         return
     from PIL import Image
 
+    with open(path, "rb") as f:  # a complete file ends with its end marker (PNG IEND chunk, JPEG EOI)
+        f.seek(max(0, path.stat().st_size - 16))
+        tail = f.read()
+    if (driver == "PNG" and not tail.endswith(b"IEND\xaeB`\x82")) or (driver == "JPEG" and b"\xff\xd9" not in tail):
+        raise ImageError(f"{path}: a truncated {driver} image (its end marker is missing)")
     try:
         with Image.open(path) as im:
             im.load()
