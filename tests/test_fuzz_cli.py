@@ -86,24 +86,25 @@ KNOWN_BAD = [  # each was accepted or crashed before (issue 11)
     ["entropy", "--env", "{d}/env.txt", "--agent-k", "1,1", "--agent-h", "2,2", "--points", "100000000"],
     ["entropy", "--env", "{d}/env.txt", "--agent-k", "1,1", "--agent-h", "2,2", "--points", "0"],
     ["entropy", "--env", "{d}/env.txt", "--agent-k", "9,9", "--agent-h", "2,2"],
-    ["landing", "map", "{d}/m.npz", "--out", "{d}/out", "--top", "2"],
-    ["landing", "map", "{d}/m.npz", "--out", "{d}/out/x.png", "--top", "-1"],
+    ["landing", "map", "{d}/m.npz", "--out", "{d}", "--top", "2"],
+    ["landing", "map", "{d}/m.npz", "--out", "{d}/kb/dir", "--top", "2"],
+    ["landing", "map", "{d}/m.npz", "--out", "{d}/kb/x.png", "--top", "-1"],
     ["landing", "choose", "--database", "{d}/db.npy", "--position", "9,9", "--altitude", "300"],
     ["landing", "choose", "--database", "{d}/db.npy", "--position", "1,1", "--altitude", "nan"],
     ["landing", "choose", "--database", "{d}/db.npy", "--position", "1,1", "--altitude", "300", "--tile-m", "inf"],
-    ["map", "show", "{d}/m.npz", "--out", "{d}/out/s.png", "--top", "0"],
-    ["map", "show", "{d}/m.npz", "--out", "{d}/out/s.png", "--top", "99"],
-    ["camera", "project", "{d}/frame.png", "--out", "{d}/out/g.png", "--altitude", "100", "--size", "0"],
-    ["camera", "project", "{d}/frame.png", "--out", "{d}/out/g.png", "--altitude", "100", "--size", "100000"],
-    ["camera", "project", "{d}/frame.png", "--out", "{d}/out/g.png", "--altitude", "100", "--mpp", "0"],
-    ["camera", "project", "{d}/frame.png", "--out", "{d}/out/g.png", "--altitude", "nan"],
-    ["camera", "project", "{d}/frame.png", "--out", "{d}/out/g.png", "--altitude", "100", "--roll", "nan"],
-    ["camera", "project", "{d}/frame.png", "--out", "{d}/out/g.xyz", "--altitude", "100"],
+    ["map", "show", "{d}/m.npz", "--out", "{d}/kb/s.png", "--top", "0"],
+    ["map", "show", "{d}/m.npz", "--out", "{d}/kb/s.png", "--top", "99"],
+    ["camera", "project", "{d}/frame.png", "--out", "{d}/kb/g.png", "--altitude", "100", "--size", "0"],
+    ["camera", "project", "{d}/frame.png", "--out", "{d}/kb/g.png", "--altitude", "100", "--size", "100000"],
+    ["camera", "project", "{d}/frame.png", "--out", "{d}/kb/g.png", "--altitude", "100", "--mpp", "0"],
+    ["camera", "project", "{d}/frame.png", "--out", "{d}/kb/g.png", "--altitude", "nan"],
+    ["camera", "project", "{d}/frame.png", "--out", "{d}/kb/g.png", "--altitude", "100", "--roll", "nan"],
+    ["camera", "project", "{d}/frame.png", "--out", "{d}/kb/g.xyz", "--altitude", "100"],
     ["camera", "project", "{d}/frame.png", "--out", "{d}", "--altitude", "100"],
     ["camera", "project", "{d}/frame.png", "--out", "{d}/env.txt/g.png", "--altitude", "100"],
-    ["map", "build", "{d}/frame.png", "--grid", "2x2", "--out", "{d}/out/b.npz", "--bands", "5,3,2,1"],
-    ["map", "build", "{d}/frame.png", "--grid", "100000x2", "--out", "{d}/out/b.npz"],
-    ["map", "build", "{d}/frame.png", "--grid", "2x2", "--out", "{d}/out/b.png"],
+    ["map", "build", "{d}/frame.png", "--grid", "2x2", "--out", "{d}/kb/b.npz", "--bands", "5,3,2,1"],
+    ["map", "build", "{d}/frame.png", "--grid", "100000x2", "--out", "{d}/kb/b.npz"],
+    ["map", "build", "{d}/frame.png", "--grid", "2x2", "--out", "{d}/kb/b.png"],
     ["simulate", "--config", "fig3_3", "--runs", "100000000", "--quiet"],
     ["simulate", "--config", "fig3_3", "--agents", "1,5000", "--quiet"],
     ["simulate", "--config", "fig3_3", "--workers", "0", "--quiet"],
@@ -115,7 +116,8 @@ KNOWN_BAD = [  # each was accepted or crashed before (issue 11)
 def test_known_bad_inputs_are_refused(files, argv):
     argv = [a.format(d=files) for a in argv]
     run_cli(argv, "cli known bad", files, must_refuse=True)
-    assert not (files / "out" / "g.png").exists() and not (files / "out" / "b.npz").exists()
+    written = [p for p in (files / "kb").rglob("*") if p.is_file()] if (files / "kb").exists() else []
+    assert not written, written  # a refused command writes nothing
 
 
 def test_good_commands_still_write_their_files(files):

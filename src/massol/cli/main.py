@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 from pathlib import Path
 
@@ -370,11 +371,15 @@ def main(argv: list[str] | None = None) -> int:
     2 bad input, 3 internal error, 130 interrupted)."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    previous = _on_sigterm()
     try:
         return args.func(args)
     except KeyboardInterrupt:
         print("massol: interrupted", file=sys.stderr)
         return 130
+    except _Terminated:
+        print("massol: terminated", file=sys.stderr)
+        return 143
     except MassolError as e:
         print(f"massol: error: {e}", file=sys.stderr)
         return 2
@@ -390,6 +395,26 @@ def main(argv: list[str] | None = None) -> int:
         print(f"massol: internal error: {type(e).__name__}: {_one_line(e)} (please report it at {ISSUES})",
               file=sys.stderr)
         return 3
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+class _Terminated(BaseException):
+    """SIGTERM arrived (``kill``, ``timeout``): unwound like Ctrl-C so that no temporary file stays behind."""
+
+
+def _raise_terminated(signum, frame):
+    raise _Terminated()
+
+
+def _on_sigterm():
+    """Turn SIGTERM into :class:`_Terminated` while a command runs (main thread only); returns the old handler."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    return signal.signal(signal.SIGTERM, _raise_terminated)
 
 
 if __name__ == "__main__":  # pragma: no cover
