@@ -36,6 +36,12 @@ def files(tmp_path_factory):
     return d
 
 
+@pytest.fixture(autouse=True)
+def _in_the_fixture_folder(files, monkeypatch):
+    """Relative paths drawn as flag values (``--plots -1``) land in the test's folder, not the checkout."""
+    monkeypatch.chdir(files)
+
+
 def commands(d):
     """Each command with its good arguments and the flags to corrupt."""
     return {
