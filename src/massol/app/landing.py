@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from massol.files import write_json
 from massol.landing.sites import LandingError, Parafoil, choose_site, goodness, load_weights
 from massol.world.semantic_map import check_probability_rows, load_map
 
@@ -30,12 +30,20 @@ class LandingMap:
 
 
 def _array(path: str | Path, what: str) -> np.ndarray:
+    """A real-valued ``.npy`` array (not pickled, not an ``.npz``), as float64."""
     try:
-        return np.load(path)
+        a = np.load(path, allow_pickle=False)
     except FileNotFoundError:
         raise LandingError(f"{path}: no such {what} file") from None
     except (OSError, ValueError, EOFError) as e:
-        raise LandingError(f"{path}: not a .npy array ({e})") from None
+        raise LandingError(f"{path}: not a .npy array ({' '.join(str(e).split())})") from None
+    if not isinstance(a, np.ndarray):
+        if hasattr(a, "close"):
+            a.close()
+        raise LandingError(f"{path}: an .npz archive; the {what} is a single .npy array")
+    if a.dtype.kind not in "fiub":
+        raise LandingError(f"{path}: the {what} has dtype {a.dtype}; expected real numbers")
+    return a.astype(np.float64)
 
 
 def landing_map(map_file: str | Path, out: str | Path, weights: str | Path = "imagenet1k", top: int = 5,
@@ -44,6 +52,11 @@ def landing_map(map_file: str | Path, out: str | Path, weights: str | Path = "im
     table ``weights``, drawn to the PNG ``out`` (figure 6-1), its ``top`` best
     sites; with ``finer`` (a finer map of the same ground) the finer goodness
     averaged down and its Spearman rank correlation with this one (figure 6-2)."""
+    from massol.files import check_output_path
+
+    check_output_path(out, (".png",), "landing map picture")
+    if isinstance(top, bool) or not isinstance(top, (int, np.integer)) or top < 1:
+        raise LandingError(f"top must be an integer >= 1 (best sites to list), got {top!r}")
     m = load_map(map_file)
     table = load_weights(weights)
     w, matched, unknown = table.vector(m.categories, strict=False)
@@ -76,7 +89,7 @@ def landing_map(map_file: str | Path, out: str | Path, weights: str | Path = "im
         payload["rank_correlation_with_finer"] = float(spearmanr(averaged.ravel(), g.ravel()).statistic)
         finer_shape = (fine.rows, fine.cols)
     if json_out is not None:
-        Path(json_out).write_text(json.dumps(payload, indent=1))
+        write_json(json_out, payload)
     return LandingMap(payload, (m.rows, m.cols), finer_shape)
 
 
@@ -91,6 +104,8 @@ def choose_landing_site(altitude: float, sink_rate: float = 4.0, glide_ratio: fl
     for unscored tiles) and the agent's 0-based ``position`` in it.  Returns the
     JSON document (``frame``, ``glide_distance_m``, ``decision``, ``site``)."""
     para = Parafoil(altitude=altitude, sink_rate=sink_rate, glide_ratio=glide_ratio)
+    if tile_m is not None and not (isinstance(tile_m, (int, float)) and 0 < tile_m < np.inf):
+        raise LandingError(f"tile size must be a finite number of metres > 0, got {tile_m!r}")
     probs = cats = w = None
     if map_file is not None:
         if belief_file is None:
@@ -114,6 +129,8 @@ def choose_landing_site(altitude: float, sink_rate: float = 4.0, glide_ratio: fl
             raise LandingError(f"{database_file}: a score database is a 2-D array of scores (NaN = unscored), "
                                f"got shape {db.shape}")
         g = db.astype(float)
+        if np.isinf(g).any() or ((g < 0) | (g > 1)).any():
+            raise LandingError(f"{database_file}: scores must be goodness values in [0, 1] or NaN (unscored)")
         if position is None:
             raise LandingError("a decision in the agent's own frame needs the agent's position in its database")
         pos = tuple(int(x) for x in position)
@@ -128,5 +145,5 @@ def choose_landing_site(altitude: float, sink_rate: float = 4.0, glide_ratio: fl
     out = {"frame": frame, "glide_distance_m": para.glide_distance_m, "decision": why,
            "site": None if site is None else {**site.__dict__, "reasons": [list(r) for r in site.reasons]}}
     if json_out is not None:
-        Path(json_out).write_text(json.dumps(out, indent=1))
+        write_json(json_out, out)
     return out

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
+from massol.files import write_json
 from massol.report.plots import format_table, plot_semantic_map
 from massol.world.semantic_map import MapError, SemanticMap, load_map
 
@@ -45,21 +45,33 @@ def classifier_for(onnx: str | None = None, labels: str | None = None, places365
 
 
 def build_map_file(image: str | Path, rows: int, cols: int, out: str | Path, classifier=None,
-                   like: str | Path | None = None, headings: bool = True) -> SemanticMap:
+                   like: str | Path | None = None, headings: bool = True, bands: tuple[int, int, int] | None = None,
+                   announce: Callable[[str], None] | None = None) -> SemanticMap:
     """Cut ``image`` into ``rows x cols`` tiles, classify every tile and save the
-    semantic map to ``out``; ``like`` a map whose georeferenced bounds to read
-    the image by (to build queries aligned with it)."""
+    semantic map to ``out`` (atomically); ``like`` a map whose georeferenced
+    bounds (and CRS: the image is reprojected to it) to read the image by, to
+    build queries aligned with it; the image must cover those bounds.
+    ``bands`` the 1-based bands read as R, G, B (default announced);
+    ``announce(line)`` is told what was chosen (bands, reprojection, tiles
+    marked unobserved for nodata)."""
+    from massol.files import check_output_path
     from massol.vision.imagery import read_raster
     from massol.vision.mapping import build_map
 
-    bounds = None
+    check_output_path(out, (".npz",), "semantic map")
+    bounds = crs = None
     if like is not None:
         ref = load_map(like)
         if ref.bounds is None:
             raise MapError(f"{like}: that map has no georeference to copy")
-        bounds = ref.bounds
-    raster = read_raster(image, bounds=bounds)
+        bounds, crs = ref.bounds, ref.crs
+    raster = read_raster(image, bands=bands, bounds=bounds, crs=crs)
     m = build_map(raster, rows, cols, classifier if classifier is not None else classifier_for(), headings=headings)
+    if announce is not None:
+        for line in raster.notes:
+            announce(f"{image}: {line}")
+        if m.observed is not None:
+            announce(f"{image}: {int((~m.observed).sum())} of {rows * cols} tiles are mostly nodata, marked unobserved")
     m.save(out)
     return m
 
@@ -92,31 +104,20 @@ def map_json(m: SemanticMap) -> dict[str, Any]:
             "rows": m.rows, "cols": m.cols, "classifier": m.classifier, "tile_size_m": m.tile_size_m}
 
 
-def write_json_atomic(data: Any, out: str | Path) -> Path:
-    """Write ``data`` as JSON to ``out`` through a temporary file in the same folder."""
-    import os
-    import tempfile
-
-    out = Path(out)
-    fd, tmp = tempfile.mkstemp(prefix=out.name + ".", suffix=".tmp", dir=out.parent if str(out.parent) else ".")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(data, f)
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return out
-
-
 def show_map(map_file: str | Path, out: str | Path | None = None, top: int = 1,
              json_out: str | Path | None = None) -> Path | None:
     """Draw the map into the PNG ``out`` (the imagery under a colour-coded layer of each
     tile's top category with a legend, when the source image is still there; otherwise
     the top ``top`` categories of every tile) and/or write :func:`map_json` to ``json_out``."""
+    from massol.files import check_output_path
+
+    if out is not None:
+        check_output_path(out, (".png",), "map picture")
     m = load_map(map_file)
+    if not 1 <= top <= len(m.categories):
+        raise MapError(f"top must be in 1..{len(m.categories)} (the map's categories), got {top}")
     if json_out is not None:
-        write_json_atomic(map_json(m), json_out)
+        write_json(json_out, map_json(m))
     if out is None:
         return None
     return plot_semantic_map(m, out, top=top, background=map_background(m))
@@ -129,7 +130,7 @@ def evaluate_map(map_file: str | Path, queries_file: str | Path, json_out: str |
 
     rows = evaluate_queries(load_map(map_file), load_map(queries_file))
     if json_out is not None:
-        Path(json_out).write_text(json.dumps(rows, indent=1))
+        write_json(json_out, rows)
     return rows
 
 
