@@ -309,7 +309,7 @@ def cmd_fly(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="massol", description="GPS-denied multi-agent semantic localization (MASSOL).")
+    parser = _Parser(prog="massol", description="GPS-denied multi-agent semantic localization (MASSOL).")
     sub = parser.add_subparsers(dest="command", required=True)
 
     demo = sub.add_parser("demo", help="run the main job on the embedded default data")
@@ -476,9 +476,24 @@ def _one_line(text: str) -> str:
     return " ".join(str(text).split())
 
 
+class _Parser(argparse.ArgumentParser):
+    """No abbreviated flags (``--p 1`` must not silently mean ``--plots 1``); subcommands inherit it."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
+
+
+def _format_warning(message, category, filename, lineno, line=None) -> str:
+    return f"massol: warning: {message}\n"
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one ``massol`` command; returns the exit status (0 ok, 1 a check failed,
     2 bad input, 3 internal error, 130 interrupted)."""
+    import warnings
+
+    warnings.formatwarning = _format_warning
     parser = build_parser()
     args = parser.parse_args(argv)
     previous = _on_sigterm()
