@@ -123,3 +123,14 @@ def test_bad_ring_arguments():
         ring_weights(q, np.array([1.0]), g, noise="gaussian", sigma=0)
     with pytest.raises(ValueError, match="geometry"):
         ring_weights(np.full((1, 4, 4), 1 / 16), np.array([1.0]), g)
+
+
+def test_ring_counts_are_the_ring_of_a_uniform_message():
+    """The tabulated ring counts (used for the empty-message ring) equal eq. 3.13 with q uniform."""
+    g = RingGeometry(7, 9)
+    rng = np.random.default_rng(0)
+    d = rng.uniform(0, 10, 50)
+    lo, hi = g.ring_bounds(d, 0.05)
+    uniform = np.full((1, 7, 9), 1 / 63)
+    np.testing.assert_allclose(g.ring_counts(lo, hi) / 63,
+                               ring_weights(uniform, d, g, epsilon=0.05, source=np.zeros(50, int)), rtol=1e-12)

@@ -91,6 +91,22 @@ class RingGeometry:
     def n_tiles(self) -> int:
         return self.rows * self.cols
 
+    @cached_property
+    def class_tile_cumcount(self) -> np.ndarray:
+        """``(n_classes + 1, N)`` float: how many tiles lie at a distance class
+        below ``c`` from each tile (small maps only; built once from :attr:`pair_class`)."""
+        n = len(self.class_distance)
+        pc = self.pair_class
+        out = np.zeros((n + 1, self.n_tiles))
+        for i in range(self.n_tiles):  # once per map, not per step
+            out[1:, i] = np.cumsum(np.bincount(pc[i], minlength=n))
+        return out
+
+    def ring_counts(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """``(B, H, W)``: how many tiles lie on the class interval ``[lo, hi)`` around each tile."""
+        cum = self.class_tile_cumcount
+        return (cum[hi] - cum[lo]).reshape((len(lo), self.rows, self.cols))
+
     def ring_bounds(self, distance: np.ndarray, epsilon: float) -> tuple[np.ndarray, np.ndarray]:
         """Class interval ``[lo, hi)`` of ``|class_distance - distance| <= epsilon``."""
         d = np.asarray(distance, dtype=float)
