@@ -275,9 +275,11 @@ def test_live_descriptor_sensor_equals_the_precomputed_table():
     base = rng.dirichlet(np.full(cats, 0.4), size=(rows, cols))
     hp = rng.dirichlet(np.full(cats, 0.4), size=(rows, cols, 8))
     names = tuple(f"c{i}" for i in range(cats))
-    m = SemanticMap(probs=base, categories=names, classifier="t", heading_probs=hp)
+    observed = np.ones((rows, cols), bool)
+    observed[1, 2] = observed[2, 3] = False  # mostly-nodata map tiles: neutral in both sensors
     q = SemanticMap(probs=hp[:, :, 0], categories=names, classifier="t", heading_probs=hp[::-1, ::-1])
-    for aware in (False, True):
+    for aware, mask in ((False, None), (True, None), (False, observed), (True, observed)):
+        m = SemanticMap(probs=base, categories=names, classifier="t", heading_probs=hp, observed=mask)
         world = build_descriptor_world(m, [q], "probs", "hellinger", "exponential", heading_aware=aware, tau=0.05)
         live = LiveDescriptorSensor.of_map(m, "probs", "hellinger", "exponential", heading_aware=aware, tau=0.05)
         tiles = np.array([[7, 8, 2, 12]])  # own tile, then three adjacent tiles

@@ -227,7 +227,9 @@ class LiveDescriptorSensor:
 
     ``reference`` ``(H * W * Dm, E)``: the map's descriptors, tile-major (and
     per heading when ``Dm = 8``); an observation is a
-    :class:`~massol.sensors.base.DescriptorObservation`.
+    :class:`~massol.sensors.base.DescriptorObservation`.  ``observed``
+    ``(H, W)`` bool or None: map tiles that are mostly nodata carry no
+    evidence (the neutral factor, as in the table sensor).
     """
 
     reference: np.ndarray
@@ -237,6 +239,7 @@ class LiveDescriptorSensor:
     likelihood: str = "inverse"
     tau: float | None = None
     outlier: float = 0.0
+    observed: np.ndarray | None = None
 
     @classmethod
     def of_map(cls, world_map: SemanticMap, descriptor: str = "probs", distance: str = "euclidean",
@@ -246,7 +249,8 @@ class LiveDescriptorSensor:
         if likelihood == "exponential" and tau is None:
             tau = calibrate_temperature(world_map, descriptor, distance)
         ref = world_map.descriptor(descriptor, per_heading=heading_aware)
-        return cls(ref.reshape(-1, ref.shape[-1]), world_map.rows, world_map.cols, distance, likelihood, tau, outlier)
+        return cls(ref.reshape(-1, ref.shape[-1]), world_map.rows, world_map.cols, distance, likelihood, tau, outlier,
+                   world_map.observed)
 
     def log_likelihood(self, observation: DescriptorObservation, headings: int) -> np.ndarray:
         """``log P(z | x)``, ``(..., H, W, headings)``; see :func:`combine_log_observations`."""
@@ -254,6 +258,7 @@ class LiveDescriptorSensor:
         lead = desc.shape[:-1]
         maps, neutral = log_likelihood_maps(desc.reshape(-1, desc.shape[-1]), self.reference, self.rows, self.cols,
                                             self.distance, self.likelihood, self.tau, outlier=self.outlier)
+        maps, neutral = neutral_where_unobserved(maps, neutral, self.observed, None)
         return combine_log_observations(maps.reshape(lead + maps.shape[1:]), np.asarray(observation.seen),
                                         neutral.reshape(lead), observation.depth, headings)
 
