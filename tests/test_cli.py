@@ -187,6 +187,43 @@ def test_keyboard_interrupt_exits_130(monkeypatch, capsys):
     assert _err_lines(capsys) == ["massol: interrupted"]
 
 
+def test_keyboard_interrupt_during_start_up_imports_exits_130(monkeypatch, capsys):
+    """Ctrl-C while the console script is still importing numpy and the estimator: one line, exit 130."""
+    import importlib.abc
+    import sys
+
+    from massol.cli import entry
+
+    class InterruptedImport(importlib.abc.MetaPathFinder):
+        def find_spec(self, name, path=None, target=None):
+            if name == "massol.cli.main":
+                raise KeyboardInterrupt
+            return None
+
+    monkeypatch.delitem(sys.modules, "massol.cli.main")
+    monkeypatch.setattr(sys, "meta_path", [InterruptedImport(), *sys.meta_path])
+    assert entry.main(["--version"]) == 130
+    assert _err_lines(capsys) == ["massol: interrupted"]
+
+
+def test_version(capsys):
+    import massol
+
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0 and capsys.readouterr().out.strip() == f"massol {massol.__version__}"
+
+
+def test_the_console_script_imports_nothing_heavy_before_it_can_catch_ctrl_c():
+    import subprocess
+    import sys
+
+    code = ("import sys, massol.cli.entry; heavy = {'numpy', 'scipy', 'massol.cli.main', 'massol.agent'} & "
+            "set(sys.modules); print(sorted(heavy))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and out.stdout.strip() == "[]", out.stdout + out.stderr
+
+
 def test_an_unexpected_exception_is_an_internal_error_without_traceback(monkeypatch, capsys):
     monkeypatch.delenv("MASSOL_DEBUG", raising=False)
     _patch_command(monkeypatch, "cmd_entropy", _raise(ZeroDivisionError("boom\nsecond line")))

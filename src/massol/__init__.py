@@ -7,7 +7,15 @@ algorithm (Algorithm 1).  :class:`Agent` is one agent's online estimator; the
 simulator runs the same step batched over Monte Carlo runs and agents.
 """
 
-from massol.agent import Agent, Estimate
-
 __version__ = "0.2.0"
 __all__ = ["Agent", "Estimate", "__version__"]
+
+
+def __getattr__(name: str):
+    # Lazy (PEP 562): the command line imports this package before it can catch Ctrl-C, so importing
+    # ``massol`` itself must not pull numpy and the whole estimator in.
+    if name in ("Agent", "Estimate"):
+        from massol import agent
+
+        return getattr(agent, name)
+    raise AttributeError(f"module 'massol' has no attribute {name!r}")

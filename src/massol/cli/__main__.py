@@ -2,6 +2,6 @@
 
 import sys
 
-from massol.cli.main import main
+from massol.cli.entry import main
 
 sys.exit(main())

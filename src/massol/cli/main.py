@@ -309,7 +309,10 @@ def cmd_fly(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from massol import __version__
+
     parser = _Parser(prog="massol", description="GPS-denied multi-agent semantic localization (MASSOL).")
+    parser.add_argument("--version", action="version", version=f"massol {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     demo = sub.add_parser("demo", help="run the main job on the embedded default data")
@@ -494,10 +497,10 @@ def main(argv: list[str] | None = None) -> int:
     import warnings
 
     warnings.formatwarning = _format_warning
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    previous = _on_sigterm()
+    previous = None
     try:
+        args = build_parser().parse_args(argv)
+        previous = _on_sigterm()
         return args.func(args)
     except KeyboardInterrupt:
         print("massol: interrupted", file=sys.stderr)
