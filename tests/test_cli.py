@@ -292,7 +292,7 @@ def test_the_cli_imports_only_the_app_layer_and_the_errors():
             imported.add(node.module)
         elif isinstance(node, ast.Import):
             imported |= {a.name for a in node.names if a.name.startswith("massol")}
-    allowed = {"massol.errors", "massol.sim.scenario"}  # the scenario module only for ConfigError
+    allowed = {"massol", "massol.errors", "massol.sim.scenario"}  # the package root for __version__; the scenario for ConfigError
     assert {m for m in imported if not m.startswith("massol.app")} <= allowed, imported
 
 
