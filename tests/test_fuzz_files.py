@@ -320,3 +320,59 @@ def test_another_crs_is_reprojected_to_the_map(tmp_path):
     assert out.crs == "EPSG:4326" and any("reprojected" in n for n in out.notes)
     assert out.rgb.size > 0
     record("images", "ok")
+
+
+def test_map_build_like_end_to_end(tmp_path, capsys):
+    """``massol map build --like``: a flight image that holds the map's pixels inside a larger
+    extent gives the map's own tiles back (aligned by georeference, not by pixel grid); one that
+    covers half the map is refused with the shortfall and writes nothing; one in another CRS is
+    reprojected to the map's, and that is announced."""
+    from rasterio.warp import transform_bounds
+
+    from massol.cli.main import main
+    from massol.world.semantic_map import load_map
+
+    rng = np.random.default_rng(5)
+    scene = rng.integers(50, 3000, size=(3, 116, 116)).astype(np.uint16)
+    scene[:, 30:70, 20:60] = 2500  # structure, so that a misaligned query would differ
+    inner = scene[:, 10:106, 10:106]
+    map_img = geotiff(tmp_path / "map.tif", np.ascontiguousarray(inner))  # bounds 500000..500096 E
+    big = geotiff(tmp_path / "big.tif", scene, west=499990.0, north=4400010.0)
+    half = geotiff(tmp_path / "half.tif", np.ascontiguousarray(scene[:, :, :58]), west=499990.0, north=4400010.0)
+    m_path, q_path = tmp_path / "map.npz", tmp_path / "q.npz"
+    build = ["--grid", "3x3", "--classifier", "landcover"]
+    assert main(["map", "build", str(map_img), "--out", str(m_path), *build]) == 0
+    assert main(["map", "build", str(big), "--out", str(q_path), "--like", str(m_path), *build]) == 0
+    m, q = load_map(m_path), load_map(q_path)
+    assert q.bounds == m.bounds and q.crs == m.crs
+    np.testing.assert_allclose(q.probs, m.probs, atol=1e-6)
+    capsys.readouterr()
+
+    refused = tmp_path / "refused.npz"
+    assert main(["map", "build", str(half), "--out", str(refused), "--like", str(m_path), *build]) == 2
+    err = capsys.readouterr().err
+    assert "missing" in err and "east" in err and "Traceback" not in err
+    assert not refused.exists() and not leftovers(tmp_path)
+
+    # the same ground in geographic coordinates (about 1e-5 degree pixels): reprojected, announced
+    l, b, r, t = transform_bounds("EPSG:32613", "EPSG:4326", 499990.0, 4399894.0, 500106.0, 4400010.0)
+    from rasterio.transform import from_bounds
+    from rasterio.warp import Resampling, reproject
+
+    width, height = 160, 160
+    geo = np.zeros((3, height, width), np.uint16)
+    reproject(scene, geo, src_transform=rasterio.transform.from_origin(499990.0, 4400010.0, 1.0, 1.0),
+              src_crs="EPSG:32613", dst_transform=from_bounds(l, b, r, t, width, height), dst_crs="EPSG:4326",
+              resampling=Resampling.nearest)
+    geo_path = tmp_path / "geo.tif"
+    with rasterio.open(geo_path, "w", driver="GTiff", width=width, height=height, count=3, dtype=geo.dtype,
+                       crs="EPSG:4326", transform=from_bounds(l, b, r, t, width, height)) as ds:
+        ds.write(geo)
+    g_path = tmp_path / "g.npz"
+    assert main(["map", "build", str(geo_path), "--out", str(g_path), "--like", str(m_path), *build]) == 0
+    out = capsys.readouterr()
+    assert "reprojected" in out.out + out.err
+    g = load_map(g_path)
+    assert g.bounds == m.bounds and g.crs == m.crs
+    assert np.abs(g.probs - m.probs).sum(axis=-1).mean() < 0.5 * np.abs(m.probs[::-1, ::-1] - m.probs).sum(axis=-1).mean()
+    record("images", "ok")

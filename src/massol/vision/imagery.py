@@ -185,6 +185,22 @@ def read_raster(path: str | Path, bands: tuple[int, ...] | None = None,
                                          f"cannot reproject between them ({e})") from None
                     ds = vrt
                     notes.append(f"reprojected from {src.crs.to_string()} to the map's {crs}")
+                footprint = tuple(ds.bounds)  # the image's ground, in the map's CRS when reprojected
+                if vrt is not None:
+                    # GDAL's default warp grid has its own origin: reading the map's bounds from it would
+                    # round them to that grid (a fraction of a pixel off). Warp onto a grid whose edges
+                    # are the map's bounds, at about the image's own resolution.
+                    from rasterio.transform import from_origin
+
+                    left, bottom, right, top = map(float, bounds)
+                    width = max(1, int(round((right - left) / abs(vrt.transform.a))))
+                    height = max(1, int(round((top - bottom) / abs(vrt.transform.e))))
+                    _check_pixels(path, width * height, 3)
+                    aligned = WarpedVRT(src, crs=crs, width=width, height=height,
+                                        transform=from_origin(left, top, (right - left) / width,
+                                                              (top - bottom) / height))
+                    vrt.close()
+                    ds = vrt = aligned
                 try:
                     count = ds.count
                     if bands is None:
@@ -199,12 +215,12 @@ def read_raster(path: str | Path, bands: tuple[int, ...] | None = None,
                     if bounds is not None:
                         if not georef:
                             raise ImageError(f"{path}: not georeferenced, cannot read by bounds")
-                        missing, sides = _coverage_shortfall(tuple(bounds), tuple(ds.bounds),
+                        missing, sides = _coverage_shortfall(tuple(bounds), footprint,
                                                              slack=0.5 * abs(ds.transform.a))
                         if sides:
                             raise ImageError(f"{path}: the image does not cover the map's bounds: {missing:.1%} of "
                                              f"the map's area is missing (short on the {', '.join(sides)} side"
-                                             f"{'s' if len(sides) > 1 else ''}); image bounds {tuple(round(x, 1) for x in ds.bounds)}, "
+                                             f"{'s' if len(sides) > 1 else ''}); image bounds {tuple(round(x, 1) for x in footprint)}, "
                                              f"map bounds {tuple(round(x, 1) for x in bounds)}")
                         window = from_bounds(*bounds, transform=ds.transform).round_offsets().round_lengths()
                     n_pixels = (int(window.width) * int(window.height)) if window is not None else ds.width * ds.height
