@@ -33,6 +33,9 @@ def files(tmp_path_factory):
     import cv2
 
     cv2.imwrite(str(d / "frame.png"), rng.integers(0, 255, (40, 60, 3), dtype=np.uint8))
+    (d / "binary.toml").write_bytes(b"\x00\xff[[]]==")
+    (d / "empty.toml").write_text("")
+    (d / "deep.json").write_text("[" * 100_000 + "]" * 100_000)
     return d
 
 
@@ -115,6 +118,19 @@ KNOWN_BAD = [  # each was accepted or crashed before (issue 11)
     ["simulate", "--config", "fig3_3", "--agents", "1,5000", "--quiet"],
     ["simulate", "--config", "fig3_3", "--workers", "0", "--quiet"],
     ["simulate", "--config", "fig3_3", "--runs", "2", "--json", "{d}", "--quiet"],
+    # a second generated set (session 3): each crashed, was accepted or left a file behind before
+    ["landing", "map", "{d}/m.npz", "--out", "{d}/kb/f.png", "--finer", "{d}/nope.npz"],
+    ["landing", "map", "{d}/m.npz", "--out", "{d}/kb/f.png", "--finer", "{d}/env.txt"],
+    ["simulate", "--config", "{d}/binary.toml", "--quiet"],
+    ["simulate", "--config", "{d}/empty.toml", "--quiet"],
+    ["report", "{d}/deep.json", "--html", "{d}/kb/r.html"],
+    ["fly", "--config", "fly_longmont", "--steps", "1000000000", "--quiet", "--json", "{d}/kb/f.json"],
+    ["fly", "--config", "fly_longmont", "--runs", "100000000", "--quiet", "--json", "{d}/kb/f.json"],
+    ["fly", "--config", "fly_longmont", "--steps", "2", "--quiet", "--json", "{d}/kb/f.json", "--gif", "{d}/kb/f.png"],
+    ["fly", "--config", "fly_longmont", "--steps", "2", "--quiet", "--json", "{d}/kb/f.json", "--geojson", "{d}/kb/f.txt"],
+    ["fly", "--config", "fly_longmont", "--steps", "2", "--quiet", "--json", "{d}/kb/f.json", "--plot", "{d}/kb/f.gif"],
+    ["fly", "--config", "{d}/binary.toml", "--quiet", "--json", "{d}/kb/f.json"],
+    ["fly", "--config", "{d}/empty.toml", "--quiet", "--json", "{d}/kb/f.json"],
 ]
 
 

@@ -46,6 +46,8 @@ def load_environment(path: str | Path) -> np.ndarray:
         text = path.read_text()
     except OSError as e:
         raise ConfigError(f"{path}: cannot read the environment file ({e.strerror})") from None
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{path}: not a text (UTF-8) environment file: {e.reason} at byte {e.start}") from None
     try:
         return read_environment(text, str(path))
     except MassolError:

@@ -21,6 +21,10 @@ TABLE = ("error_m_median", "error_m_late_median", "error_m_final", "fraction_wit
 GIF_EVERY = 5
 
 
+MAX_FLY_STEPS = 100_000  # a day of flight at 1 s steps
+MAX_FLY_RUNS = 10_000
+
+
 def fly_config(config: str | Path, agents: list[int] | None = None, runs: int | None = None,
                steps: int | None = None, seed: int | None = None) -> FlyConfig:
     """The scenario ``config`` (file or built-in name) with the command line's overrides."""
@@ -29,7 +33,13 @@ def fly_config(config: str | Path, agents: list[int] | None = None, runs: int | 
             raise ConfigError(f"{name} must be >= 1, got {v}")
     if seed is not None and seed < 0:
         raise ConfigError(f"--seed must be >= 0, got {seed}")
-    return load_fly(config, {"agents": agents, "runs": runs, "steps": steps, "seed": seed})
+    cfg = load_fly(config, {"agents": agents, "runs": runs, "steps": steps, "seed": seed})
+    # A descent of a few minutes is hundreds of steps; far beyond that is a typo, and its tracks alone
+    # (steps x agents x runs poses) would not fit in memory.
+    for name, v, most in (("steps", cfg.steps, MAX_FLY_STEPS), ("runs", cfg.runs, MAX_FLY_RUNS)):
+        if v > most:
+            raise ConfigError(f"{config}: {name} = {v} is more than a flight simulation takes (at most {most})")
+    return cfg
 
 
 def run_fly(cfg: FlyConfig, json_out: str | Path | None = None, gif: str | Path | None = None,

@@ -63,11 +63,6 @@ def landing_map(map_file: str | Path, out: str | Path, weights: str | Path = "im
     if not matched:
         raise LandingError(f"no category of weight table {table.name!r} matches the map's classifier ({m.classifier})")
     g = goodness(m.probs, w)
-    from massol.report.plots import plot_landing_map
-
-    from massol.app.maps import map_background
-
-    plot_landing_map(g, out, title=f"landing goodness, {m.rows}x{m.cols}, {table.name}", background=map_background(m))
     flat_probs = m.probs.reshape(-1, len(m.categories))
     best = [{"row": int(i // m.cols), "col": int(i % m.cols), "goodness": float(g.ravel()[i]),
              "top_categories": [m.categories[j] for j in np.argsort(-flat_probs[i])[:3]]}
@@ -88,6 +83,11 @@ def landing_map(map_file: str | Path, out: str | Path, weights: str | Path = "im
         payload["averaged_from_finer"] = averaged.tolist()
         payload["rank_correlation_with_finer"] = float(spearmanr(averaged.ravel(), g.ravel()).statistic)
         finer_shape = (fine.rows, fine.cols)
+    # drawn only once every input has been checked, so that a refused --finer leaves no picture behind
+    from massol.app.maps import map_background
+    from massol.report.plots import plot_landing_map
+
+    plot_landing_map(g, out, title=f"landing goodness, {m.rows}x{m.cols}, {table.name}", background=map_background(m))
     if json_out is not None:
         write_json(json_out, payload)
     return LandingMap(payload, (m.rows, m.cols), finer_shape)

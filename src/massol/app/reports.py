@@ -33,6 +33,8 @@ def load_results(path: str | Path) -> dict:
         raise ReportError(f"{path}: no such results file") from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
         raise ReportError(f"{path}: cannot read it as JSON ({e})") from None
+    except RecursionError:
+        raise ReportError(f"{path}: not a massol results file (JSON nested too deeply to read)") from None
     if not isinstance(doc, dict) or not isinstance(doc.get("results"), list) or not isinstance(doc.get("config", {}), dict):
         raise ReportError(f"{path}: not a massol results file (needs a 'results' list and a 'config' table, "
                           "as massol simulate --json writes)")

@@ -300,6 +300,11 @@ def cmd_fly(args) -> int:
     """A flight over real imagery, localized in metres (see :mod:`massol.app.fly`)."""
     from massol.app.fly import fly_config, format_fly_table, run_fly
 
+    _out_path(args.json, what="--json")
+    for path, suffixes, flag in ((args.gif, (".gif",), "--gif"), (args.geojson, (".geojson", ".json"), "--geojson"),
+                                 (args.plot, (".png",), "--plot")):
+        if path is not None:
+            _out_path(path, suffixes, flag)
     cfg = fly_config(args.config, _parse_agents(args.agents) if args.agents else None, args.runs, args.steps, args.seed)
     res, _ = run_fly(cfg, json_out=args.json, gif=args.gif, geojson=args.geojson, plot=args.plot, quiet=args.quiet)
     if not args.quiet:

@@ -198,5 +198,11 @@ def load_fly(name: str | Path, overrides: dict[str, Any] | None = None) -> FlyCo
         raw = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML ({e})") from None
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{path}: not a text (UTF-8) fly scenario file: {e.reason} at byte {e.start}") from None
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read the fly scenario file ({e.strerror or e})") from None
+    if not raw:
+        raise ConfigError(f"{path}: the fly scenario file is empty (no keys; docs/fly.md lists them)")
     raw.update({k: v for k, v in (overrides or {}).items() if v is not None})
     return parse_fly(raw)

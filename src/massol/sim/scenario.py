@@ -248,6 +248,12 @@ def load_sweep(path: str | Path, overrides: dict[str, Any] | None = None) -> Swe
         raise ConfigError(f"{path}: no such scenario file") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML: {e}") from None
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{path}: not a text (UTF-8) scenario file: {e.reason} at byte {e.start}") from None
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read the scenario file ({e.strerror or e})") from None
+    if not raw:
+        raise ConfigError(f"{path}: the scenario file is empty (no keys; docs/scenarios.md lists them)")
     _resolve_relative_paths(raw, path.parent)
     try:
         return parse_sweep(raw, overrides)
