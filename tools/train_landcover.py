@@ -111,7 +111,8 @@ def main() -> None:
             X, Y = training_set(scenes, strength, augment, args.seed, landsat)
             params = lc.train_mlp(X, Y, hidden=hidden, steps=args.steps, seed=args.seed)
             score, rows = validation(scenes, LandcoverClassifier(params=params))
-            print(f"{name}: {len(X)} patches, trained in {time.perf_counter() - t1:.1f} s, validation score {score:.3f}")
+            print(f"{name}: {len(X)} patches, trained in {time.perf_counter() - t1:.1f} s, "
+                  f"validation score {score:.3f}")
             for r in rows:
                 print("   val", _fmt(r))
             report["candidates"][name] = {"hidden": list(hidden), "strength": strength, "augment": augment,
@@ -144,8 +145,10 @@ def main() -> None:
         for r in rows:
             print("  ", _fmt(r))
         for r in entry["patches"]:
-            print("  ", r["scene"], "accuracy", round(r["accuracy"], 3), {k: v and round(v, 2) for k, v in r["recall"].items()})
-        print("  ", json.dumps([(p["polygon"], p.get("own_class_share")) for p in entry["polygons"].get("polygons", [])]))
+            print("  ", r["scene"], "accuracy", round(r["accuracy"], 3),
+                  {k: v and round(v, 2) for k, v in r["recall"].items()})
+        polygons = entry["polygons"].get("polygons", [])
+        print("  ", json.dumps([(p["polygon"], p.get("own_class_share")) for p in polygons]))
     print(f"total {time.perf_counter() - t0:.0f} s")
     if args.report:
         Path(args.report).write_text(json.dumps(report, indent=1))
