@@ -134,3 +134,40 @@ def test_ring_counts_are_the_ring_of_a_uniform_message():
     uniform = np.full((1, 7, 9), 1 / 63)
     np.testing.assert_allclose(g.ring_counts(lo, hi) / 63,
                                ring_weights(uniform, d, g, epsilon=0.05, source=np.zeros(50, int)), rtol=1e-12)
+
+
+@pytest.mark.parametrize("H,W", [(1, 5), (6, 6), (7, 11), (13, 4)])
+def test_interval_ring_counts_equal_brute_force(H, W, monkeypatch):
+    """Big maps count ring tiles by row intervals (no N x classes table): the same exact integers
+    as eq. 3.13's brute-force ring of an all-ones message, for thin and wide rings."""
+    from massol.cooperation import rings
+
+    monkeypatch.setattr(rings, "COUNT_TABLE_MAX_ENTRIES", 0)
+    g = RingGeometry(H, W)
+    rng = np.random.default_rng(H * 100 + W)
+    d = np.r_[0.0, 1.0, np.sqrt(2), rng.uniform(0, np.hypot(H, W) + 1, 12)]
+    for eps in (0.0, 0.02, 0.6, 2.5):
+        lo, hi = g.ring_bounds(d, eps)
+        ones = np.ones((H, W))
+        ref = np.stack([dense_ring_weights(ones, x, eps) for x in d])
+        assert np.array_equal(g.ring_counts(lo, hi), ref)
+
+
+def test_ring_evidence_on_a_big_map_divides_by_the_uniform_ring():
+    """On a map past the tabulated counts, the empty-message ring from the exact counts equals
+    eq. 3.13's ring of a uniform message (shift and FFT routes), to round-off (1e-9 relative)."""
+    from massol.agent.steps import ring_evidence
+    from massol.cooperation.ranging import BoundedRanging
+
+    H, W = 45, 38
+    g = RingGeometry(H, W)
+    rng = np.random.default_rng(5)
+    q = _messages(rng, 3, H, W)
+    d = np.array([0.4, 7.3, 31.0, 52.2])
+    source = np.array([0, 1, 2, 0])
+    ranging = BoundedRanging(0.3, outlier=1e-3)
+    got = ring_evidence(q, d, ranging, g, source=source)
+    w = ring_weights(q, d, g, epsilon=0.3, source=source)
+    w_u = ring_weights(np.full((1, H, W), 1.0 / (H * W)), d, g, epsilon=0.3, source=np.zeros(4, int))
+    ratio = np.divide(w, w_u, out=np.zeros_like(w), where=w_u > 1e-300)
+    np.testing.assert_allclose(got, (1 - 1e-3) * ratio + 1e-3, rtol=1e-9)

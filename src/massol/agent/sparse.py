@@ -119,7 +119,9 @@ def ring_evidence(sb: SparseBelief, q: np.ndarray, distance: float, ranging: Bou
     tiles, inverse = np.unique(sb.index // D, return_inverse=True)
     d, eps, o = float(distance), ranging.epsilon, ranging.outlier
     w = _ring_at_tiles(q, tiles, d, eps, sb.shape, geometry)
-    w_u = _ring_at_tiles(np.full((H, W), 1.0 / (H * W)), tiles, d, eps, sb.shape, geometry)
+    # the empty message's ring: the share of the map's tiles on the ring, exact counts (no second gather)
+    lo, hi = geometry.ring_bounds(np.array([d]), eps)
+    w_u = geometry.ring_counts(lo, hi)[0].ravel()[tiles] / (H * W)
     ratio = np.divide(w, w_u, out=np.zeros_like(w), where=w_u > 1e-300)
     evidence = (1.0 - o) * ratio + o
     tile_belief = np.bincount(inverse, weights=sb.mass, minlength=len(tiles))

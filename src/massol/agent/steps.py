@@ -114,8 +114,8 @@ def ring_evidence(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geometr
     """
     w = ranging.ring_weights(q, distance, geometry, method=method, source=source)
     H, W = geometry.rows, geometry.cols
-    if ranging.noise == "bounded" and H * W <= _COUNTED_RINGS_MAX_TILES:
-        # an empty message's hard ring is the share of the map's tiles on it
+    if ranging.noise == "bounded":
+        # an empty message's hard ring is the share of the map's tiles on it (exact counts, any map size)
         lo, hi = geometry.ring_bounds(np.asarray(distance, dtype=float), ranging.epsilon)
         w_u = geometry.ring_counts(lo, hi) / (H * W)
     else:
@@ -125,9 +125,6 @@ def ring_evidence(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geometr
     ratio = np.divide(w, w_u, out=np.zeros_like(w), where=w_u > 1e-300)
     return (1.0 - ranging.outlier) * ratio + ranging.outlier
 
-
-# Up to this many tiles the ring counts of every tile and distance class are tabulated (N x classes).
-_COUNTED_RINGS_MAX_TILES = 1024
 
 
 def trusted_evidence(evidence: np.ndarray, tile_belief: np.ndarray, trust: np.ndarray):

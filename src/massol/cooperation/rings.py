@@ -103,9 +103,27 @@ class RingGeometry:
         return out
 
     def ring_counts(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-        """``(B, H, W)``: how many tiles lie on the class interval ``[lo, hi)`` around each tile."""
-        cum = self.class_tile_cumcount
-        return (cum[hi] - cum[lo]).reshape((len(lo), self.rows, self.cols))
+        """``(B, H, W)``: how many tiles lie on the class interval ``[lo, hi)`` around each tile.
+
+        Exact integer counts, on a map of any size: from the tabulated
+        :attr:`class_tile_cumcount` when it is small (at most
+        ``COUNT_TABLE_MAX_ENTRIES`` entries), else :func:`_interval_ring_counts`
+        per message, O((2H - 1) x W) each."""
+        lo, hi = np.asarray(lo, dtype=np.int64), np.asarray(hi, dtype=np.int64)
+        if self.n_tiles * (len(self.class_distance) + 1) <= COUNT_TABLE_MAX_ENTRIES:
+            cum = self.class_tile_cumcount
+            return (cum[hi] - cum[lo]).reshape((len(lo), self.rows, self.cols))
+        sq = self.class_squares
+        out = np.zeros((len(lo), self.rows, self.cols))
+        for b in range(len(lo)):  # big maps carry few messages per batch
+            if hi[b] > lo[b]:
+                out[b] = _interval_ring_counts(self.rows, self.cols, int(sq[lo[b]]), int(sq[hi[b] - 1]))
+        return out
+
+    @cached_property
+    def class_squares(self) -> np.ndarray:
+        """``(n_classes,)`` int64 squared distance of each class."""
+        return np.round(self.class_distance**2).astype(np.int64)
 
     def ring_bounds(self, distance: np.ndarray, epsilon: float) -> tuple[np.ndarray, np.ndarray]:
         """Class interval ``[lo, hi)`` of ``|class_distance - distance| <= epsilon``."""
@@ -163,6 +181,51 @@ class RingGeometry:
     def prefix_spectra_bytes(self) -> int:
         L1, L2 = self.fft_shape
         return (len(self.class_distance) + 1) * L1 * (L2 // 2 + 1) * 16
+
+
+# Largest ``N x (n_classes + 1)`` ring-count table kept (8 bytes each): 40x40 maps and below.
+COUNT_TABLE_MAX_ENTRIES = 2**21
+
+
+def _interval_ring_counts(rows: int, cols: int, sq_lo: int, sq_hi: int) -> np.ndarray:
+    """``(H, W)`` int64: how many tiles ``j`` of the map satisfy ``sq_lo <= |i - j|^2 <= sq_hi``, per tile ``i``.
+
+    Row offset ``dr`` admits the column offsets ``a <= |dc| <= b`` (integer
+    square roots), so ``g[dr, c]``, the admitted offsets that keep column
+    ``c`` on the map, is an interval overlap; tile ``(r, c)`` sums ``g`` over
+    the row offsets that keep row ``r`` on the map, a difference of prefix
+    sums.  O((2H - 1) x W), no ``N``-sized kernel, exact integers.
+    """
+    H, W = rows, cols
+    dr = np.arange(-(H - 1), H, dtype=np.int64)
+    rest_hi = sq_hi - dr * dr
+    rest_lo = sq_lo - dr * dr
+    ok = rest_hi >= 0
+    b = np.where(ok, _isqrt(np.maximum(rest_hi, 0)), -1)  # |dc| <= b
+    a = np.where(rest_lo > 0, _isqrt(np.maximum(rest_lo - 1, 0)) + 1, 0)  # |dc| >= a: a^2 >= rest_lo
+    b = np.minimum(b, W - 1)
+    c = np.arange(W, dtype=np.int64)[None, :]
+    a_, b_ = a[:, None], b[:, None]
+    valid = (b_ >= a_)
+
+    def overlap(lo_off, hi_off):  # offsets dc in [lo_off, hi_off] with 0 <= c + dc < W
+        return np.maximum(0, np.minimum(hi_off, W - 1 - c) - np.maximum(lo_off, -c) + 1)
+
+    g = np.where(valid, overlap(a_, b_), 0)  # dc in [a, b]
+    g += np.where(valid & (b_ >= np.maximum(a_, 1)), overlap(-b_, -np.maximum(a_, 1)), 0)  # dc in [-b, -max(a, 1)]
+    prefix = np.zeros((2 * H, W), dtype=np.int64)
+    np.cumsum(g, axis=0, out=prefix[1:])
+    r = np.arange(H)
+    # tile row r: row offsets -r .. H-1-r, i.e. g rows H-1-r .. 2H-2-r
+    return prefix[2 * H - 1 - r] - prefix[H - 1 - r]
+
+
+def _isqrt(x: np.ndarray) -> np.ndarray:
+    """Integer square root (floor) of non-negative int64 values, exact."""
+    s = np.floor(np.sqrt(x.astype(float))).astype(np.int64)
+    s -= s * s > x
+    s += (s + 1) * (s + 1) <= x
+    return s
 
 
 def ring_weights(
