@@ -1,10 +1,13 @@
 """massol benchmarks: ratios against a baseline run in the same process.
 
-    python bench/run.py --json OUT [--quick]
+    python bench/run.py --json OUT [--quick] [--only KEY ...]
 
 Writes {"filterpy_ratio", "fig3_3_sweep_s", "ch5_sweep_s", "big_map_step_s", ...} and prints
-each against its target (issue #2, on the 2-core reference machine):
-filterpy_ratio >= 20, fig3_3_sweep_s <= 60, ch5_sweep_s <= 180, big_map_step_s <= 0.5.
+each against its target (issue #14, on the 2-core reference machine): filterpy_ratio >= 50,
+fig3_3_sweep_s <= 8, ch5_sweep_s <= 40, fig3_6_sweep_s <= 40, big_map_step_s <= 0.08,
+big_map_1000_step_s <= 1.5, classify_ms_per_image <= 15.  ``--only KEY ...`` runs some of them
+(guidance_ms gives both guidance keys).  The sweeps run on every core (joblib workers, one
+BLAS thread each); the other keys run in this process.
 
 * filterpy_ratio: time per run-step of single-agent, heading-free 10x10 filtering done run by run
   with filterpy.discrete_bayes.predict/update, over the same work through massol's batched engine
@@ -297,55 +300,63 @@ def bench_fly(steps: int = 400) -> dict:
             "fly_error_m_late_median": res.rows[0]["error_m_late_median"]}
 
 
+KEYS = ("filterpy_ratio", "big_map_step_s", "classify_ms_per_image", "guidance_ms", "likelihood_ms_20x20",
+        "fig3_3_sweep_s", "ch5_sweep_s", "fly_s", "fig3_6_sweep_s", "big_map_1000_step_s")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--json", required=True)
     ap.add_argument("--quick", action="store_true", help="100 runs instead of 1000 in the sweeps (not the reported numbers)")
-    ap.add_argument("--only", choices=("fly_s",), help="run only this measurement")
+    ap.add_argument("--only", nargs="+", choices=KEYS, metavar="KEY",
+                    help=f"run only these measurements (any of {', '.join(KEYS)})")
     args = ap.parse_args(argv)
     runs = 100 if args.quick else None
+    wanted = set(args.only or KEYS)
     out = {}
-    if args.only == "fly_s":
-        out.update(bench_fly())
-        print(f"fly_s            {out['fly_s']:8.1f} s   (target <= 60; ratio {out['fly_s'] / 60:.2f} of target; "
-              f"process CPU {out['fly_cpu_s']:.1f} s)", flush=True)
-        Path(args.json).write_text(json.dumps(out, indent=1))
-        return 0
-    out.update(bench_filterpy())
-    print(f"filterpy_ratio   {out['filterpy_ratio']:8.1f}x   (target >= 20; filterpy {out['filterpy_us_per_run_step']:.1f} us "
-          f"vs massol {out['massol_us_per_run_step']:.2f} us per run-step, max |diff| {out['filterpy_max_abs_diff']:.1e})", flush=True)
-    out["big_map_step_s"] = bench_big_map()
-    print(f"big_map_step_s   {out['big_map_step_s']:8.3f} s   (target <= 0.5; ratio {out['big_map_step_s'] / 0.5:.2f} of target)", flush=True)
-    try:
-        out.update(bench_classifier())
-        print(f"classify_ms_per_image {out['classify_ms_per_image']:6.1f} ms (target <= 30; eager PyTorch "
-              f"{out['classify_torch_ms_per_image']:.1f} ms, ratio {out['classify_torch_ms_per_image'] / out['classify_ms_per_image']:.1f}x; "
-              f"dissertation 300 ms, ratio {300 / out['classify_ms_per_image']:.0f}x)", flush=True)
-    except ImportError as e:
-        print(f"classify_ms_per_image skipped: {e} (install the vision extra)")
-    out["guidance_ms_10x10"] = bench_guidance(10, 10)
-    out["guidance_ms_200x200"] = bench_guidance(200, 200, repeats=3)
-    print(f"guidance_ms_10x10 {out['guidance_ms_10x10']:8.2f} ms, guidance_ms_200x200 {out['guidance_ms_200x200']:8.1f} ms "
-          f"(one information-guidance decision, one agent, depth-3 sensing)", flush=True)
-    out["likelihood_ms_20x20"] = bench_likelihood()
-    print(f"likelihood_ms_20x20 {out['likelihood_ms_20x20']:6.3f} ms (one observation against 400 tiles)", flush=True)
-    out["fig3_3_sweep_s"] = bench_sweep("fig3_3", runs)
-    print(f"fig3_3_sweep_s   {out['fig3_3_sweep_s']:8.1f} s   (target <= 60; ratio {out['fig3_3_sweep_s'] / 60:.2f} of target)", flush=True)
-    out["ch5_sweep_s"] = bench_sweep("ch5_synthetic", runs)
-    print(f"ch5_sweep_s      {out['ch5_sweep_s']:8.1f} s   (target <= 180; ratio {out['ch5_sweep_s'] / 180:.2f} of target)", flush=True)
-    try:
-        out.update(bench_fly())
-        print(f"fly_s            {out['fly_s']:8.1f} s   (target <= 60; ratio {out['fly_s'] / 60:.2f} of target)", flush=True)
-    except ImportError as e:
-        print(f"fly_s skipped: {e} (install the vision extra)")
-
-    out["fig3_6_sweep_s"] = bench_sweep("fig3_6", runs)
-    print(f"fig3_6_sweep_s   {out['fig3_6_sweep_s']:8.1f} s   (target <= 40; ratio {out['fig3_6_sweep_s'] / 40:.2f} of target)", flush=True)
-    big = bench_big_map_1000(size=200 if args.quick else 1000)
-    out.update(big)
-    print(f"big_map_1000_step_s {big['big_map_1000_step_s']:6.2f} s (target <= 1.5; sparse step, {big['big_map_1000_kept_states']} "
-          f"states kept per agent, tracemalloc peak {big['big_map_1000_peak_mb']:.0f} MB, RSS peak "
-          f"{big['big_map_1000_rss_peak_mb']:.0f} MB{', 200x200 under --quick' if args.quick else ''})", flush=True)
+    if "filterpy_ratio" in wanted:
+        out.update(bench_filterpy())
+        print(f"filterpy_ratio   {out['filterpy_ratio']:8.1f}x   (target >= 50; filterpy {out['filterpy_us_per_run_step']:.1f} us "
+              f"vs massol {out['massol_us_per_run_step']:.2f} us per run-step, max |diff| {out['filterpy_max_abs_diff']:.1e})", flush=True)
+    if "big_map_step_s" in wanted:
+        out["big_map_step_s"] = bench_big_map()
+        print(f"big_map_step_s   {out['big_map_step_s']:8.3f} s   (target <= 0.08; ratio {out['big_map_step_s'] / 0.08:.2f} of target)", flush=True)
+    if "classify_ms_per_image" in wanted:
+        try:
+            out.update(bench_classifier())
+            print(f"classify_ms_per_image {out['classify_ms_per_image']:6.1f} ms (target <= 15; eager PyTorch "
+                  f"{out['classify_torch_ms_per_image']:.1f} ms, ratio {out['classify_torch_ms_per_image'] / out['classify_ms_per_image']:.1f}x; "
+                  f"dissertation 300 ms, ratio {300 / out['classify_ms_per_image']:.0f}x)", flush=True)
+        except ImportError as e:
+            print(f"classify_ms_per_image skipped: {e} (install the vision extra)")
+    if "guidance_ms" in wanted:
+        out["guidance_ms_10x10"] = bench_guidance(10, 10)
+        out["guidance_ms_200x200"] = bench_guidance(200, 200, repeats=3)
+        print(f"guidance_ms_10x10 {out['guidance_ms_10x10']:8.2f} ms, guidance_ms_200x200 {out['guidance_ms_200x200']:8.1f} ms "
+              f"(one information-guidance decision, one agent, depth-3 sensing)", flush=True)
+    if "likelihood_ms_20x20" in wanted:
+        out["likelihood_ms_20x20"] = bench_likelihood()
+        print(f"likelihood_ms_20x20 {out['likelihood_ms_20x20']:6.3f} ms (one observation against 400 tiles)", flush=True)
+    for key, name, target in (("fig3_3_sweep_s", "fig3_3", 8), ("ch5_sweep_s", "ch5_synthetic", 40)):
+        if key in wanted:
+            out[key] = bench_sweep(name, runs)
+            print(f"{key:16s} {out[key]:8.1f} s   (target <= {target}; ratio {out[key] / target:.2f} of target)", flush=True)
+    if "fly_s" in wanted:
+        try:
+            out.update(bench_fly())
+            print(f"fly_s            {out['fly_s']:8.1f} s   (target <= 60; ratio {out['fly_s'] / 60:.2f} of target; "
+                  f"process CPU {out['fly_cpu_s']:.1f} s)", flush=True)
+        except ImportError as e:
+            print(f"fly_s skipped: {e} (install the vision extra)")
+    if "fig3_6_sweep_s" in wanted:
+        out["fig3_6_sweep_s"] = bench_sweep("fig3_6", runs)
+        print(f"fig3_6_sweep_s   {out['fig3_6_sweep_s']:8.1f} s   (target <= 40; ratio {out['fig3_6_sweep_s'] / 40:.2f} of target)", flush=True)
+    if "big_map_1000_step_s" in wanted:
+        big = bench_big_map_1000(size=200 if args.quick else 1000)
+        out.update(big)
+        print(f"big_map_1000_step_s {big['big_map_1000_step_s']:6.2f} s (target <= 1.5; sparse step, {big['big_map_1000_kept_states']} "
+              f"states kept per agent, tracemalloc peak {big['big_map_1000_peak_mb']:.0f} MB, RSS peak "
+              f"{big['big_map_1000_rss_peak_mb']:.0f} MB{', 200x200 under --quick' if args.quick else ''})", flush=True)
     out["quick"] = bool(args.quick)
     Path(args.json).write_text(json.dumps(out, indent=1))
     return 0
