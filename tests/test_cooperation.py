@@ -16,7 +16,7 @@ def _messages(rng, n, H, W):
 
 
 @pytest.mark.parametrize("H,W", [(1, 4), (3, 3), (4, 7), (9, 6)])
-@pytest.mark.parametrize("method", ["table", "shift", "fft"])
+@pytest.mark.parametrize("method", ["table", "sparse", "shift", "fft"])
 def test_ring_weights_equal_brute_force(H, W, method):
     rng = np.random.default_rng(H * 10 + W)
     q = _messages(rng, 8, H, W)
@@ -171,3 +171,24 @@ def test_ring_evidence_on_a_big_map_divides_by_the_uniform_ring():
     w_u = ring_weights(np.full((1, H, W), 1.0 / (H * W)), d, g, epsilon=0.3, source=np.zeros(4, int))
     ratio = np.divide(w, w_u, out=np.zeros_like(w), where=w_u > 1e-300)
     np.testing.assert_allclose(got, (1 - 1e-3) * ratio + 1e-3, rtol=1e-9)
+
+
+@pytest.mark.parametrize("max_sparse_tiles", [4096, 0])
+def test_a_message_ring_does_not_depend_on_its_batch(max_sparse_tiles):
+    """The sparse ring (default on small maps) sums each tile's ring partners in one fixed order:
+    a message's ring is bitwise the same alone and in a batch; past max_sparse_tiles, shift/FFT per message."""
+    rng = np.random.default_rng(3)
+    g = RingGeometry(20, 20)
+    q = _messages(rng, 6, 20, 20)
+    d = np.array([0.5, 1.0, 3.0, 9.0, 14.0, 25.0])
+    source = np.array([0, 1, 2, 3, 4, 5, 0, 0, 1])
+    dd = np.r_[d, 3.0, 9.0, 1.0]
+    together = ring_weights(q, dd, g, epsilon=0.3, source=source, max_sparse_tiles=max_sparse_tiles)
+    for i in range(len(dd)):
+        alone = ring_weights(q[source[i]][None], dd[i:i + 1], g, epsilon=0.3, max_sparse_tiles=max_sparse_tiles)
+        if max_sparse_tiles:
+            np.testing.assert_array_equal(alone[0], together[i])
+        else:
+            np.testing.assert_allclose(alone[0], together[i], rtol=1e-12, atol=1e-15)
+    ref = np.stack([dense_ring_weights(q[s], x, 0.3) for s, x in zip(source, dd)])
+    np.testing.assert_allclose(together, ref, rtol=1e-12, atol=1e-15)

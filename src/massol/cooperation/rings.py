@@ -27,6 +27,13 @@ Computing the ring never builds an ``N x N`` table on big maps: the ring is a
   equal distance; a bounded ring is a contiguous run of classes, so each
   message's ring is the exact 0/1 matrix ``[lo <= class(i, j) < hi]`` applied by
   a matrix product, one product per distinct ring in the batch.  Exact.
+* ``method="sparse"`` (default on maps up to ``max_sparse_tiles``): the same
+  exact 0/1 ring matrix kept sparse (its ``n x ring`` non-zeros, built from
+  the ring's tile offsets and cached per ring on the geometry), applied to
+  every message sharing it by one sparse product.  Work per message is
+  tiles x ring offsets instead of tiles squared, and each tile's sum runs
+  over its ring partners in one fixed order, so a message's ring does not
+  depend on the batch it is in.
 * ``method="shift"``: the same exact ring as a sum of shifted copies of
   ``q``, one per tile offset on the ring, grouped by distance class so every
   message sharing a class is shifted at once; cheap when rings are thin
@@ -49,7 +56,7 @@ import scipy.fft
 from massol.core.grid import DIST_TOL, add_shifted, max_tile_distance
 
 NOISE_MODELS = ("bounded", "gaussian")
-RING_METHODS = ("auto", "table", "shift", "fft")
+RING_METHODS = ("auto", "table", "sparse", "shift", "fft")
 
 
 @dataclass(frozen=True)
@@ -120,6 +127,34 @@ class RingGeometry:
                 out[b] = _interval_ring_counts(self.rows, self.cols, int(sq[lo[b]]), int(sq[hi[b] - 1]))
         return out
 
+    def ring_matrix(self, lo: int, hi: int):
+        """The ``(N, N)`` 0/1 ring matrix of the class interval ``[lo, hi)`` as
+        scipy CSR: row ``i`` holds the tiles ``j`` with ``lo <= class(i, j) < hi``
+        (symmetric).  Built from the classes' tile offsets in O(N x offsets)
+        and cached on this geometry (the cache is emptied past
+        ``SPARSE_CACHE_MAX_NONZEROS`` non-zeros)."""
+        import scipy.sparse
+
+        cache = self.__dict__.setdefault("_ring_matrices", {})
+        key = (int(lo), int(hi))
+        if key in cache:
+            return cache[key]
+        H, W, N = self.rows, self.cols, self.n_tiles
+        offsets, starts = self._offsets_by_class
+        off = offsets[starts[lo]:starts[hi]]
+        r, c = np.divmod(np.arange(N), W)
+        r2 = r[None, :] + off[:, 0:1]
+        c2 = c[None, :] + off[:, 1:2]
+        inside = (r2 >= 0) & (r2 < H) & (c2 >= 0) & (c2 < W)
+        rows = np.broadcast_to(np.arange(N), inside.shape)[inside]
+        cols = (r2 * W + c2)[inside]
+        m = scipy.sparse.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(N, N))
+        m.sort_indices()
+        if sum(x.nnz for x in cache.values()) + m.nnz > SPARSE_CACHE_MAX_NONZEROS:
+            cache.clear()
+        cache[key] = m
+        return m
+
     @cached_property
     def class_squares(self) -> np.ndarray:
         """``(n_classes,)`` int64 squared distance of each class."""
@@ -185,6 +220,8 @@ class RingGeometry:
 
 # Largest ``N x (n_classes + 1)`` ring-count table kept (8 bytes each): 40x40 maps and below.
 COUNT_TABLE_MAX_ENTRIES = 2**21
+# Non-zeros of cached sparse ring matrices per geometry (12 bytes each, about 100 MB).
+SPARSE_CACHE_MAX_NONZEROS = 2**23
 
 
 def _interval_ring_counts(rows: int, cols: int, sq_lo: int, sq_hi: int) -> np.ndarray:
@@ -241,6 +278,7 @@ def ring_weights(
     max_table_tiles: int = 256,
     max_spectra_bytes: int = 64 * 2**20,
     source: np.ndarray | None = None,
+    max_sparse_tiles: int = 4096,
 ) -> np.ndarray:
     """Ring weights ``w(i)`` of eq. 3.13 for a batch of messages.
 
@@ -253,9 +291,10 @@ def ring_weights(
     epsilon : ring half-width for bounded noise (tile units, >= 0).
     sigma, outlier : Gaussian noise standard deviation (tile units, > 0) and
         outlier weight in [0, 1).
-    method : {"auto", "table", "shift", "fft"}; "auto" uses "table" for
-        bounded noise on maps of at most ``max_table_tiles`` tiles, else, for
-        each message, the cheaper of "shift" and "fft" by an operation count.
+    method : {"auto", "table", "sparse", "shift", "fft"}; "auto" uses
+        "sparse" for bounded noise on maps of at most ``max_sparse_tiles``
+        tiles, else, for each message, the cheaper of "shift" and "fft" by an
+        operation count (``max_table_tiles`` is no longer used by "auto").
     source : (B,) int or None
         Row of ``q`` each message uses (messages that share a broadcaster
         share its FFT); None means ``q`` has one row per message.
@@ -295,8 +334,8 @@ def ring_weights(
         return (1.0 - outlier) * w + outlier / max_tile_distance(H, W)
     lo, hi = geometry.ring_bounds(distance, epsilon)
     if method == "auto":
-        if H * W <= max_table_tiles:
-            method = "table"
+        if H * W <= max_sparse_tiles:
+            method = "sparse"
         else:
             # Per message, so a message's ring never depends on what else is in the batch.
             L1, L2 = geometry.fft_shape
@@ -313,6 +352,8 @@ def ring_weights(
                 return out
     if method == "table":
         return _table_ring(q[source], geometry, lo, hi)
+    if method == "sparse":
+        return _sparse_ring(q, source, geometry, lo, hi)
     if method == "shift":
         return _shift_ring(q, source, geometry, lo, hi)
     if geometry.prefix_spectra_bytes() <= max_spectra_bytes:
@@ -358,6 +399,27 @@ def _shift_ring(q: np.ndarray, source: np.ndarray, geometry: RingGeometry, lo: n
             add_shifted(acc, block, int(dr), int(dc))
         out[idx] += acc
     return out
+
+
+def _sparse_ring(q: np.ndarray, source: np.ndarray, geometry: RingGeometry, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Messages grouped by ring (class interval); one sparse product per ring for its whole group."""
+    B = len(source)
+    H, W = geometry.rows, geometry.cols
+    N = H * W
+    flat = q.reshape(len(q), N)
+    out = np.zeros((B, N))
+    keys = lo.astype(np.int64) * (len(geometry.class_distance) + 1) + hi
+    order = np.argsort(keys, kind="stable")
+    uniq, starts = np.unique(keys[order], return_index=True)
+    ends = np.r_[starts[1:], B]
+    for key, a, b in zip(uniq, starts, ends):
+        c0, c1 = divmod(int(key), len(geometry.class_distance) + 1)
+        if c1 <= c0:
+            continue
+        idx = order[a:b]
+        # (N, n) = ring (N, N) @ q^T (N, n); CSR rows sum their ring partners in index order
+        out[idx] = (geometry.ring_matrix(c0, c1) @ np.ascontiguousarray(flat[source[idx]].T)).T
+    return out.reshape(B, H, W)
 
 
 def _table_ring(q: np.ndarray, geometry: RingGeometry, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
