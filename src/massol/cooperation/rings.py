@@ -119,7 +119,10 @@ class RingGeometry:
         lo, hi = np.asarray(lo, dtype=np.int64), np.asarray(hi, dtype=np.int64)
         if self.n_tiles * (len(self.class_distance) + 1) <= COUNT_TABLE_MAX_ENTRIES:
             cum = self.class_tile_cumcount
-            return (cum[hi] - cum[lo]).reshape((len(lo), self.rows, self.cols))
+            # each distinct ring once, then one gather for the batch
+            keys, inverse = np.unique(lo * (len(self.class_distance) + 1) + hi, return_inverse=True)
+            k_lo, k_hi = np.divmod(keys, len(self.class_distance) + 1)
+            return (cum[k_hi] - cum[k_lo])[inverse.ravel()].reshape((len(lo), self.rows, self.cols))
         sq = self.class_squares
         out = np.zeros((len(lo), self.rows, self.cols))
         for b in range(len(lo)):  # big maps carry few messages per batch

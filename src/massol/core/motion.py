@@ -124,6 +124,11 @@ class MotionModel:
         return self.legal()
 
     @cached_property
+    def legal_count(self) -> np.ndarray:
+        """``(H, W, D)`` float: how many moves are legal from each state."""
+        return self.legal_table.sum(axis=-1).astype(float)
+
+    @cached_property
     def uniform_weights(self) -> np.ndarray:
         """``(H, W, D, n_moves)`` P(m | x) uniform over legal moves."""
         legal = self.legal_table.astype(float)
@@ -191,25 +196,26 @@ def predict(belief: np.ndarray, model: MotionModel, odometry: np.ndarray | None 
     if belief.shape[-3:] != (H, W, D):
         raise ValueError(f"belief has state shape {belief.shape[-3:]}, the motion model needs {(H, W, D)}")
     if odometry is None:
-        return _apply_moves(belief / model.legal_table.sum(axis=-1), model, None)
+        return _apply_moves(belief / model.legal_count, model, None)
     odometry = np.asarray(odometry, dtype=float)
     if odometry.shape[-1] != model.n_moves:
         raise ValueError(f"odometry has {odometry.shape[-1]} moves, the model has {model.n_moves}")
     if exact:
-        out = _apply_moves(belief / model.legal_table.sum(axis=-1), model, odometry)
+        out = _apply_moves(belief / model.legal_count, model, odometry)
         total = out.sum(axis=(-3, -2, -1), keepdims=True)
         if (total > 0).all():
             return out / total
         # a report impossible everywhere the belief has mass (exact odometry): the random-walk prior
-        fallback = _apply_moves(belief / model.legal_table.sum(axis=-1), model, None)
+        fallback = _apply_moves(belief / model.legal_count, model, None)
         return np.where(total > 0, out / np.where(total > 0, total, 1.0), fallback)
     # Normaliser s(x) = sum_m P(m_obs | m) [m legal at x]   (section 5.6)
     s = (odometry @ model._legal_flat.T).reshape(odometry.shape[:-1] + (H, W, D))
     stuck = s <= 0.0
+    if not stuck.any():
+        return _apply_moves(belief / s, model, odometry)
     out = _apply_moves(belief / np.where(stuck, 1.0, s) * ~stuck, model, odometry)
-    if stuck.any():  # exact odometry naming a move illegal here: uniform legal moves (module docstring)
-        out = out + _apply_moves(belief * stuck / model.legal_table.sum(axis=-1), model, None)
-    return out
+    # exact odometry naming a move illegal here: uniform legal moves (module docstring)
+    return out + _apply_moves(belief * stuck / model.legal_count, model, None)
 
 
 def _apply_moves(scaled: np.ndarray, model: MotionModel, odometry: np.ndarray | None) -> np.ndarray:
