@@ -145,3 +145,22 @@ def test_update_equals_log_domain_bayes_even_when_products_underflow(log_b, ll):
     assert not res.conflict.any()
     np.testing.assert_allclose(res.posterior, ref, rtol=1e-9, atol=1e-290)
     np.testing.assert_allclose(res.log_evidence, logsumexp(joint, axis=(1, 2, 3)), rtol=1e-12, atol=1e-12)
+
+
+def test_map_state_ties_and_margin_equal_a_loop_over_states():
+    """MAP decoding (ties within rtol broken by u among the tied states in index order) and the
+    margin, batched, against a plain loop per batch element."""
+    rng = np.random.default_rng(7)
+    b = rng.random((40, 3, 4, 2)) ** 8
+    b[:10, :2, :2] = 0.9  # 8 tied states
+    b[10:15, 1, 1, 1] = b[10:15].reshape(5, -1).max(axis=1) * (1 - 1e-12)  # a tie within rtol
+    b /= b.sum(axis=(1, 2, 3), keepdims=True)
+    u = rng.random(40)
+    got, margin = map_state(b, u), map_margin(b)
+    for i in range(40):
+        flat = b[i].ravel()
+        tied = [j for j in range(len(flat)) if flat[j] >= flat.max() * (1 - 1e-9)]
+        assert got[i] == tied[min(int(u[i] * len(tied)), len(tied) - 1)]
+        assert map_state(b[i]) == tied[0]
+        top = sorted(flat)[-2:]
+        assert margin[i] == top[1] - top[0]

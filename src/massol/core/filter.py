@@ -207,13 +207,22 @@ def map_state(belief: np.ndarray, u: np.ndarray | None = None, rtol: float = MAP
     is None.
     """
     flat = belief.reshape(belief.shape[:-3] + (-1,))
-    peak = np.take_along_axis(flat, np.argmax(flat, axis=-1)[..., None], axis=-1)
+    top = np.argmax(flat, axis=-1)
+    peak = np.take_along_axis(flat, top[..., None], axis=-1)
     ties = flat >= peak * (1.0 - rtol)
+    n_ties = ties.sum(axis=-1)
     if u is None:
         return np.argmax(ties, axis=-1)
-    rank = np.cumsum(ties, axis=-1)
-    pick = np.minimum((np.asarray(u) * rank[..., -1]).astype(np.int64), rank[..., -1] - 1)
-    return np.argmax(rank > pick[..., None], axis=-1)
+    tied = n_ties > 1
+    if not tied.any():  # the usual case: one state at the peak, nothing to break
+        return top
+    # the ranks of the tied states, only where there is a tie
+    rank = np.cumsum(ties[tied], axis=-1)
+    pick = np.minimum((np.broadcast_to(np.asarray(u), tied.shape)[tied] * n_ties[tied]).astype(np.int64),
+                      n_ties[tied] - 1)
+    out = top.copy()
+    out[tied] = np.argmax(rank > pick[..., None], axis=-1)
+    return out
 
 
 def credible_tiles(belief: np.ndarray, mass: float = 0.9) -> np.ndarray:
@@ -240,5 +249,6 @@ def map_margin(belief: np.ndarray) -> np.ndarray:
     flat = belief.reshape(belief.shape[:-3] + (-1,))
     if flat.shape[-1] < 2:
         return np.ones(flat.shape[:-1])
-    top2 = -np.partition(-flat, 1, axis=-1)[..., :2]
-    return top2[..., 0] - top2[..., 1]
+    n = flat.shape[-1]
+    top2 = np.partition(flat, n - 2, axis=-1)[..., n - 2:]  # (second best, best)
+    return top2[..., 1] - top2[..., 0]
