@@ -48,7 +48,7 @@ Computing the ring never builds an ``N x N`` table on big maps: the ring is a
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 import scipy.fft
@@ -219,6 +219,14 @@ class RingGeometry:
     def prefix_spectra_bytes(self) -> int:
         L1, L2 = self.fft_shape
         return (len(self.class_distance) + 1) * L1 * (L2 // 2 + 1) * 16
+
+
+@lru_cache(maxsize=4)
+def ring_geometry(rows: int, cols: int) -> RingGeometry:
+    """The :class:`RingGeometry` of a map size, shared within a process, so
+    its tables (distance classes, ring counts, sparse rings) are built once
+    per process rather than once per chunk of runs."""
+    return RingGeometry(int(rows), int(cols))
 
 
 # Largest ``N x (n_classes + 1)`` ring-count table kept (8 bytes each): 40x40 maps and below.

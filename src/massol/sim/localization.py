@@ -25,7 +25,7 @@ import numpy as np
 from massol.agent import steps
 from massol.agent.agent import Agent
 from massol.agent.guidance import Heard
-from massol.cooperation.rings import RingGeometry
+from massol.cooperation.rings import ring_geometry
 from massol.core.filter import uniform_belief
 from massol.sim.flight import Flight, filter_ranging, misleading_beliefs
 from massol.sim.metrics import LocalizationMetrics
@@ -54,7 +54,7 @@ def run_batched(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str
     sensor, broadcast = runs.sensor(), runs.broadcast()
     fl = Flight(sc, run_ids, sensor=sensor)
     model, D = fl.model, fl.model.headings
-    geometry = RingGeometry(sc.rows, sc.cols)
+    geometry = ring_geometry(sc.rows, sc.cols)  # shared by every chunk of this process
     ranging = filter_ranging(sc)
     belief = uniform_belief((R, K) + model.shape)
     trust = np.full((R, K, K), sc.trust)  # listener k's trust in sender h
@@ -105,7 +105,7 @@ def run_online(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str 
     """Every run through :class:`Agent`, one agent and one step at a time."""
     K, T = sc.agents, sc.steps
     parts, pooled, series, conflicts = [], [], [], 0
-    geometry = RingGeometry(sc.rows, sc.cols)
+    geometry = ring_geometry(sc.rows, sc.cols)  # shared by every chunk of this process
     for run in run_ids:
         world = world_model.runs(np.array([run]))
         # step-by-step draws: the same numbers as the batched blocks
