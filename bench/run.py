@@ -15,6 +15,10 @@ BLAS thread each); the other keys run in this process.
   1000 runs x 100 steps of one figure 3-3 point.
 * fig3_3_sweep_s: the full figure 3-3 sweep, configs/fig3_3.toml (3 p x 4 agent counts x 1000 runs x 100 steps).
 * ch5_sweep_s: configs/ch5_synthetic.toml (1000 runs x 400 steps x 1-4 agents, 10x10 x 8 headings).
+* fig3_6_sweep_s: configs/fig3_6.toml (30x30 with the agents inside the central 10x10, 3 p x 4 agent
+  counts x 1000 runs x 100 steps).
+* big_map_1000_step_s: one step of the sparse belief (massol.agent.sparse) for 4 flying agents on a
+  1000x1000 x 8 map (odometry, depth-3 sensing, 3 raw messages each), with its tracemalloc and RSS peaks.
 * classify_ms_per_image: the default classifier (EfficientNet-Lite0 through onnxruntime), batches of 32
   Longmont tiles, CPU; printed beside eager PyTorch on the same images (target <= 30 ms, the
   dissertation's Places-CNN took 300 ms per image on a laptop GPU).
