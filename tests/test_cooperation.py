@@ -16,7 +16,7 @@ def _messages(rng, n, H, W):
 
 
 @pytest.mark.parametrize("H,W", [(1, 4), (3, 3), (4, 7), (9, 6)])
-@pytest.mark.parametrize("method", ["table", "shift", "fft"])
+@pytest.mark.parametrize("method", ["table", "sparse", "shift", "fft"])
 def test_ring_weights_equal_brute_force(H, W, method):
     rng = np.random.default_rng(H * 10 + W)
     q = _messages(rng, 8, H, W)
@@ -134,3 +134,61 @@ def test_ring_counts_are_the_ring_of_a_uniform_message():
     uniform = np.full((1, 7, 9), 1 / 63)
     np.testing.assert_allclose(g.ring_counts(lo, hi) / 63,
                                ring_weights(uniform, d, g, epsilon=0.05, source=np.zeros(50, int)), rtol=1e-12)
+
+
+@pytest.mark.parametrize("H,W", [(1, 5), (6, 6), (7, 11), (13, 4)])
+def test_interval_ring_counts_equal_brute_force(H, W, monkeypatch):
+    """Big maps count ring tiles by row intervals (no N x classes table): the same exact integers
+    as eq. 3.13's brute-force ring of an all-ones message, for thin and wide rings."""
+    from massol.cooperation import rings
+
+    monkeypatch.setattr(rings, "COUNT_TABLE_MAX_ENTRIES", 0)
+    g = RingGeometry(H, W)
+    rng = np.random.default_rng(H * 100 + W)
+    d = np.r_[0.0, 1.0, np.sqrt(2), rng.uniform(0, np.hypot(H, W) + 1, 12)]
+    for eps in (0.0, 0.02, 0.6, 2.5):
+        lo, hi = g.ring_bounds(d, eps)
+        ones = np.ones((H, W))
+        ref = np.stack([dense_ring_weights(ones, x, eps) for x in d])
+        assert np.array_equal(g.ring_counts(lo, hi), ref)
+
+
+def test_ring_evidence_on_a_big_map_divides_by_the_uniform_ring():
+    """On a map past the tabulated counts, the empty-message ring from the exact counts equals
+    eq. 3.13's ring of a uniform message (shift and FFT routes), to round-off (1e-9 relative)."""
+    from massol.agent.steps import ring_evidence
+    from massol.cooperation.ranging import BoundedRanging
+
+    H, W = 45, 38
+    g = RingGeometry(H, W)
+    rng = np.random.default_rng(5)
+    q = _messages(rng, 3, H, W)
+    d = np.array([0.4, 7.3, 31.0, 52.2])
+    source = np.array([0, 1, 2, 0])
+    ranging = BoundedRanging(0.3, outlier=1e-3)
+    got = ring_evidence(q, d, ranging, g, source=source)
+    w = ring_weights(q, d, g, epsilon=0.3, source=source)
+    w_u = ring_weights(np.full((1, H, W), 1.0 / (H * W)), d, g, epsilon=0.3, source=np.zeros(4, int))
+    ratio = np.divide(w, w_u, out=np.zeros_like(w), where=w_u > 1e-300)
+    np.testing.assert_allclose(got, (1 - 1e-3) * ratio + 1e-3, rtol=1e-9)
+
+
+@pytest.mark.parametrize("max_sparse_tiles", [4096, 0])
+def test_a_message_ring_does_not_depend_on_its_batch(max_sparse_tiles):
+    """The sparse ring (default on small maps) sums each tile's ring partners in one fixed order:
+    a message's ring is bitwise the same alone and in a batch; past max_sparse_tiles, shift/FFT per message."""
+    rng = np.random.default_rng(3)
+    g = RingGeometry(20, 20)
+    q = _messages(rng, 6, 20, 20)
+    d = np.array([0.5, 1.0, 3.0, 9.0, 14.0, 25.0])
+    source = np.array([0, 1, 2, 3, 4, 5, 0, 0, 1])
+    dd = np.r_[d, 3.0, 9.0, 1.0]
+    together = ring_weights(q, dd, g, epsilon=0.3, source=source, max_sparse_tiles=max_sparse_tiles)
+    for i in range(len(dd)):
+        alone = ring_weights(q[source[i]][None], dd[i:i + 1], g, epsilon=0.3, max_sparse_tiles=max_sparse_tiles)
+        if max_sparse_tiles:
+            np.testing.assert_array_equal(alone[0], together[i])
+        else:
+            np.testing.assert_allclose(alone[0], together[i], rtol=1e-12, atol=1e-15)
+    ref = np.stack([dense_ring_weights(q[s], x, 0.3) for s, x in zip(source, dd)])
+    np.testing.assert_allclose(together, ref, rtol=1e-12, atol=1e-15)
