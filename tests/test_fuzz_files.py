@@ -332,9 +332,13 @@ def test_map_build_like_end_to_end(tmp_path, capsys):
     from massol.cli.main import main
     from massol.world.semantic_map import load_map
 
+    from scipy.ndimage import gaussian_filter
+
     rng = np.random.default_rng(5)
-    scene = rng.integers(50, 3000, size=(3, 116, 116)).astype(np.uint16)
-    scene[:, 30:70, 20:60] = 2500  # structure, so that a misaligned query would differ
+    # a smooth scene (features of ~10 m), so that resampling by a fraction of a pixel changes little,
+    # while a misaligned or mirrored query would differ
+    field = np.stack([gaussian_filter(rng.normal(size=(116, 116)), 5.0) for _ in range(3)])
+    scene = (50 + 2950 * (field - field.min()) / np.ptp(field)).astype(np.uint16)
     inner = scene[:, 10:106, 10:106]
     map_img = geotiff(tmp_path / "map.tif", np.ascontiguousarray(inner))  # bounds 500000..500096 E
     big = geotiff(tmp_path / "big.tif", scene, west=499990.0, north=4400010.0)
@@ -374,5 +378,13 @@ def test_map_build_like_end_to_end(tmp_path, capsys):
     assert "reprojected" in out.out + out.err
     g = load_map(g_path)
     assert g.bounds == m.bounds and g.crs == m.crs
+    from massol.vision.imagery import read_raster
+
+    import cv2
+
+    own = read_raster(map_img).rgb.astype(float)
+    warped = read_raster(geo_path, bounds=m.bounds, crs=m.crs).rgb  # at the image's own ~0.7 m pixels
+    warped = cv2.resize(warped, own.shape[1::-1], interpolation=cv2.INTER_AREA).astype(float)
+    assert np.corrcoef(warped.ravel(), own.ravel())[0, 1] > 0.95  # the same ground, pixel for pixel
     assert np.abs(g.probs - m.probs).sum(axis=-1).mean() < 0.5 * np.abs(m.probs[::-1, ::-1] - m.probs).sum(axis=-1).mean()
     record("images", "ok")
