@@ -191,12 +191,10 @@ def _small_cfg(**kw):
     return FlyConfig(**base)
 
 
-def test_a_flight_localizes_in_metres_with_every_view_new(monkeypatch):
-    import massol.sensors.descriptor_world as dw
-
-    # the exponential likelihood's temperature (fixed here: the synthetic map has no rotated tiles)
-    monkeypatch.setattr(dw, "calibrate_temperature", lambda *a, **k: 0.05)
-    res = fly(_small_cfg(), _synthetic_data())
+def test_a_flight_localizes_in_metres_with_every_view_new():
+    # the exponential likelihood's temperature and floor: fit on frames of the map's image
+    res = fly(_small_cfg(calibration_frames=40), _synthetic_data())
+    assert res.sensor["calibration"] == "map_frames" and res.sensor["tau"] > 0
     rows = {r["agents"]: r for r in res.rows}
     for r in rows.values():
         assert r["distinct_view_fraction"] == 1.0  # continuous poses: no two crops alike
@@ -207,10 +205,7 @@ def test_a_flight_localizes_in_metres_with_every_view_new(monkeypatch):
     assert len(series[3]["error_m"]) == 120
 
 
-def test_a_uniform_flight_image_repeats_views_and_the_fraction_says_so(monkeypatch):
-    import massol.sensors.descriptor_world as dw
-
-    monkeypatch.setattr(dw, "calibrate_temperature", lambda *a, **k: 0.05)
+def test_a_uniform_flight_image_repeats_views_and_the_fraction_says_so():
     cfg = _small_cfg(steps=20, agents=(1,), roll_sd_deg=0.0, pitch_sd_deg=0.0, yaw_sd_deg=0.0)
     data = _synthetic_data(flat=True)
     tr = fly_run(cfg, data, 0, __import__("massol.sensors.descriptor_world", fromlist=["x"]).LiveDescriptorSensor.of_map(
@@ -262,3 +257,86 @@ def test_massol_fly_over_longmont_writes_json_gif_geojson_and_plot(tmp_path):
     assert np.all((lon > -105.2) & (lon < -105.0) & (lat > 40.1) & (lat < 40.2))  # Longmont, Colorado
     assert (out / "f.gif").read_bytes()[:3] == b"GIF" and (out / "e.png").stat().st_size > 0
     assert not list(out.glob(".*"))  # no temporary file left behind
+
+
+# --- the flight sensor's fit (massol.flight.calibrate) ------------------------------------------------------------
+
+def test_fit_tau_outlier_recovers_the_temperature_and_floor_that_made_the_data():
+    from scipy.special import logsumexp
+
+    from massol.flight.calibrate import fit_tau_outlier
+
+    rng = np.random.default_rng(3)
+    Q, N, tau, eps = 3000, 100, 0.05, 0.02
+    d = rng.uniform(0.2, 0.6, (Q, N))
+    # draw each query's true state from the sensor's own normalised likelihood
+    L = (1 - eps) * np.exp(-(d - d.min(axis=1, keepdims=True)) / tau) + eps
+    logp = np.log(L) - logsumexp(np.log(L), axis=1, keepdims=True)
+    truth = np.array([rng.choice(N, p=np.exp(row)) for row in logp])
+    t_hat, e_hat, _ = fit_tau_outlier(d, truth, 10, 10, outliers=(0.0, 0.005, 0.02, 0.08))
+    assert t_hat == pytest.approx(tau, rel=0.2) and e_hat == 0.02
+
+
+def _synthetic_map_data(seed_img: int = 1):
+    """Synthetic data whose flight image is NOT the map's image (the map's is the seed_img tiles)."""
+    data = _synthetic_data()
+    img, _ = _tile_image(seed=seed_img)
+    data.map_rgb, data.map_bounds = img, BOUNDS
+    return data
+
+
+def test_the_flight_sensor_is_fit_on_the_maps_image_never_the_flight_image_nor_its_seed():
+    from massol.flight.run import flight_sensor
+
+    cfg = replace(_small_cfg(), calibration_frames=40)
+    data = _synthetic_map_data()
+    _, fit = flight_sensor(cfg, data)
+    assert fit["calibration"] == "map_frames" and fit["tau"] > 0 and 0 <= fit["outlier"] < 1 and fit["crops"] > 40
+    # the flight image replaced by noise, the flight's seed changed: the same fit
+    noisy = _synthetic_map_data()
+    noisy.flight_rgb = np.random.default_rng(0).integers(0, 256, noisy.flight_rgb.shape, dtype=np.uint8)
+    _, fit_noisy = flight_sensor(replace(cfg, seed=12345), noisy)
+    assert fit_noisy == fit
+    # another map image: another fit (it is the map's image the sensor is fit on)
+    other = _synthetic_map_data()
+    other.map_rgb = np.ascontiguousarray(other.map_rgb[:, :, ::-1])
+    _, fit_other = flight_sensor(cfg, other)
+    assert fit_other["tau"] != fit["tau"]
+    # the registered-tile fit of the previous version is still there on request
+    from massol.world.semantic_map import MapError
+
+    with pytest.raises(MapError, match="per-heading"):  # the synthetic map has no rotated tiles to fit on
+        flight_sensor(replace(cfg, calibration="map_tiles"), data)
+
+
+def test_the_batched_run_equals_classifying_each_step_as_it_comes():
+    from massol.flight.run import flight_sensor
+
+    cfg = _small_cfg(steps=60, frame_every=2, calibration_frames=30)
+    data = _synthetic_map_data()
+    sensor, _ = flight_sensor(cfg, data)
+    fast = fly_run(cfg, data, 0, sensor)
+    slow = fly_run(cfg, data, 0, sensor, stream=True)
+    for n in fast.teams:
+        a, b = fast.teams[n], slow.teams[n]
+        np.testing.assert_allclose(a.p_map, b.p_map, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(a.p_true, b.p_true, rtol=1e-9, atol=1e-12)
+        np.testing.assert_array_equal(a.est_xy, b.est_xy)
+    assert fast.distinct_view_fraction == slow.distinct_view_fraction == 1.0
+
+
+def test_frame_every_classifies_fewer_frames_at_the_same_evidence_per_second():
+    from massol.flight.run import fly_views
+
+    data = _synthetic_map_data()
+    every1 = fly_views(_small_cfg(steps=120), data, 0)
+    every4 = fly_views(_small_cfg(steps=120, frame_every=4), data, 0)
+    np.testing.assert_array_equal(every1.moves, every4.moves)  # the same flights
+    between1 = every1.observed & (every1.moves < 0)
+    between4 = every4.observed & (every4.moves < 0)
+    assert between4.sum() < 0.35 * between1.sum() and len(every4.crops) < len(every1.crops) - 2 * between4.sum()
+    assert np.all(every1.weight[between1] == pytest.approx(0.1))
+    assert set(np.round(every4.weight[between4], 9)) <= {0.1, 0.2, 0.3, 0.4}
+    # the power-weighted evidence between moves is the same, but for the last < 4 steps before each move
+    w1, w4, moves = every1.weight[between1].sum(), every4.weight[between4].sum(), (every1.moves >= 0).sum()
+    assert w1 - 0.3 * moves - 1e-9 <= w4 <= w1 + 1e-9 and w4 > 0.5 * w1

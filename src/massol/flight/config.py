@@ -19,6 +19,7 @@ FLIGHT_IMAGES = ("wv2_mul", "wv2_pan")
 DESCRIPTORS = ("probs", "embedding")
 DISTANCES = ("euclidean", "hellinger", "cosine")
 LIKELIHOODS = ("inverse", "exponential")
+CALIBRATIONS = ("map_frames", "map_tiles")
 
 
 @dataclass(frozen=True)
@@ -64,6 +65,9 @@ class FlyConfig:
     heading_aware: bool = True
     max_depth: int = 3
     frame_weight: float = 0.1
+    frame_every: int = 1
+    calibration: str = "map_frames"
+    calibration_frames: int = 300
     # [radio]
     ranging_sd_m: float = 10.0
     drop_rate: float = 0.0
@@ -88,15 +92,17 @@ _SECTIONS = {
                "turn_noise_deg_s", "edge_margin_m", "wind_m_s", "roll_sd_deg", "pitch_sd_deg", "yaw_sd_deg"),
     "camera": ("fov_deg", "frame_px", "crop_px"),
     "odometry": ("heading_sd_deg", "distance_sd", "odometry_accuracy"),
-    "sensing": ("descriptor", "distance", "likelihood", "heading_aware", "max_depth", "frame_weight"),
+    "sensing": ("descriptor", "distance", "likelihood", "heading_aware", "max_depth", "frame_weight", "frame_every",
+                "calibration", "calibration_frames"),
     "radio": ("ranging_sd_m", "drop_rate", "outlier"),
 }
 _POSITIVE = {"runs", "steps", "rows", "cols", "dt_s", "airspeed_m_s", "glide_ratio", "start_altitude_m",
-             "min_altitude_m", "fov_deg", "frame_px", "crop_px"}
+             "min_altitude_m", "fov_deg", "frame_px", "crop_px",
+             "frame_every", "calibration_frames"}
 _NON_NEGATIVE = {"seed", "max_turn_rate_deg_s", "turn_noise_deg_s", "edge_margin_m", "roll_sd_deg", "pitch_sd_deg",
                  "yaw_sd_deg", "heading_sd_deg", "distance_sd", "ranging_sd_m"}
 _CHOICES = {"flight_image": FLIGHT_IMAGES, "descriptor": DESCRIPTORS, "distance": DISTANCES,
-            "likelihood": LIKELIHOODS}
+            "likelihood": LIKELIHOODS, "calibration": CALIBRATIONS}
 
 
 def _key(section: str, key: str) -> str:

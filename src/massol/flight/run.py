@@ -52,7 +52,8 @@ from massol.flight.config import FlyConfig
 from massol.flight.render import FlightCamera
 from massol.flight.truth import GridOdometry, ParafoilFlight
 from massol.sensors.base import DescriptorObservation
-from massol.sensors.descriptor_world import LiveDescriptorSensor
+from massol.sensors.adjacent import combine_log_observations
+from massol.sensors.descriptor_world import LiveDescriptorSensor, log_likelihood_maps
 from massol.sim.metrics import calibration_summary
 from massol.sim.scenario import ConfigError
 
@@ -96,7 +97,8 @@ class FlyData:
     flight_rgb: np.ndarray
     flight_bounds: tuple[float, float, float, float]
     classifier: Any
-    map_rgb: np.ndarray | None = None
+    map_rgb: np.ndarray | None = None  # the image the map was classified from (WorldView-3), for the GIF and the sensor fit
+    map_bounds: tuple[float, float, float, float] | None = None  # its ground square (default: flight_bounds)
 
 
 def load_fly_data(cfg: FlyConfig, classifier=None) -> FlyData:
@@ -111,7 +113,35 @@ def load_fly_data(cfg: FlyConfig, classifier=None) -> FlyData:
     world_map, _ = longmont_maps(cfg.rows, cfg.cols, clf)
     pair = longmont_pair()
     flight = pair.flight[0 if cfg.flight_image == "wv2_mul" else 1]
-    return FlyData(world_map, flight.rgb, flight.bounds, clf, map_rgb=pair.satellite.rgb)
+    return FlyData(world_map, flight.rgb, flight.bounds, clf, map_rgb=pair.satellite.rgb,
+                   map_bounds=pair.satellite.bounds)
+
+
+def flight_sensor(cfg: FlyConfig, data: FlyData) -> tuple[LiveDescriptorSensor, dict[str, Any]]:
+    """The live descriptor sensor of a flight and how its likelihood was set.
+
+    ``calibration = "map_frames"`` (the default): ``tau`` and the outlier floor fit on frames of the
+    map's own image at random continuous poses (:func:`massol.flight.calibrate.fit_flight_sensor`;
+    never the flight image, never the flight's seeds).  ``"map_tiles"``: ``tau`` fit on the map's
+    tiles rotated by whole heading steps (:func:`~massol.sensors.descriptor_world.calibrate_temperature`),
+    no outlier floor.  The inverse likelihood (eqs. 5.1-5.2) has no temperature to fit.
+    """
+    m = data.world_map
+    if cfg.likelihood != "exponential":
+        return LiveDescriptorSensor.of_map(m, cfg.descriptor, cfg.distance, cfg.likelihood, cfg.heading_aware), {
+            "calibration": None}
+    if cfg.calibration == "map_tiles":
+        s = LiveDescriptorSensor.of_map(m, cfg.descriptor, cfg.distance, cfg.likelihood, cfg.heading_aware)
+        return s, {"calibration": "map_tiles", "tau": s.tau, "outlier": 0.0}
+    from massol.flight.calibrate import fit_flight_sensor
+
+    if data.map_rgb is None:
+        raise ConfigError("key 'sensing.calibration' = \"map_frames\" needs the map's own image; "
+                          "use \"map_tiles\" for a map without one")
+    fit = fit_flight_sensor(cfg, m, data.map_rgb, data.map_bounds or data.flight_bounds, data.classifier)
+    s = LiveDescriptorSensor.of_map(m, cfg.descriptor, cfg.distance, cfg.likelihood, cfg.heading_aware, tau=fit.tau,
+                                    outlier=fit.outlier)
+    return s, {"calibration": "map_frames", **fit.to_json()}
 
 
 def calibration_keys(p_true: np.ndarray, p_map: np.ndarray, map_correct: np.ndarray) -> dict:
@@ -160,21 +190,171 @@ def _rng(seed: int, run: int, agent: int, slot: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(run, 1 + agent, slot)))
 
 
-def fly_run(cfg: FlyConfig, data: FlyData, run: int, sensor: LiveDescriptorSensor, keep_frames: int = 0,
-            keep_beliefs: bool = False, progress: Callable[[int], None] | None = None,
-            frame_px: int = 160) -> RunTrace:
-    """Fly run ``run`` of the scenario; see the module docstring.  ``keep_frames`` > 0 keeps every
-    such step's frames (and the last), resized to ``frame_px``, for the animation."""
-    teams = sorted(set(cfg.agents))
-    K = max(teams)
-    T = cfg.steps
+@dataclass
+class FlightViews:
+    """What the cameras of one run saw (phase 1 of :func:`fly_run`; nothing in it depends on an estimate).
+
+    ``true_xy`` ``(T, K, 2)``, ``altitude`` ``(T, K)``, ``moves`` ``(T, K)`` grid-move indices (-1: none),
+    ``tile`` ``(T, K, 2)`` the tile under each parafoil, ``heading_state`` ``(T, K)`` the heading state
+    nearest its heading; ``crops`` every classified crop of the run in order; per observed
+    ``(t, k)`` (``observed`` ``(T, K)`` bool) its crops are ``crops[start : start + count]``, ``seen``
+    ``(T, K, 1 + 3 max_depth)`` marks those of tiles on the map, ``weight`` ``(T, K)`` the power of its
+    likelihood; ``frames`` the kept frames per step ``(K, px, px, 3)``.
+    """
+
+    true_xy: np.ndarray
+    altitude: np.ndarray
+    moves: np.ndarray
+    tile: np.ndarray
+    heading_state: np.ndarray
+    observed: np.ndarray
+    start: np.ndarray
+    count: np.ndarray
+    seen: np.ndarray
+    weight: np.ndarray
+    crops: list
+    frames: dict[int, np.ndarray]
+
+    @property
+    def distinct_view_fraction(self) -> float:
+        """Fraction of the crops observed on the map whose pixels no other crop of the run has."""
+        hashes = [hashlib.blake2b(self.crops[s + j].tobytes(), digest_size=16).digest()
+                  for s, c, seen in zip(self.start[self.observed], self.count[self.observed], self.seen[self.observed])
+                  for j in np.flatnonzero(seen[:c])]
+        return len(set(hashes)) / max(len(hashes), 1)
+
+
+def fly_views(cfg: FlyConfig, data: FlyData, run: int, keep_frames: int = 0, frame_px: int = 160) -> FlightViews:
+    """Fly run ``run``'s parafoils and cut their cameras' crops (truth side; see :func:`fly_run`).
+
+    A parafoil's frame is rendered and cut when the agent observes: on each of its grid-move steps
+    (own tile and tiles ahead, full weight) and, between moves, every ``frame_every``-th step (own
+    tile only, likelihood power ``min(1, frame_weight * steps since its last observation)``: the
+    evidence per second flown is the same for every ``frame_every``).  ``keep_frames`` > 0 also
+    renders every such step's frames (and the last), resized to ``frame_px``, for the animation.
+    """
+    import cv2
+
+    K, T = max(cfg.agents), cfg.steps
     cam = FlightCamera(data.flight_rgb, data.flight_bounds, cfg.rows, cfg.cols, cfg.fov_deg, cfg.frame_px,
                        cfg.crop_px, cfg.max_depth)
     flight = ParafoilFlight(cfg, data.flight_bounds, [_rng(cfg.seed, run, k, STREAM_FLIGHT) for k in range(K)])
-    radio = [_rng(cfg.seed, run, k, STREAM_RADIO) for k in range(K)]
     odo = GridOdometry(K, MOVES, cam.tile_m * (1 + np.sqrt(2)) / 2)
+    n_all = 1 + 3 * cfg.max_depth
+    v = FlightViews(np.zeros((T, K, 2)), np.zeros((T, K)), np.full((T, K), -1), np.zeros((T, K, 2), np.int64),
+                    np.zeros((T, K), np.int64), np.zeros((T, K), bool), np.zeros((T, K), np.int64),
+                    np.zeros((T, K), np.int64), np.zeros((T, K, n_all), bool), np.zeros((T, K)), [], {})
+    since = np.zeros(K, np.int64)  # steps since each agent's last observed frame
+    for t in range(T):
+        moves = odo.report(flight.step())
+        pose = flight.pose
+        v.moves[t] = moves
+        v.true_xy[t] = np.stack([pose.x, pose.y], axis=1)
+        v.altitude[t] = pose.altitude
+        r0, c0 = cam.tile_of(pose.x, pose.y)
+        v.tile[t] = np.stack([r0, c0], axis=1)
+        v.heading_state[t] = np.round(pose.heading / 45.0).astype(np.int64) % 8  # as FlightCamera.body_offsets
+        since += 1
+        keep = bool(keep_frames) and (t % keep_frames == 0 or t == T - 1)
+        for k in range(K):
+            look = moves[k] >= 0 or since[k] >= cfg.frame_every
+            if not (look or keep):
+                continue
+            frame = cam.render(pose.x[k], pose.y[k], pose.altitude[k], pose.roll[k], pose.pitch[k], pose.yaw[k])
+            if keep:
+                v.frames.setdefault(t, np.zeros((K, frame_px, frame_px, 3), np.uint8))[k] = cv2.resize(
+                    frame, (frame_px, frame_px), interpolation=cv2.INTER_AREA)
+            centres, h = cam.body_offsets(pose.heading[k])
+            if not look:
+                continue
+            depth = cam.depth(centres, pose.altitude[k], pose.roll[k], pose.pitch[k]) if moves[k] >= 0 else 0
+            n = 1 + 3 * depth
+            rr, cc = r0[k] + cam.offsets[h, :n, 0], c0[k] + cam.offsets[h, :n, 1]
+            seen = (rr >= 0) & (rr < cfg.rows) & (cc >= 0) & (cc < cfg.cols)
+            seen[0] = True  # the own tile's view always counts (the parafoil stays over the map)
+            v.observed[t, k], v.start[t, k], v.count[t, k] = True, len(v.crops), n
+            v.seen[t, k, :n] = seen
+            v.weight[t, k] = 1.0 if moves[k] >= 0 else min(1.0, cfg.frame_weight * since[k])
+            v.crops.extend(cam.crops(frame, centres[:n], pose.altitude[k], pose.roll[k], pose.pitch[k]))
+            since[k] = 0
+    return v
+
+
+def _descriptors(cfg: FlyConfig, classifier, crops: list) -> np.ndarray:
+    out = classifier.classify(crops, batch_size=64)
+    desc = out.embedding if cfg.descriptor == "embedding" else out.probs
+    if desc is None:
+        raise ConfigError("key 'sensing.descriptor' is 'embedding' but the classifier gives no embedding")
+    return np.asarray(desc, float)
+
+
+def frame_log_likelihoods(cfg: FlyConfig, views: FlightViews, desc: np.ndarray, sensor: LiveDescriptorSensor,
+                          headings: int) -> np.ndarray:
+    """``(T, K, H, W, headings)`` log-likelihood of every observed frame (zero where unobserved).
+
+    The live sensor's per-crop maps (:func:`log_likelihood_maps`, eqs. 5.1-5.2 or the exponential
+    likelihood) are computed for every crop of the run in one call, then combined per frame by
+    :func:`combine_log_observations` (own tile plus tiles ahead, figure 5-6), one call per depth:
+    the same numbers as :meth:`LiveDescriptorSensor.log_likelihood` frame by frame.
+    """
+    T, K = views.observed.shape
+    H, W = cfg.rows, cfg.cols
+    out = np.zeros((T, K, H, W, headings))
+    if not len(desc):
+        return out
+    maps, neutral = log_likelihood_maps(desc, sensor.reference, H, W, sensor.distance, sensor.likelihood,
+                                        sensor.tau, outlier=sensor.outlier)
+    for n in np.unique(views.count[views.observed]):
+        tk = np.argwhere(views.observed & (views.count == n))
+        idx = views.start[tk[:, 0], tk[:, 1]][:, None] + np.arange(n)  # (M, n) rows of maps
+        out[tk[:, 0], tk[:, 1]] = combine_log_observations(maps[idx], views.seen[tk[:, 0], tk[:, 1], :n],
+                                                           neutral[idx], (n - 1) // 3, headings)
+    return out
+
+
+def fly_run(cfg: FlyConfig, data: FlyData, run: int, sensor: LiveDescriptorSensor, keep_frames: int = 0,
+            keep_beliefs: bool = False, progress: Callable[[int], None] | None = None,
+            frame_px: int = 160, stream: bool = False) -> RunTrace:
+    """Fly run ``run`` of the scenario; see the module docstring.  ``keep_frames`` > 0 keeps every
+    such step's frames (and the last), resized to ``frame_px``, for the animation.
+
+    Nothing a camera sees depends on an estimate, so the run goes in phases: the parafoils fly and
+    their crops are cut (:func:`fly_views`); every crop of the run is classified in batches and
+    matched to the map in one call (:func:`frame_log_likelihoods`); then the agents filter step by
+    step.  ``stream=True`` classifies and matches each step's crops as they come instead (the same
+    numbers to floating-point rounding, slower; ``tests/test_flight.py`` compares the two).
+    """
+    teams = sorted(set(cfg.agents))
+    K = max(teams)
+    T = cfg.steps
+    views = fly_views(cfg, data, run, keep_frames, frame_px)
     motion = MotionModel(cfg.rows, cfg.cols, "nonholonomic", MOVES)
-    sigma = float(np.sqrt((cfg.ranging_sd_m / cam.tile_m) ** 2 + 1 / 6))
+    tile_m = ((data.flight_bounds[2] - data.flight_bounds[0]) / cfg.cols
+              + (data.flight_bounds[3] - data.flight_bounds[1]) / cfg.rows) / 2
+    left, top = data.flight_bounds[0], data.flight_bounds[3]
+    if stream:
+        log_lik = np.zeros((T, K, cfg.rows, cfg.cols, motion.headings))
+        for t in range(T):
+            ks = np.flatnonzero(views.observed[t])
+            if not len(ks):
+                continue
+            n_max = int(views.count[t, ks].max())
+            desc = _descriptors(cfg, data.classifier, [views.crops[views.start[t, k] + j]
+                                                       for k in ks for j in range(views.count[t, k])])
+            batch = np.zeros((len(ks), n_max, desc.shape[1]))
+            seen_b = np.zeros((len(ks), n_max), bool)
+            i = 0
+            for b, k in enumerate(ks):
+                n = views.count[t, k]
+                batch[b, :n], seen_b[b, :n] = desc[i:i + n], views.seen[t, k, :n]
+                i += n
+            log_lik[t, ks] = sensor.log_likelihood(DescriptorObservation(batch, seen_b, (n_max - 1) // 3),
+                                                   motion.headings)
+    else:
+        desc = _descriptors(cfg, data.classifier, views.crops)
+        log_lik = frame_log_likelihoods(cfg, views, desc, sensor, motion.headings)
+    radio = [_rng(cfg.seed, run, k, STREAM_RADIO) for k in range(K)]
+    sigma = float(np.sqrt((cfg.ranging_sd_m / tile_m) ** 2 + 1 / 6))
     ranging = GaussianRanging(sigma, cfg.outlier)
     frame_sensor = FrameSensor(cfg.rows, cfg.cols)
     # team size n: the K parafoils in K // n teams of n that hear only each other (n = 1: every
@@ -182,61 +362,22 @@ def fly_run(cfg: FlyConfig, data: FlyData, run: int, sensor: LiveDescriptorSenso
     groups = {n: [list(range(g * n, (g + 1) * n)) for g in range(K // n)] for n in teams}
     agents = {n: [Agent(motion, frame_sensor, RawBroadcast(), ranging, odometry_accuracy=cfg.odometry_accuracy)
                   for _ in range(n * (K // n))] for n in teams}
-    shape = (T, K)
-    true_xy, alt = np.zeros(shape + (2,)), np.zeros(shape)
     rec = {}
     for n in teams:
         m = n * (K // n)
         rec[n] = TeamTrace(np.zeros((T, m)), np.zeros((T, m), bool), np.zeros((T, m)), np.zeros((T, m)),
                            np.zeros((T, m), bool), np.zeros((T, m, 2)))
-    frames: dict[int, np.ndarray] = {}
-    hashes: list[bytes] = []
     for t in range(T):
-        moves = odo.report(flight.step())
-        pose = flight.pose
-        crops, spans, obs_meta = [], [], []
-        for k in range(K):
-            frame = cam.render(pose.x[k], pose.y[k], pose.altitude[k], pose.roll[k], pose.pitch[k], pose.yaw[k])
-            if keep_frames and (t % keep_frames == 0 or t == T - 1):
-                import cv2
-
-                frames.setdefault(t, np.zeros((K, frame_px, frame_px, 3), np.uint8))[k] = cv2.resize(
-                    frame, (frame_px, frame_px), interpolation=cv2.INTER_AREA)
-            centres, h = cam.body_offsets(pose.heading[k])
-            depth = cam.depth(centres, pose.altitude[k], pose.roll[k], pose.pitch[k]) if moves[k] >= 0 else 0
-            n = 1 + 3 * depth
-            r0, c0 = cam.tile_of(pose.x[k], pose.y[k])
-            rr, cc = r0 + cam.offsets[h, :n, 0], c0 + cam.offsets[h, :n, 1]
-            seen = (rr >= 0) & (rr < cfg.rows) & (cc >= 0) & (cc < cfg.cols)
-            seen[0] = True  # the own tile's view always counts (the parafoil stays over the map)
-            spans.append((len(crops), n))
-            crops.extend(cam.crops(frame, centres[:n], pose.altitude[k], pose.roll[k], pose.pitch[k]))
-            obs_meta.append((seen, depth, int(r0), int(c0), h))
-            true_xy[t, k] = pose.x[k], pose.y[k]
-            alt[t, k] = pose.altitude[k]
-        hashes.extend(hashlib.blake2b(crops[spans[k][0] + j].tobytes(), digest_size=16).digest()
-                      for k in range(K) for j in np.flatnonzero(obs_meta[k][0]))
-        out = data.classifier.classify(crops)
-        desc = out.embedding if cfg.descriptor == "embedding" else out.probs
-        if desc is None:
-            raise ConfigError("key 'sensing.descriptor' is 'embedding' but the classifier gives no embedding")
-        # one batched call of the live sensor for every parafoil: crops padded to the step's
-        # deepest view, padding marked unseen (an unseen tile adds nothing)
-        n_max = max(n for _, n in spans)
-        batch = np.zeros((K, n_max, desc.shape[1]))
-        seen_b = np.zeros((K, n_max), bool)
-        for k in range(K):
-            start, n = spans[k]
-            batch[k, :n] = desc[start:start + n]
-            seen_b[k, :n] = obs_meta[k][0]
-        log_lik = sensor.log_likelihood(DescriptorObservation(batch, seen_b, (n_max - 1) // 3), motion.headings)
-        observations = [FrameEvidence(log_lik[k], 1.0 if moves[k] >= 0 else cfg.frame_weight) for k in range(K)]
+        moves = views.moves[t]
+        x, y = views.true_xy[t, :, 0], views.true_xy[t, :, 1]
+        altitude = views.altitude[t]
         for n_team in teams:
             team = agents[n_team]  # agent i flies parafoil i
             for k, agent in enumerate(team):
                 if moves[k] >= 0:
                     agent.predict(int(moves[k]))
-                agent.observe(observations[k])
+                if views.observed[t, k]:
+                    agent.observe(FrameEvidence(log_lik[t, k], float(views.weight[t, k])))
             for group in groups[n_team]:
                 for h_ in group:
                     if moves[h_] < 0 or n_team == 1:
@@ -248,18 +389,19 @@ def fly_run(cfg: FlyConfig, data: FlyData, run: int, sensor: LiveDescriptorSenso
                         u = radio[k].random(2)
                         if u[0] < cfg.drop_rate:
                             continue
-                        dz = pose.altitude[k] - pose.altitude[h_]
-                        d3 = np.sqrt((pose.x[k] - pose.x[h_]) ** 2 + (pose.y[k] - pose.y[h_]) ** 2 + dz ** 2)
+                        dz = altitude[k] - altitude[h_]
+                        d3 = np.sqrt((x[k] - x[h_]) ** 2 + (y[k] - y[h_]) ** 2 + dz ** 2)
                         measured = d3 + cfg.ranging_sd_m * _normal(u[1])  # RF ranging between true 3-D positions
                         horizontal = np.sqrt(max(measured ** 2 - dz ** 2, 0.0))  # section 5.7: known altitudes
-                        team[k].receive(msg, horizontal / cam.tile_m, sender=h_)
+                        team[k].receive(msg, horizontal / tile_m, sender=h_)
             tr = rec[n_team]
             for k, agent in enumerate(team):
                 est = agent.estimate()
-                seen, depth, r0, c0, h = obs_meta[k]
-                ex, ey = cam.tile_centre(est.row, est.col)
+                r0, c0 = views.tile[t, k]
+                h = views.heading_state[t, k]
+                ex, ey = left + (est.col + 0.5) * tile_m, top - (est.row + 0.5) * tile_m
                 tr.est_xy[t, k] = ex, ey
-                tr.error_m[t, k] = np.hypot(ex - pose.x[k], ey - pose.y[k])
+                tr.error_m[t, k] = np.hypot(ex - x[k], ey - y[k])
                 tr.within[t, k] = (est.row, est.col) == (r0, c0)
                 b = agent.belief
                 inside = 0 <= r0 < cfg.rows and 0 <= c0 < cfg.cols
@@ -270,11 +412,10 @@ def fly_run(cfg: FlyConfig, data: FlyData, run: int, sensor: LiveDescriptorSenso
                     tr.belief.append(b.sum(axis=-1).copy())
         if progress is not None:
             progress(1)
-    distinct = len(set(hashes)) / max(len(hashes), 1)
     for tr in rec.values():
         if keep_beliefs:
             tr.belief = np.array(tr.belief).reshape(T, -1, cfg.rows, cfg.cols)
-    return RunTrace(true_xy, alt, rec, distinct, frames)
+    return RunTrace(views.true_xy, views.altitude, rec, views.distinct_view_fraction, views.frames)
 
 
 def _normal(u: float) -> float:
@@ -304,10 +445,11 @@ class FlyResult:
     series: tuple[dict[str, Any], ...]
     elapsed_s: float
     traces: tuple[RunTrace, ...] = ()
+    sensor: dict[str, Any] = field(default_factory=dict)  # how the sensor's likelihood was set (flight_sensor)
 
     def to_json(self) -> dict[str, Any]:
-        return {"config": self.config.to_json(), "results": list(self.rows), "series": list(self.series),
-                "elapsed_s": self.elapsed_s}
+        return {"config": self.config.to_json(), "sensor": self.sensor, "results": list(self.rows),
+                "series": list(self.series), "elapsed_s": self.elapsed_s}
 
 
 def fly(cfg: FlyConfig, data: FlyData | None = None, keep: int = 0, progress: Callable[[int], None] | None = None,
@@ -316,8 +458,7 @@ def fly(cfg: FlyConfig, data: FlyData | None = None, keep: int = 0, progress: Ca
     ``keep_frames`` steps when > 0)."""
     started = time.perf_counter()
     data = data or load_fly_data(cfg)
-    sensor = LiveDescriptorSensor.of_map(data.world_map, cfg.descriptor, cfg.distance, cfg.likelihood,
-                                         cfg.heading_aware)  # tau from the map's own rotated tiles
+    sensor, sensor_fit = flight_sensor(cfg, data)  # fit on the map's own image, never the flight's
     per_run = {n: [] for n in cfg.agents}
     series = {n: {s: np.zeros(cfg.steps) for s in SERIES} for n in cfg.agents}
     kept = []
@@ -343,4 +484,4 @@ def fly(cfg: FlyConfig, data: FlyData | None = None, keep: int = 0, progress: Ca
             np.stack([x["calibration_bins"] for x in per_run[n]]))
         rows.append(row)
     out_series = [{"agents": n, **{s: series[n][s].tolist() for s in SERIES}} for n in cfg.agents]
-    return FlyResult(cfg, tuple(rows), tuple(out_series), time.perf_counter() - started, tuple(kept))
+    return FlyResult(cfg, tuple(rows), tuple(out_series), time.perf_counter() - started, tuple(kept), sensor_fit)
