@@ -252,6 +252,9 @@ def test_massol_fly_over_longmont_writes_json_gif_geojson_and_plot(tmp_path):
         assert key in rows[2] and key + "_se" in rows[2]
     assert rows[1]["distinct_view_fraction"] == 1.0
     assert len(payload["series"][0]["error_m"]) == 6
+    # the sensor was fit on the map's own image (WorldView-3), and the JSON says how
+    assert payload["sensor"]["calibration"] == "map_frames" and payload["sensor"]["tau"] > 0
+    assert payload["config"]["flight_image"] == "wv2_mul"
     geo = json.loads((out / "t.geojson").read_text())
     lon, lat = np.array(geo["features"][0]["geometry"]["coordinates"]).T
     assert np.all((lon > -105.2) & (lon < -105.0) & (lat > 40.1) & (lat < 40.2))  # Longmont, Colorado

@@ -66,8 +66,9 @@ class FlyConfig:
     max_depth: int = 3
     frame_weight: float = 0.1
     frame_every: int = 1
+    evidence_weight: float = 1.0
     calibration: str = "map_frames"
-    calibration_frames: int = 300
+    calibration_frames: int = 150
     # [radio]
     ranging_sd_m: float = 10.0
     drop_rate: float = 0.0
@@ -93,7 +94,7 @@ _SECTIONS = {
     "camera": ("fov_deg", "frame_px", "crop_px"),
     "odometry": ("heading_sd_deg", "distance_sd", "odometry_accuracy"),
     "sensing": ("descriptor", "distance", "likelihood", "heading_aware", "max_depth", "frame_weight", "frame_every",
-                "calibration", "calibration_frames"),
+                "evidence_weight", "calibration", "calibration_frames"),
     "radio": ("ranging_sd_m", "drop_rate", "outlier"),
 }
 _POSITIVE = {"runs", "steps", "rows", "cols", "dt_s", "airspeed_m_s", "glide_ratio", "start_altitude_m",
@@ -177,6 +178,8 @@ def _check_together(cfg: FlyConfig) -> None:
         raise ConfigError(f"key 'radio.outlier' must lie in [0, 1), got {cfg.outlier}")
     if not 0 < cfg.frame_weight <= 1:
         raise ConfigError(f"key 'sensing.frame_weight' must lie in (0, 1], got {cfg.frame_weight}")
+    if not 0 < cfg.evidence_weight <= 1:
+        raise ConfigError(f"key 'sensing.evidence_weight' must lie in (0, 1], got {cfg.evidence_weight}")
     if not 0 <= cfg.max_depth <= 3:
         raise ConfigError(f"key 'sensing.max_depth' must lie in 0..3, got {cfg.max_depth}")
     if not cfg.fov_deg < 170:

@@ -2,8 +2,10 @@
 Algorithm 1 over a simulated radio, and the error in metres.
 
 One run flies ``max(agents)`` parafoils (:class:`~massol.flight.truth.ParafoilFlight`), renders
-each one's camera frame every step from the flight image (:class:`~massol.flight.render.FlightCamera`)
-and classifies the crops of every parafoil in one batch.  For each team size ``n`` of the scenario
+each one's camera frame from the flight image when its agent observes
+(:class:`~massol.flight.render.FlightCamera`) and classifies the crops of every parafoil; since no
+camera depends on an estimate, all of a run's crops are classified in batches and matched to the
+map in one call before the agents filter (:func:`fly_run`; the same numbers as step by step).  For each team size ``n`` of the scenario
 the parafoils are split into ``max(agents) // n`` teams of ``n`` estimators that hear only each
 other (``n = 1``: every parafoil alone), so the 1-agent and the 4-agent rows score the very same
 parafoils, flights and frames: a paired comparison.
@@ -14,11 +16,14 @@ Per step and agent (the estimator is :class:`massol.Agent`; nothing here re-impl
    (:class:`~massol.flight.truth.GridOdometry`); when there is one, ``Agent.predict(move)``
    (eqs. 3.7, 5.6 on the nonholonomic model of section 5.5).
 2. sensing: on a grid-move step the agent sees its own tile and the tiles ahead (depth from the
-   footprint, section 5.8) at full weight; on the steps in between it sees its own tile only, each
-   frame weighted by ``frame_weight`` (a power likelihood ``P(z | x)^w``: about ten frames look at
-   the same tile per tile flown, so together they count as about one more view, not ten).  The
-   descriptor sensor is :class:`~massol.sensors.descriptor_world.LiveDescriptorSensor` (eqs.
-   5.1-5.2 or the exponential likelihood with ``tau`` fit on the map's own rotated tiles).
+   footprint, section 5.8); between moves it sees its own tile only, every ``frame_every``-th step,
+   its likelihood raised to ``frame_weight`` times the steps since its last frame (about ten frames
+   look at the same tile per tile flown: together they count as about one more view, not ten).
+   Every frame's power is then multiplied by ``evidence_weight``: a tile is seen again and again
+   (ahead at three moves, then under the camera) and its views share their errors, so counting
+   each at full weight counts the same evidence several times.  The descriptor sensor is
+   :class:`~massol.sensors.descriptor_world.LiveDescriptorSensor` (the exponential likelihood with
+   ``tau`` and an outlier floor fit on frames of the map's own image, :func:`flight_sensor`).
 3. radio: on its grid-move steps an agent broadcasts its raw-measurement message (section 5.7);
    each team mate hears it unless lost, with the range measured between their true 3-D positions
    plus Gaussian noise, turned into a horizontal distance with both altitudes known (section 5.7's
@@ -230,7 +235,10 @@ def fly_views(cfg: FlyConfig, data: FlyData, run: int, keep_frames: int = 0, fra
     A parafoil's frame is rendered and cut when the agent observes: on each of its grid-move steps
     (own tile and tiles ahead, full weight) and, between moves, every ``frame_every``-th step (own
     tile only, likelihood power ``min(1, frame_weight * steps since its last observation)``: the
-    evidence per second flown is the same for every ``frame_every``).  ``keep_frames`` > 0 also
+    evidence per second flown is the same for every ``frame_every``); every weight is then
+    multiplied by ``evidence_weight``: the tiles ahead are seen again at the next moves and the own
+    tile in every frame over it, so one tile's views share their errors (the same ground against
+    the same map tile), and counting each at full weight counts that evidence several times.  ``keep_frames`` > 0 also
     renders every such step's frames (and the last), resized to ``frame_px``, for the animation.
     """
     import cv2
@@ -274,7 +282,7 @@ def fly_views(cfg: FlyConfig, data: FlyData, run: int, keep_frames: int = 0, fra
             seen[0] = True  # the own tile's view always counts (the parafoil stays over the map)
             v.observed[t, k], v.start[t, k], v.count[t, k] = True, len(v.crops), n
             v.seen[t, k, :n] = seen
-            v.weight[t, k] = 1.0 if moves[k] >= 0 else min(1.0, cfg.frame_weight * since[k])
+            v.weight[t, k] = cfg.evidence_weight * (1.0 if moves[k] >= 0 else min(1.0, cfg.frame_weight * since[k]))
             v.crops.extend(cam.crops(frame, centres[:n], pose.altitude[k], pose.roll[k], pose.pitch[k]))
             since[k] = 0
     return v
