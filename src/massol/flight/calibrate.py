@@ -7,17 +7,20 @@ map's tiles rotated by whole heading steps, views that are pixel-registered with
 descriptors; a flight's crops are not: the parafoil is anywhere in its tile (the own crop is
 centred under the camera, up to half a tile off the tile's centre), flies any heading (up to 22.5
 degrees off the heading state's rotation), sways, and sees the ground at a resolution that falls
-with altitude.  A temperature fit on the registered tiles is far too sharp for such views.
+with altitude.  (For fly_longmont the registered tiles give ``tau`` = 0.031, these views 0.037:
+the temperature was not what made the flight over-confident, see ``evidence_weight`` in
+:mod:`massol.flight.run` and docs/fly.md.)
 
 So the flight fits its sensor on views that have all of that but the flight's imagery: frames
 rendered from the **map's own image** (the WorldView-3 image the map was classified from) by the
 flight's camera (:class:`~massol.flight.render.FlightCamera`, same intrinsics, crops and depth rule)
 at random poses: position uniform over the map less half the edge margin, heading uniform, altitude
-uniform from the scenario's lowest to its start altitude (whatever a flight's length), roll, pitch and yaw jitter from the scenario.  Every crop (own tile
-and, where the footprint holds them, the tiles ahead) is classified and matched to the map; ``tau``
-and ``eps`` maximise the mean ``log P(true tile, true heading state | z)`` of the sensor's own
-normalised likelihood.  The flight image (WorldView-2) is never read here, and the poses come from
-a fixed generator of their own (:data:`CALIBRATION_SEED`), not from the flight's seed.
+uniform from the scenario's lowest to its start altitude (whatever a flight's length), roll, pitch
+and yaw jitter from the scenario.  Every crop (own tile and, where the footprint holds them, the
+tiles ahead) is classified and matched to the map; ``tau`` and ``eps`` maximise the mean
+``log P(true tile, true heading state | z)`` of the sensor's own normalised likelihood.  The
+flight image (WorldView-2) is never read here, and the poses come from a fixed generator of their
+own (:data:`CALIBRATION_SEED`), not from the flight's seed.
 
 The fit is cached in :func:`massol.vision.classifier.cache_dir`, keyed by everything it depends on.
 """

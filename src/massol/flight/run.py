@@ -1,14 +1,14 @@
-"""Fly it: frames rendered and classified as they come, one :class:`massol.Agent` per parafoil,
+"""Fly it: frames rendered and classified, one :class:`massol.Agent` per parafoil,
 Algorithm 1 over a simulated radio, and the error in metres.
 
 One run flies ``max(agents)`` parafoils (:class:`~massol.flight.truth.ParafoilFlight`), renders
 each one's camera frame from the flight image when its agent observes
 (:class:`~massol.flight.render.FlightCamera`) and classifies the crops of every parafoil; since no
 camera depends on an estimate, all of a run's crops are classified in batches and matched to the
-map in one call before the agents filter (:func:`fly_run`; the same numbers as step by step).  For each team size ``n`` of the scenario
-the parafoils are split into ``max(agents) // n`` teams of ``n`` estimators that hear only each
-other (``n = 1``: every parafoil alone), so the 1-agent and the 4-agent rows score the very same
-parafoils, flights and frames: a paired comparison.
+map in one call before the agents filter (:func:`fly_run`; the same numbers as step by step).
+For each team size ``n`` of the scenario the parafoils are split into ``max(agents) // n`` teams
+of ``n`` estimators that hear only each other (``n = 1``: every parafoil alone), so the 1-agent
+and the 4-agent rows score the very same parafoils, flights and frames: a paired comparison.
 
 Per step and agent (the estimator is :class:`massol.Agent`; nothing here re-implements a step):
 
@@ -102,7 +102,7 @@ class FlyData:
     flight_rgb: np.ndarray
     flight_bounds: tuple[float, float, float, float]
     classifier: Any
-    map_rgb: np.ndarray | None = None  # the image the map was classified from (WorldView-3), for the GIF and the sensor fit
+    map_rgb: np.ndarray | None = None  # the image the map was classified from (WorldView-3): GIF, sensor fit
     map_bounds: tuple[float, float, float, float] | None = None  # its ground square (default: flight_bounds)
 
 
