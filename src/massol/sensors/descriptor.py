@@ -8,10 +8,17 @@ vectorised):
 
 Likelihoods:
 
-* ``inverse`` (eqs. 5.1-5.2): ``d~ = d + delta``, ``P(x | z) = 1 / (d~_x sum_x' 1 / d~_x')``.
-* ``exponential``: ``P(x | z) ∝ exp(-d_x / tau)``, with the temperature ``tau``
-  fit by :func:`fit_temperature` on data the user has (held-out pairs or
-  augmentations of the map itself), never on the test flight.
+* ``inverse`` (eqs. 5.1-5.2): ``d~ = d + delta``, ``P(x | z) = 1 / (d~_x sum_x' 1 / d~_x')``;
+  with a temperature ``tau`` (default 1, the dissertation's) ``P(x | z) ∝ d~_x^(-1 / tau)``.
+* ``exponential``: ``P(x | z) ∝ exp(-d_x / tau)``.
+
+Both are ``log P(x | z) = score_x / tau + const``: the temperature is the one
+knob that says how far one image is to be trusted.  :func:`fit_temperature`
+fits it (and optionally an outlier floor) on data the user has: held-out
+tiles of another image pair, or augmentations of the map itself, never the
+images it is then scored on.  ``groups`` fits it to the product of all the
+images of one ground tile (the filter multiplies them as if independent;
+when their errors are shared, the fitted temperature grows to say so).
 
 :class:`NeighbourIndex` is the optional approximate-nearest-neighbour route
 for very large maps: descriptors projected by PCA to a few dimensions, a
@@ -29,6 +36,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import minimize_scalar
 from scipy.special import logsumexp
+
+from massol.core.metrics import calibration_bins, expected_calibration_error, log_score_bits
 
 DISTANCES = ("euclidean", "hellinger", "cosine")
 LIKELIHOODS = ("inverse", "exponential")
@@ -60,23 +69,47 @@ def distances(query: np.ndarray, reference: np.ndarray, metric: str = "euclidean
 def log_likelihood(d: np.ndarray, kind: str = "inverse", delta: float = 1e-6, tau: float | None = None) -> np.ndarray:
     """``log P(x | z)`` rows (each a normalised log-distribution) from ``(Q, N)`` distances.
 
-    Computed in the log domain, so a small temperature never underflows to
-    a row of zeros.
+    ``tau`` the temperature: required for ``exponential``; for ``inverse``
+    None means 1 (eq. 5.2 as written).  Computed in the log domain, so a
+    small temperature never underflows to a row of zeros.
     """
+    return _normalised(score(d, kind, delta), kind, tau)
+
+
+def score(d: np.ndarray, kind: str = "inverse", delta: float = 1e-6) -> np.ndarray:
+    """The unnormalised log-likelihood at temperature 1: ``-log(d + delta)``
+    (eq. 5.1) or ``-d`` (exponential), ``(Q, N)``."""
     d = np.asarray(d, dtype=np.float64)
     if not np.isfinite(d).all() or (d < 0).any():
         raise ValueError("distances must be finite and non-negative")
     if kind == "inverse":
         if not delta > 0:
             raise ValueError(f"delta must be > 0 (eq. 5.1 keeps d + delta positive), got {delta}")
-        z = -np.log(d + delta)  # eq. 5.1: P ∝ 1 / (d + delta)
-    elif kind == "exponential":
-        if tau is None or not tau > 0:
-            raise ValueError(f"the exponential likelihood needs a temperature tau > 0, got {tau}")
-        z = -d / tau
-    else:
-        raise ValueError(f"likelihood must be one of {LIKELIHOODS}, got {kind!r}")
+        return -np.log(d + delta)  # eq. 5.1: P ∝ 1 / (d + delta)
+    if kind == "exponential":
+        return -d
+    raise ValueError(f"likelihood must be one of {LIKELIHOODS}, got {kind!r}")
+
+
+def _normalised(z: np.ndarray, kind: str, tau) -> np.ndarray:
+    if tau is None and kind == "inverse":
+        tau = 1.0
+    if tau is None or not np.all(np.asarray(tau) > 0):
+        raise ValueError(f"the {kind} likelihood needs a temperature tau > 0, got {tau}")
+    z = z / tau
     return z - logsumexp(z, axis=-1, keepdims=True)  # eq. 5.2: normalise over tiles
+
+
+def floored(log_p: np.ndarray, outlier: float) -> np.ndarray:
+    """Log-likelihood rows with an outlier floor: relative to the row's best
+    tile, ``(1 - outlier) L / L_max + outlier`` (an image unrelated to its tile
+    with probability ``outlier``), shifted to maximum zero; unchanged at 0."""
+    if not 0 <= outlier < 1:
+        raise ValueError(f"the descriptor sensor's outlier weight must lie in [0, 1), got {outlier}")
+    z = log_p - log_p.max(axis=-1, keepdims=True)
+    if outlier > 0:
+        z = np.logaddexp(np.log1p(-outlier) + z, np.log(outlier))
+    return z
 
 
 def likelihood(d: np.ndarray, kind: str = "inverse", delta: float = 1e-6, tau: float | None = None) -> np.ndarray:
@@ -84,19 +117,77 @@ def likelihood(d: np.ndarray, kind: str = "inverse", delta: float = 1e-6, tau: f
     return np.exp(log_likelihood(d, kind, delta, tau))
 
 
-def fit_temperature(d: np.ndarray, true_index: np.ndarray) -> float:
-    """Temperature maximising the mean log ``P(true | z)`` of the exponential
-    likelihood on calibration pairs (``(Q, N)`` distances, ``(Q,)`` truths)."""
+def fit_temperature(d: np.ndarray, true_index: np.ndarray, kind: str = "exponential",
+                    groups: np.ndarray | None = None, outlier: float = 0.0, delta: float = 1e-6,
+                    per_tile: int = 1) -> float:
+    """Temperature maximising the mean log ``P(true | z)`` on calibration
+    pairs: ``(Q, N)`` distances, ``(Q,)`` true hypotheses, ``kind`` the
+    likelihood.
+
+    ``groups`` ``(Q,)`` (optional): the images of one group (one ground tile,
+    every variant and heading) are scored together, as the product of their
+    floored likelihoods, the way the filter combines them; the fit then
+    maximises the mean log ``P(true | every image of the group)``, which
+    penalises a temperature that is right for one image but too sharp for a
+    tile's images whose errors are shared.  ``outlier`` the floor applied to
+    each image (:func:`floored`) before the product.  ``per_tile``: the
+    hypotheses are (tile, heading) pairs, tile-major, ``per_tile`` per tile
+    (heading-aware matching); a group is then scored on the tile, each
+    image's likelihood summed over the map's headings first.
+    """
     d = np.asarray(d, dtype=np.float64)
     t = np.asarray(true_index)
-    scale = float(np.median(d)) or 1.0
+    if len(t) != len(d) or len(t) == 0:
+        raise ValueError(f"need one true index per calibration query, got {len(t)} for {len(d)} queries")
+    z0 = score(d, kind, delta)
+    spread = float(np.median(np.abs(z0 - np.median(z0, axis=-1, keepdims=True)))) or 1.0
 
     def loss(log_tau):
-        log_p = log_likelihood(d, "exponential", tau=float(np.exp(log_tau)))
-        return -np.mean(log_p[np.arange(len(t)), t])
+        log_p = floored(log_likelihood(d, kind, delta, tau=float(np.exp(log_tau))), outlier)
+        if groups is None:
+            log_p = log_p - logsumexp(log_p, axis=-1, keepdims=True)
+            return -np.mean(log_p[np.arange(len(t)), t])
+        log_post, truth = group_posterior(log_p, t, groups, per_tile)
+        return -np.mean(log_post[np.arange(len(truth)), truth])
 
-    res = minimize_scalar(loss, bounds=(np.log(scale) - 12, np.log(scale) + 4), method="bounded")
+    res = minimize_scalar(loss, bounds=(np.log(spread) - 12, np.log(spread) + 8), method="bounded")
     return float(np.exp(res.x))
+
+
+def group_posterior(log_lik: np.ndarray, true_index: np.ndarray, groups: np.ndarray,
+                    per_tile: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """The log posterior over tiles of each group of images (one ground tile's
+    images, multiplied as the filter does, from a uniform prior), and the
+    group's true tile: ``((G, N / per_tile), (G,))`` from ``(Q, N)``
+    log-likelihoods, ``(Q,)`` true hypotheses and ``(Q,)`` group labels."""
+    g = np.unique(np.asarray(groups), return_inverse=True)[1].ravel()
+    first = np.zeros(g.max() + 1, dtype=np.int64)
+    first[g[::-1]] = np.arange(len(g))[::-1]  # one row per group (the truth is the group's)
+    if per_tile > 1:  # P(tile | z): sum over the map's headings
+        log_lik = logsumexp(log_lik.reshape(len(log_lik), -1, per_tile), axis=-1)
+    summed = np.zeros((first.size, log_lik.shape[1]))
+    np.add.at(summed, g, log_lik)  # product of the group's likelihoods
+    return summed - logsumexp(summed, axis=-1, keepdims=True), np.asarray(true_index)[first] // per_tile
+
+
+def calibration(log_post: np.ndarray, true_index: np.ndarray) -> dict[str, float]:
+    """How far a posterior's confidence is earned (as in every simulate row,
+    :mod:`massol.core.metrics`): ``log_score`` (mean ``-log2 P(true)``, bits),
+    ``uniform_bits`` (a uniform belief's), ``calibration_error`` (ECE of the
+    MAP probability, 10 bins), ``confident_wrong`` (MAP probability >= 0.9
+    and wrong), ``map_correct``; ``(Q, N)`` log posteriors (normalised here),
+    ``(Q,)`` truths."""
+    lp = np.asarray(log_post, dtype=float)
+    lp = lp - logsumexp(lp, axis=-1, keepdims=True)
+    t = np.asarray(true_index)
+    p_map = np.exp(lp.max(axis=-1))
+    correct = lp[np.arange(len(t)), t] >= lp.max(axis=-1)  # ties count as correct
+    count, conf, hits = calibration_bins(p_map, correct)
+    return {"log_score": float(np.mean(log_score_bits(np.exp(lp[np.arange(len(t)), t])))),
+            "uniform_bits": float(np.log2(lp.shape[-1])),
+            "calibration_error": float(expected_calibration_error(count, conf, hits)),
+            "confident_wrong": float(np.mean((p_map >= 0.9) & ~correct)),
+            "map_correct": float(np.mean(correct))}
 
 
 def rank_of_truth(p: np.ndarray, true_index: np.ndarray) -> np.ndarray:

@@ -42,7 +42,8 @@ class DescriptorWorld:
     matching is heading-free), shifted to maximum zero.  ``log_neutral``
     ``(N, V, 8)`` is the log of the mean likelihood over hypotheses (the
     factor for a hypothesis whose predicted tile is off the map).  ``tau``
-    is the exponential likelihood's temperature.
+    is the likelihood's temperature: a float, or ``(N,)`` per query tile
+    when it was cross-fitted on held-out tiles (:func:`cross_fitted_temperatures`).
     """
 
     log_likelihood: np.ndarray
@@ -50,7 +51,7 @@ class DescriptorWorld:
     rows: int
     cols: int
     heading_aware: bool
-    tau: float | None
+    tau: float | np.ndarray | None
     description: str
 
     @property
@@ -81,14 +82,74 @@ def calibrate_temperature(m: SemanticMap, kind: str, metric: str) -> float:
     return dsc.fit_temperature(dsc.distances(q, ref, metric), truth)
 
 
+TAU_FITS = ("map", "held-out")
+
+
+def spatial_folds(rows: int, cols: int) -> np.ndarray:
+    """``(rows * cols,)`` fold of each tile (row-major): 0 for the west half
+    of the map (columns ``< cols / 2``), 1 for the east half.  A spatial
+    split: neighbouring tiles, whose images share errors, mostly fall in the
+    same fold."""
+    return np.tile((np.arange(cols) >= cols / 2).astype(np.int64), rows)
+
+
+def held_out_temperature(world_map: SemanticMap, queries: list[SemanticMap], fit_tiles: np.ndarray,
+                         descriptor: str, distance: str, likelihood: str, heading_aware: bool = False,
+                         outlier: float = 0.0) -> float:
+    """The temperature fitted on the in-flight images of the tiles
+    ``fit_tiles`` (``(N,)`` bool, row-major) only: every variant and heading
+    of a tile scored together against the whole map (:func:`fit_temperature`
+    with ``groups``), the way the filter multiplies them.  Tiles unobserved in
+    the map or a query are left out."""
+    N = world_map.rows * world_map.cols
+    Dm = 8 if heading_aware else 1
+    ref = world_map.descriptor(descriptor, per_heading=heading_aware).reshape(N * Dm, -1)
+    keep = np.asarray(fit_tiles, bool).ravel().copy()
+    if world_map.observed is not None:
+        keep &= np.asarray(world_map.observed, bool).ravel()
+    d, truth, groups = [], [], []
+    for q in queries:
+        use = keep if q.observed is None else keep & np.asarray(q.observed, bool).ravel()
+        tiles = np.flatnonzero(use)
+        if not len(tiles):
+            continue
+        qd = q.descriptor(descriptor, per_heading=True)
+        qd = qd.reshape(N, 8, -1)[tiles].reshape(len(tiles) * 8, -1)  # (tile, heading) rows
+        tile = np.repeat(tiles, 8)
+        d.append(dsc.distances(qd, ref, distance))
+        truth.append(tile * Dm + (np.tile(np.arange(8), len(tiles)) if heading_aware else 0))
+        groups.append(tile)
+    if not d:
+        raise MapError("no observed tile to fit the temperature on (every held-out tile is unobserved)")
+    return dsc.fit_temperature(np.concatenate(d), np.concatenate(truth), likelihood, groups=np.concatenate(groups),
+                               outlier=outlier, per_tile=Dm)
+
+
+def cross_fitted_temperatures(world_map: SemanticMap, queries: list[SemanticMap], descriptor: str, distance: str,
+                              likelihood: str, heading_aware: bool = False, outlier: float = 0.0) -> np.ndarray:
+    """``(N,)`` temperature per query tile, each fitted on the other fold of
+    :func:`spatial_folds` (:func:`held_out_temperature`): no image is ever
+    scored with a temperature fitted on it or on its half of the map."""
+    folds = spatial_folds(world_map.rows, world_map.cols)
+    tau = np.empty(folds.shape)
+    for f in (0, 1):
+        tau[folds == f] = held_out_temperature(world_map, queries, folds != f, descriptor, distance, likelihood,
+                                               heading_aware, outlier)
+    return tau
+
+
 def build_descriptor_world(world_map: SemanticMap, queries: list[SemanticMap], descriptor: str = "probs",
                            distance: str = "euclidean", likelihood: str = "inverse", heading_aware: bool = False,
-                           tau: float | None = None, ann_candidates: int = 0, outlier: float = 0.0) -> DescriptorWorld:
+                           tau: float | None = None, ann_candidates: int = 0, outlier: float = 0.0,
+                           tau_fit: str = "map") -> DescriptorWorld:
     """Precompute the descriptor sensor of a map and its in-flight query maps.
 
     Every query tile at every camera heading is matched against the map
-    (eqs. 5.1-5.2 or the calibrated exponential); ``tau`` is fit on the
-    map's own rotated tiles when the exponential likelihood has none.
+    (eqs. 5.1-5.2 or the calibrated exponential).  When ``tau`` is None it
+    is chosen by ``tau_fit``: ``"map"`` fits the exponential's on the map's
+    own rotated tiles (the inverse likelihood keeps eq. 5.2's, 1);
+    ``"held-out"`` cross-fits it on the in-flight images of the other half
+    of the map (:func:`cross_fitted_temperatures`), for either likelihood.
     """
     if descriptor not in DESCRIPTORS:
         raise ValueError(f"descriptor must be one of {DESCRIPTORS}, got {descriptor!r}")
@@ -102,19 +163,26 @@ def build_descriptor_world(world_map: SemanticMap, queries: list[SemanticMap], d
     N = H * W
     ref = world_map.descriptor(descriptor, per_heading=heading_aware)
     ref = ref.reshape(N * (8 if heading_aware else 1), -1)
-    if likelihood == "exponential" and tau is None:
+    if tau_fit not in TAU_FITS:
+        raise ValueError(f"tau_fit must be one of {TAU_FITS}, got {tau_fit!r}")
+    if tau is None and tau_fit == "held-out":
+        tau = cross_fitted_temperatures(world_map, queries, descriptor, distance, likelihood, heading_aware, outlier)
+    elif likelihood == "exponential" and tau is None:
         tau = calibrate_temperature(world_map, descriptor, distance)  # the map's own augmentations, never the flight
+    tau_rows = np.repeat(tau, 8) if np.ndim(tau) == 1 else tau  # per (tile, heading) query row
     Dm = 8 if heading_aware else 1
     table = np.empty((N, len(queries), 8, H, W, Dm))
     log_neutral = np.empty((N, len(queries), 8))
     index = dsc.NeighbourIndex(ref, distance, candidates=ann_candidates) if ann_candidates else None
     for v, q in enumerate(queries):
         qd = q.descriptor(descriptor, per_heading=True).reshape(N * 8, -1)  # (tile, heading) rows
-        maps, neutral = log_likelihood_maps(qd, ref, H, W, distance, likelihood, tau, index, outlier)
+        maps, neutral = log_likelihood_maps(qd, ref, H, W, distance, likelihood, tau_rows, index, outlier)
         maps, neutral = neutral_where_unobserved(maps, neutral, world_map.observed, q.observed)
         table[:, v] = maps.reshape(N, 8, H, W, Dm)
         log_neutral[:, v] = neutral.reshape(N, 8)
     desc = f"{descriptor}/{distance}/{likelihood}" + ("/heading-aware" if heading_aware else "")
+    if np.ndim(tau) == 1:
+        desc += "/tau held-out " + ", ".join(f"{t:.4g}" for t in np.unique(tau))
     return DescriptorWorld(table, log_neutral, H, W, heading_aware, tau, desc)
 
 
@@ -142,11 +210,12 @@ def neutral_where_unobserved(maps: np.ndarray, neutral: np.ndarray, map_observed
 
 
 def log_likelihood_maps(query: np.ndarray, reference: np.ndarray, rows: int, cols: int, distance: str,
-                        likelihood: str, tau: float | None, index: dsc.NeighbourIndex | None = None,
+                        likelihood: str, tau: float | np.ndarray | None, index: dsc.NeighbourIndex | None = None,
                         outlier: float = 0.0):
     """Eqs. 5.1-5.2 (or the exponential likelihood) for ``(Q, E)`` observed
     descriptors against ``(H * W * Dm, E)`` map descriptors (tile-major, then
-    heading when the map is heading-aware).
+    heading when the map is heading-aware); ``tau`` a temperature, or
+    ``(Q,)`` one per query.
 
     ``outlier`` is the probability that an image does not look like its
     tile on the map at all (another season, another sensor, a cloud): the
@@ -158,14 +227,11 @@ def log_likelihood_maps(query: np.ndarray, reference: np.ndarray, rows: int, col
     to maximum zero, and the log of its mean (the factor for a hypothesis
     whose predicted tile is off the map).
     """
-    if not 0 <= outlier < 1:
-        raise ValueError(f"the descriptor sensor's outlier weight must lie in [0, 1), got {outlier}")
     Dm = reference.shape[0] // (rows * cols)
     d = index.distances(query) if index is not None else dsc.distances(query, reference, distance)
-    maps = dsc.log_likelihood(d, likelihood, tau=tau)
-    maps -= maps.max(axis=-1, keepdims=True)
-    if outlier > 0:
-        maps = np.logaddexp(np.log1p(-outlier) + maps, np.log(outlier))
+    if np.ndim(tau) == 1:
+        tau = np.asarray(tau, dtype=float)[:, None]  # one temperature per query row
+    maps = dsc.floored(dsc.log_likelihood(d, likelihood, tau=tau), outlier)
     neutral = logsumexp(maps, axis=-1) - np.log(maps.shape[-1])
     return maps.reshape(len(query), rows, cols, Dm), neutral
 

@@ -100,6 +100,7 @@ class Scenario:
     likelihood: str = "inverse"
     heading_aware: bool = False
     tau: float | None = None
+    tau_fit: str = "map"
     ann_candidates: int = 0
     sensor_outlier: float = 0.0
     repeats: str = "once"
@@ -159,7 +160,7 @@ _KEYS: dict[str, tuple[str, str, str]] = {
     "world.inner": ("inner", "pair", "[rows, cols] of an inner region that fits in the map"),
     "world.correlation_length": ("correlation_length", "float", "a number > 0 (tiles)"),
     "world.seed": ("world_seed", "int", "an integer >= 0 (one fixed world for all runs); omit for a new world per run"),
-    "world.map": ("semantic_map", "str", "a dataset name ('longmont') or the path of a semantic map file (.npz)"),
+    "world.map": ("semantic_map", "str", "a dataset name ('longmont': WorldView-3 map, WorldView-2 flights; 'longmont-reverse': WorldView-2 map, WorldView-3 flights) or the path of a semantic map file (.npz)"),
     "world.queries": ("semantic_queries", "paths", "a list of semantic map files of the same grid (the in-flight imagery)"),
     "motion.model": ("motion", "str", f"one of {MOTION_KINDS}"),
     "motion.moves": ("moves", "moves", f"one of {tuple(MOVE_SETS)} or a list of [turn, advance] pairs"),
@@ -173,6 +174,9 @@ _KEYS: dict[str, tuple[str, str, str]] = {
     "sensing.likelihood": ("likelihood", "str", f"one of {LIKELIHOOD_CHOICES}"),
     "sensing.heading_aware": ("heading_aware", "bool", "true or false"),
     "sensing.tau": ("tau", "float", "a number > 0; omit to fit it on the map's own rotated tiles"),
+    "sensing.tau_fit": ("tau_fit", "str", "'map' (the exponential's temperature fit on the map's own rotated tiles; "
+                        "the inverse keeps eq. 5.2's) or 'held-out' (cross-fitted on the in-flight images of the "
+                        "other half of the map)"),
     "sensing.repeats": ("repeats", "str", "one of ('once', 'harmonic', 'full'): how an image seen before counts "
                         "(once: not again; harmonic: the n-th time 1/n; full: every time, as in the dissertation)"),
     "sensing.outlier": ("sensor_outlier", "float", "a number in [0, 1): the probability that an image does not "
@@ -255,7 +259,7 @@ def load_sweep(path: str | Path, overrides: dict[str, Any] | None = None) -> Swe
         raise ConfigError(f"{path}: {e}") from None
 
 
-DATASET_NAMES = ("longmont",)
+DATASET_NAMES = ("longmont", "longmont-reverse")  # massol.vision.datasets.LONGMONT_LAYOUTS
 
 
 def _resolve_relative_paths(raw: dict[str, Any], folder: Path) -> None:
@@ -391,7 +395,7 @@ def validate_scenario(sc: Scenario) -> Scenario:
     if sc.world_kind == "semantic":
         if sc.semantic_map is None:
             raise ConfigError("world.kind = 'semantic' needs key 'world.map' (a dataset name such as 'longmont' or a map file)")
-        if sc.semantic_map != "longmont" and not sc.semantic_queries:
+        if sc.semantic_map not in DATASET_NAMES and not sc.semantic_queries:
             raise ConfigError("key 'world.queries' is needed when 'world.map' is a file: list the query map files")
         if sc.broadcast != "raw":
             raise ConfigError("key 'cooperation.broadcast' must be 'raw' in a semantic world (there are no sets to broadcast)")
@@ -410,6 +414,8 @@ def validate_scenario(sc: Scenario) -> Scenario:
         _fail("sensing.outlier", sc.sensor_outlier)
     if sc.ann_candidates < 0:
         _fail("sensing.ann_candidates", sc.ann_candidates)
+    if sc.tau_fit not in ("map", "held-out"):
+        _fail("sensing.tau_fit", sc.tau_fit)
     if sc.tau is not None and not sc.tau > 0:
         _fail("sensing.tau", sc.tau)
     if sc.world_kind == "homogeneous" and sc.sets != 1:

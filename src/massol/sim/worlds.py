@@ -20,7 +20,7 @@ from massol.core import grid
 from massol.sensors.base import SetObservation, ViewObservation
 from massol.sensors.descriptor_world import DescriptorSensor, DescriptorWorld, view_of
 from massol.sensors.sets import SetSensor, observe_sets
-from massol.sim.scenario import ConfigError, Scenario
+from massol.sim.scenario import DATASET_NAMES, ConfigError, Scenario
 from massol.sim.streams import world_rng
 
 
@@ -123,7 +123,7 @@ def uses_landcover(sc: Scenario) -> bool:
 def load_semantic_maps(sc: Scenario):
     """(map, [query maps]) of a semantic scenario."""
     landcover = uses_landcover(sc)
-    if sc.semantic_map == "longmont" and not sc.semantic_queries:
+    if sc.semantic_map in DATASET_NAMES and not sc.semantic_queries:
         from massol.vision.datasets import longmont_maps
 
         clf = None
@@ -131,7 +131,7 @@ def load_semantic_maps(sc: Scenario):
             from massol.vision.landcover import LandcoverClassifier
 
             clf = LandcoverClassifier()
-        world_map, queries = longmont_maps(sc.rows, sc.cols, classifier=clf)
+        world_map, queries = longmont_maps(sc.rows, sc.cols, classifier=clf, layout=sc.semantic_map)
     else:
         from massol.world.semantic_map import load_map
 
@@ -159,7 +159,7 @@ def descriptor_world(sc: Scenario) -> DescriptorWorld:
 
         sc = replace(sc, descriptor="probs")
     return build_descriptor_world(world_map, queries, sc.descriptor, sc.distance, sc.likelihood, sc.heading_aware,
-                                  sc.tau, sc.ann_candidates, sc.sensor_outlier)
+                                  sc.tau, sc.ann_candidates, sc.sensor_outlier, sc.tau_fit)
 
 
 def world_model(sc: Scenario):

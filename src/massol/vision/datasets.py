@@ -165,32 +165,60 @@ def check_data(fetch: bool = False) -> list[tuple[str, str, str]]:
     return rows
 
 
-def longmont_maps(rows: int, cols: int, classifier=None, refresh: bool = False):
-    """Semantic maps of the Longmont pair on a ``rows x cols`` grid, with
-    per-heading descriptors: (WorldView-3 map, [WorldView-2 MUL, WorldView-2
-    PAN] queries).  Each image is classified once and cached in
-    :func:`massol.classifier.cache_dir` (keyed by grid and classifier)."""
+LONGMONT_ROLES = {"wv3_mul": "map", "wv2_mul": "query-mul", "wv2_pan": "query-pan", "wv3_pan": "wv3-pan"}
+LONGMONT_LAYOUTS = {
+    # dataset name: (the satellite map's image, the in-flight images)
+    "longmont": ("wv3_mul", ("wv2_mul", "wv2_pan")),  # WorldView-3 October map, WorldView-2 June flights
+    "longmont-reverse": ("wv2_mul", ("wv3_mul", "wv3_pan")),  # WorldView-2 June map, WorldView-3 October flights
+}
+
+
+def longmont_raster(key: str) -> Raster:
+    """One Longmont image (``wv3_mul``, ``wv3_pan``, ``wv2_mul``, ``wv2_pan``)
+    cut to the ground square of :func:`longmont_pair`."""
+    pair = longmont_pair()
+    rasters = {"wv3_mul": pair.satellite, "wv2_mul": pair.flight[0], "wv2_pan": pair.flight[1]}
+    if key in rasters:
+        return rasters[key]
+    if key not in LONGMONT_FILES:
+        raise DataError(f"unknown Longmont image {key!r}; choose one of {', '.join(LONGMONT_FILES)}")
+    try:
+        return read_raster(longmont_paths()[key], bounds=pair.satellite.bounds)
+    except ImageError as e:
+        raise DataError(f"dgsamples imagery unusable: {e}") from None
+
+
+def longmont_image_map(key: str, rows: int, cols: int, classifier=None, refresh: bool = False):
+    """The semantic map (per-heading descriptors) of one Longmont image on a
+    ``rows x cols`` grid, classified once and cached in
+    :func:`massol.classifier.cache_dir` (keyed by image, grid and classifier)."""
     from massol.vision.classifier import cache_dir, default_classifier
     from massol.vision.mapping import build_map
     from massol.world.semantic_map import MapError, load_map
 
     clf = classifier or default_classifier()
-    names = [("wv3_mul", "map"), ("wv2_mul", "query-mul"), ("wv2_pan", "query-pan")]
-    paths = [cache_dir() / f"longmont-{role}-{rows}x{cols}-{clf.name}.npz" for _, role in names]
-    if not refresh and all(p.is_file() for p in paths):
+    path = cache_dir() / f"longmont-{LONGMONT_ROLES[key]}-{rows}x{cols}-{clf.name}.npz"
+    if not refresh and path.is_file():
         try:
-            maps = [load_map(p) for p in paths]
-            return maps[0], maps[1:]
+            return load_map(path)
         except MapError:
             pass  # a stale or damaged cache entry: rebuild it
-    pair = longmont_pair()
-    rasters = [pair.satellite, *pair.flight]
-    maps = []
-    for raster, path in zip(rasters, paths):
-        m = build_map(raster, rows, cols, clf, headings=True)
-        m.save(path)
-        maps.append(m)
-    return maps[0], maps[1:]
+    m = build_map(longmont_raster(key), rows, cols, clf, headings=True)
+    m.save(path)
+    return m
+
+
+def longmont_maps(rows: int, cols: int, classifier=None, refresh: bool = False, layout: str = "longmont"):
+    """Semantic maps of the Longmont pair on a ``rows x cols`` grid, with
+    per-heading descriptors: (map, [in-flight query maps]) of ``layout``
+    (:data:`LONGMONT_LAYOUTS`; ``"longmont"``: the WorldView-3 multispectral
+    map, WorldView-2 multispectral and panchromatic queries).  Each image is
+    classified once and cached (:func:`longmont_image_map`)."""
+    if layout not in LONGMONT_LAYOUTS:
+        raise DataError(f"unknown Longmont layout {layout!r}; choose one of {', '.join(LONGMONT_LAYOUTS)}")
+    map_key, flight_keys = LONGMONT_LAYOUTS[layout]
+    return (longmont_image_map(map_key, rows, cols, classifier, refresh),
+            [longmont_image_map(k, rows, cols, classifier, refresh) for k in flight_keys])
 
 
 LONGMONT_SWIR = "wv3_longmont_1k/055516443020_01_P001_SWR/14OCT06175135-A2AS-055516443020_01_P001.TIF"

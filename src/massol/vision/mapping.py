@@ -16,12 +16,13 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from scipy.special import logsumexp
 
 from massol.sensors import descriptor as dsc
 from massol.vision.classifier import Classifier
 from massol.vision.imagery import Raster, cut_tiles, rotate_to_heading, tile_valid_fraction
 from massol.sensors.descriptor_world import calibrate_temperature  # noqa: F401  (re-exported)
-from massol.world.semantic_map import SemanticMap, check_compatible
+from massol.world.semantic_map import MapError, SemanticMap, check_compatible
 
 HEADING_MARGIN = 0.25  # context around a tile so a 45-degree rotation stays inside the image
 
@@ -87,38 +88,126 @@ def _flat(a: np.ndarray) -> np.ndarray:
     return a.reshape(-1, a.shape[-1])
 
 
-def evaluate_queries(m: SemanticMap, queries: SemanticMap) -> list[dict[str, Any]]:
-    """One row per descriptor x distance x likelihood x matching mode."""
-    check_compatible(m, queries)
+HALVES = ("west", "east")  # the folds of sensors.descriptor_world.spatial_folds
+SELECTED_MATCHING = ("rotated", "heading-aware")  # what a camera flying a heading sees (chapter 5)
+
+
+def _match_rows(m: SemanticMap, queries: list[SemanticMap], kind: str, mode: str):
+    """Query descriptors of every variant for one matching mode: ``(q (Q, E),
+    ref (N * Dm, E), truth (Q,), tile (Q,), Dm)``; unobserved tiles left out."""
     n = m.rows * m.cols
+    observed = np.ones(n, bool) if m.observed is None else np.asarray(m.observed, bool).ravel()
+    qs, truth, tile = [], [], []
+    for q in queries:
+        seen = observed if q.observed is None else observed & np.asarray(q.observed, bool).ravel()
+        if mode == "north-up":
+            qs.append(_flat(q.descriptor(kind))[seen])
+            t = np.flatnonzero(seen)
+            truth.append(t)
+        else:
+            qh = q.descriptor(kind, True).reshape(n, 8, -1)[seen]  # (tile, heading) rows
+            qs.append(qh.reshape(-1, qh.shape[-1]))
+            t = np.repeat(np.flatnonzero(seen), 8)
+            truth.append(t * 8 + np.tile(np.arange(8), int(seen.sum())) if mode == "heading-aware" else t)
+        tile.append(t)
+    ref = m.descriptor(kind, True).reshape(n * 8, -1) if mode == "heading-aware" else _flat(m.descriptor(kind))
+    return np.concatenate(qs), ref, np.concatenate(truth), np.concatenate(tile), 8 if mode == "heading-aware" else 1
+
+
+def _scores(d: np.ndarray, truth: np.ndarray, tile: np.ndarray, lik: str, tau: float, per_tile: int) -> dict[str, Any]:
+    """Recall, per-image calibration (over tiles) and the calibration of each
+    tile's images multiplied (``tile_*``) at temperature ``tau``."""
+    log_p = dsc.log_likelihood(d, lik, tau=tau)
+    log_tile = log_p
+    if per_tile > 1:  # P(tile | z) = sum over the map's headings
+        log_tile = logsumexp(log_p.reshape(len(d), -1, per_tile), axis=-1)
+    out = dsc.evaluate(np.exp(log_tile), truth // per_tile)
+    out.update(dsc.calibration(log_tile, truth // per_tile))
+    grouped = dsc.calibration(*dsc.group_posterior(log_p, truth, tile, per_tile))
+    out.update({f"tile_{k}": v for k, v in grouped.items() if k in ("log_score", "calibration_error",
+                                                                       "confident_wrong")})
+    return out
+
+
+def evaluate_queries(m: SemanticMap, queries: SemanticMap | list[SemanticMap]) -> list[dict[str, Any]]:
+    """One row per descriptor x distance x likelihood x matching x temperature
+    x scored half of the map.
+
+    The map's tiles are split into a west and an east half
+    (:func:`~massol.sensors.descriptor_world.spatial_folds`); every row
+    scores the query images of one half (``scored``).  ``temperature``:
+    ``"map"`` is fit on the map's own rotated tiles (the exponential; the
+    inverse keeps eq. 5.2's 1), ``"held-out"`` on the query images of the
+    *other* half (every image of a tile scored together, as the filter
+    multiplies them).  ``selection_score`` is the other half's tile log
+    score at its own fit: the candidate with the lowest, among the matching
+    modes a camera flying a heading has (rotated, heading-aware), is
+    ``selected`` by that half, and its row shows how it does on the half it
+    never saw.  Metrics: recall@1/5/10, median rank and P(true)/uniform of
+    the true tile; ``log_score`` (bits; ``uniform_bits`` a uniform belief's),
+    ``calibration_error``, ``confident_wrong`` of one image's posterior over
+    tiles; ``tile_*`` the same for each tile's images multiplied together.
+    """
+    queries = list(queries) if isinstance(queries, (list, tuple)) else [queries]
+    if not queries:
+        raise MapError("map evaluate needs at least one query map")
+    for q in queries:
+        check_compatible(m, q)
+    if m.cols < 2:
+        raise MapError("map evaluate splits the map into a west and an east half: it needs at least 2 columns")
+    from massol.sensors.descriptor_world import spatial_folds
+
+    n = m.rows * m.cols
+    folds = spatial_folds(m.rows, m.cols)
+    have_headings = m.heading_probs is not None and all(q.heading_probs is not None for q in queries)
     rows = []
-    have_headings = m.heading_probs is not None and queries.heading_probs is not None
     for kind in ("probs", "embedding"):
-        if m.embedding is None and kind == "embedding":
-            continue
-        if queries.embedding is None and kind == "embedding":
+        if kind == "embedding" and (m.embedding is None or any(q.embedding is None for q in queries)):
             continue
         for metric in dsc.DISTANCES:
             if metric == "hellinger" and kind != "probs":
                 continue
-            modes = [("north-up", _flat(queries.descriptor(kind)), _flat(m.descriptor(kind)), np.arange(n), 1)]
-            if have_headings:
-                qh = queries.descriptor(kind, True).transpose(2, 0, 1, 3).reshape(8 * n, -1)  # heading-major
-                truth = np.tile(np.arange(n), 8)
-                modes.append(("rotated", qh, _flat(m.descriptor(kind)), truth, 1))
-                modes.append(("heading-aware", qh, m.descriptor(kind, True).reshape(n * 8, -1), truth, 8))
-            tau = calibrate_temperature(m, kind, metric) if have_headings else None
-            for mode, q, ref, truth, per_tile in modes:
+            modes = ["north-up"] + (["rotated", "heading-aware"] if have_headings else [])
+            tau_map = calibrate_temperature(m, kind, metric) if have_headings else None
+            for mode in modes:
+                q, ref, truth, tile, per_tile = _match_rows(m, queries, kind, mode)
                 d = dsc.distances(q, ref, metric)
+                half = folds[tile]
                 for lik in dsc.LIKELIHOODS:
-                    if lik == "exponential" and tau is None:
-                        continue
-                    p = dsc.likelihood(d, lik, tau=tau)
-                    if per_tile > 1:  # P(tile) = sum over the map's headings
-                        p = p.reshape(len(q), n, per_tile).sum(axis=2)
-                    row = {"descriptor": kind, "distance": metric, "likelihood": lik, "matching": mode}
-                    row.update(dsc.evaluate(p, truth))
-                    if lik == "exponential":
-                        row["tau"] = tau
-                    rows.append(row)
+                    for f, scored in enumerate(HALVES):
+                        test, fit = half == f, half != f
+                        if not test.any() or not fit.any():
+                            continue
+                        key = {"descriptor": kind, "distance": metric, "likelihood": lik, "matching": mode}
+                        taus = {"map": 1.0 if lik == "inverse" else tau_map}
+                        taus["held-out"] = dsc.fit_temperature(d[fit], truth[fit], lik, groups=tile[fit],
+                                                               per_tile=per_tile)
+                        for temperature, tau in taus.items():
+                            if tau is None:
+                                continue
+                            row = {**key, "temperature": temperature, "scored": scored, "tau": float(tau)}
+                            row.update(_scores(d[test], truth[test], tile[test], lik, tau, per_tile))
+                            if temperature == "held-out":
+                                row["selection_score"] = _scores(d[fit], truth[fit], tile[fit], lik, tau,
+                                                                 per_tile)["tile_log_score"]
+                            rows.append(row)
+    return mark_selected(rows)
+
+
+def mark_selected(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Set ``selected`` on each row: True for the held-out-temperature row,
+    per scored half, whose *other* half chose it (lowest ``selection_score``
+    among the matching modes in :data:`SELECTED_MATCHING`)."""
+    for r in rows:
+        r["selected"] = False
+    for scored in HALVES:
+        pool = [r for r in rows if r["scored"] == scored and r["temperature"] == "held-out"
+                and r["matching"] in SELECTED_MATCHING]
+        if pool:
+            min(pool, key=lambda r: r["selection_score"])["selected"] = True
     return rows
+
+
+def selected_sensors(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The rows :func:`mark_selected` chose, one per scored half."""
+    return [r for r in rows if r.get("selected")]
