@@ -9,9 +9,10 @@ from massol.files import write_json
 from massol.report.plots import format_table, plot_semantic_map
 from massol.world.semantic_map import MapError, SemanticMap, load_map
 
-EVALUATION_KEYS = ("descriptor", "distance", "likelihood", "matching")
-EVALUATION_METRICS = ("recall_at_1", "recall_at_5", "recall_at_10", "median_rank", "p_true_over_uniform")
-DEMO_EVALUATION_METRICS = ("recall_at_1", "recall_at_5", "median_rank", "p_true_over_uniform")
+EVALUATION_KEYS = ("descriptor", "distance", "likelihood", "matching", "temperature", "scored")
+EVALUATION_METRICS = ("tau", "recall_at_1", "recall_at_5", "median_rank", "log_score", "calibration_error",
+                      "confident_wrong", "tile_log_score", "tile_confident_wrong", "selected")
+DEMO_EVALUATION_METRICS = ("recall_at_1", "log_score", "tile_log_score", "tile_confident_wrong", "selected")
 
 
 CLASSIFIERS = ("imagenet", "landcover")
@@ -123,12 +124,17 @@ def show_map(map_file: str | Path, out: str | Path | None = None, top: int = 1,
     return plot_semantic_map(m, out, top=top, background=map_background(m))
 
 
-def evaluate_map(map_file: str | Path, queries_file: str | Path, json_out: str | Path | None = None) -> list[dict[str, Any]]:
-    """Recall and likelihood quality of the query map against the map, one row
-    per descriptor x distance x likelihood x matching; written to ``json_out``."""
+def evaluate_map(map_file: str | Path, queries_file: str | Path | Sequence[str | Path],
+                 json_out: str | Path | None = None) -> list[dict[str, Any]]:
+    """Recall and likelihood quality of the query maps (the in-flight images;
+    one file or several of the same grid) against the map, one row per
+    descriptor x distance x likelihood x matching x temperature x scored half
+    (:func:`massol.vision.mapping.evaluate_queries`: each half of the map
+    selects a sensor that the other half scores); written to ``json_out``."""
     from massol.vision.mapping import evaluate_queries
 
-    rows = evaluate_queries(load_map(map_file), load_map(queries_file))
+    files = [queries_file] if isinstance(queries_file, (str, Path)) else list(queries_file)
+    rows = evaluate_queries(load_map(map_file), [load_map(f) for f in files])
     if json_out is not None:
         write_json(json_out, rows)
     return rows
@@ -137,3 +143,17 @@ def evaluate_map(map_file: str | Path, queries_file: str | Path, json_out: str |
 def format_evaluation(rows: Sequence[dict[str, Any]], metrics: Sequence[str] = EVALUATION_METRICS,
                       markdown: bool = False) -> str:
     return format_table(rows, EVALUATION_KEYS, keys=(), metrics=metrics, markdown=markdown)
+
+
+def format_selection(rows: Sequence[dict[str, Any]]) -> str:
+    """One line per half: the sensor the other half selected and how it scores here."""
+    from massol.vision.mapping import HALVES, selected_sensors
+
+    lines = []
+    for r in selected_sensors(list(rows)):
+        other = HALVES[1 - HALVES.index(r["scored"])]
+        lines.append(f"selected on the {other} half, scored on the {r['scored']} half: {r['descriptor']}/"
+                     f"{r['distance']}/{r['likelihood']}/{r['matching']}, tau {r['tau']:.4g}; tile log score "
+                     f"{r['tile_log_score']:.2f} bits (uniform {r['uniform_bits']:.2f}), confident wrong "
+                     f"{r['tile_confident_wrong']:.3f}, recall@1 of one image {r['recall_at_1']:.2f}")
+    return "\n".join(lines)

@@ -200,12 +200,13 @@ def cmd_map_show(args) -> int:
 
 
 def cmd_map_evaluate(args) -> int:
-    from massol.app.maps import evaluate_map, format_evaluation
+    from massol.app.maps import evaluate_map, format_evaluation, format_selection
 
     if args.json:
         _out_path(args.json, what="--json rows")
     rows = evaluate_map(args.map, args.queries, json_out=_optional_path(args.json))
     print(format_evaluation(rows))
+    print(format_selection(rows))
     return 0
 
 
@@ -372,7 +373,8 @@ def build_parser() -> argparse.ArgumentParser:
     sh.set_defaults(func=cmd_map_show)
     ev = msub.add_parser("evaluate", help="recall and likelihood quality of queries against a map")
     ev.add_argument("map")
-    ev.add_argument("queries", help="a semantic map of the same grid from the in-flight imagery")
+    ev.add_argument("queries", nargs="+", help="semantic maps of the same grid from the in-flight imagery "
+                    "(one or several: all images of a tile count together)")
     ev.add_argument("--json", help="write the rows here")
     ev.set_defaults(func=cmd_map_evaluate)
 

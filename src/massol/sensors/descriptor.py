@@ -161,12 +161,12 @@ def group_posterior(log_lik: np.ndarray, true_index: np.ndarray, groups: np.ndar
     group's true tile: ``((G, N / per_tile), (G,))`` from ``(Q, N)``
     log-likelihoods, ``(Q,)`` true hypotheses and ``(Q,)`` group labels."""
     g = np.unique(np.asarray(groups), return_inverse=True)[1].ravel()
-    first = np.zeros(g.max() + 1, dtype=np.int64)
-    first[g[::-1]] = np.arange(len(g))[::-1]  # one row per group (the truth is the group's)
+    order = np.argsort(g, kind="stable")
+    starts = np.flatnonzero(np.r_[True, np.diff(g[order]) != 0])
+    first = order[starts]  # one row per group (the truth is the group's)
     if per_tile > 1:  # P(tile | z): sum over the map's headings
         log_lik = logsumexp(log_lik.reshape(len(log_lik), -1, per_tile), axis=-1)
-    summed = np.zeros((first.size, log_lik.shape[1]))
-    np.add.at(summed, g, log_lik)  # product of the group's likelihoods
+    summed = np.add.reduceat(log_lik[order], starts, axis=0)  # product of the group's likelihoods
     return summed - logsumexp(summed, axis=-1, keepdims=True), np.asarray(true_index)[first] // per_tile
 
 
