@@ -92,7 +92,7 @@ HALVES = ("west", "east")  # the folds of sensors.descriptor_world.spatial_folds
 SELECTED_MATCHING = ("rotated", "heading-aware")  # what a camera flying a heading sees (chapter 5)
 
 
-def _match_rows(m: SemanticMap, queries: list[SemanticMap], kind: str, mode: str):
+def match_rows(m: SemanticMap, queries: list[SemanticMap], kind: str, mode: str):
     """Query descriptors of every variant for one matching mode: ``(q (Q, E),
     ref (N * Dm, E), truth (Q,), tile (Q,), Dm)``; unobserved tiles left out."""
     n = m.rows * m.cols
@@ -114,9 +114,13 @@ def _match_rows(m: SemanticMap, queries: list[SemanticMap], kind: str, mode: str
     return np.concatenate(qs), ref, np.concatenate(truth), np.concatenate(tile), 8 if mode == "heading-aware" else 1
 
 
-def _scores(d: np.ndarray, truth: np.ndarray, tile: np.ndarray, lik: str, tau: float, per_tile: int) -> dict[str, Any]:
+def score_queries(d: np.ndarray, truth: np.ndarray, tile: np.ndarray, lik: str, tau, per_tile: int) -> dict[str, Any]:
     """Recall, per-image calibration (over tiles) and the calibration of each
-    tile's images multiplied (``tile_*``) at temperature ``tau``."""
+    tile's images multiplied (``tile_*``) at temperature ``tau`` (a float, or
+    ``(Q,)`` one per query row); ``d`` ``(Q, N * per_tile)`` distances,
+    ``truth``, ``tile`` ``(Q,)`` from :func:`match_rows`."""
+    if np.ndim(tau) == 1:
+        tau = np.asarray(tau, dtype=float)[:, None]
     log_p = dsc.log_likelihood(d, lik, tau=tau)
     log_tile = log_p
     if per_tile > 1:  # P(tile | z) = sum over the map's headings
@@ -170,7 +174,7 @@ def evaluate_queries(m: SemanticMap, queries: SemanticMap | list[SemanticMap]) -
             modes = ["north-up"] + (["rotated", "heading-aware"] if have_headings else [])
             tau_map = calibrate_temperature(m, kind, metric) if have_headings else None
             for mode in modes:
-                q, ref, truth, tile, per_tile = _match_rows(m, queries, kind, mode)
+                q, ref, truth, tile, per_tile = match_rows(m, queries, kind, mode)
                 d = dsc.distances(q, ref, metric)
                 half = folds[tile]
                 for lik in dsc.LIKELIHOODS:
@@ -186,9 +190,9 @@ def evaluate_queries(m: SemanticMap, queries: SemanticMap | list[SemanticMap]) -
                             if tau is None:
                                 continue
                             row = {**key, "temperature": temperature, "scored": scored, "tau": float(tau)}
-                            row.update(_scores(d[test], truth[test], tile[test], lik, tau, per_tile))
+                            row.update(score_queries(d[test], truth[test], tile[test], lik, tau, per_tile))
                             if temperature == "held-out":
-                                row["selection_score"] = _scores(d[fit], truth[fit], tile[fit], lik, tau,
+                                row["selection_score"] = score_queries(d[fit], truth[fit], tile[fit], lik, tau,
                                                                  per_tile)["tile_log_score"]
                             rows.append(row)
     return mark_selected(rows)
