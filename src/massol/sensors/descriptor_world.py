@@ -130,6 +130,9 @@ def cross_fitted_temperatures(world_map: SemanticMap, queries: list[SemanticMap]
     """``(N,)`` temperature per query tile, each fitted on the other fold of
     :func:`spatial_folds` (:func:`held_out_temperature`): no image is ever
     scored with a temperature fitted on it or on its half of the map."""
+    if world_map.cols < 2:
+        raise MapError("a held-out temperature splits the map into a west and an east half: it needs at least "
+                       f"2 columns, the map has {world_map.cols}")
     folds = spatial_folds(world_map.rows, world_map.cols)
     tau = np.empty(folds.shape)
     for f in (0, 1):
