@@ -306,7 +306,7 @@ def test_a_swarm_flies_the_simulators_flight(tmp_path):
     from massol.sim.harness import simulate
 
     config = _scenario(tmp_path, 3, 16, "")
-    config.write_text(config.read_text().replace('epsilon = 0.1', 'epsilon = 0.1\ndrop_rate = 0.3'))
+    config.write_text(config.read_text().replace('[cooperation]', '[cooperation]\ndrop_rate = 0.3'))
     res = swarm(str(config), 3, run=1, json_out=tmp_path / "s.json")
     sc, _ = live_scenario(str(config), 3)
     sim = simulate(sc)
