@@ -34,9 +34,10 @@ What a policy may use: the agent's belief, its map (the sensor model), its
 motion model and the messages it received; never the true state.  The
 truth then applies the chosen move at the true state: when that move is
 illegal there (off the map, or outside the inner region of the edge-free
-setup) the agent flies its best-scored legal move instead (the map's edge
-as a geofence).  Scores within ``tolerance`` (nats) of the best legal score
-are ties, broken by the walk's uniform draw (``StepDraws.walk``), so both
+setup) the agent flies a uniform legal move instead, as the random walk
+does (the map's edge as a geofence; a deterministic fallback, the
+best-scored legal move, kept agents that face the edge blocked for tens of
+steps).  Scores within ``tolerance`` (nats) of the best score are ties, broken by the walk's uniform draw (``StepDraws.walk``), so both
 simulator engines choose the same move although their arithmetic differs
 by round-off.
 
@@ -191,6 +192,25 @@ def best_legal(score: np.ndarray, legal: np.ndarray, u: np.ndarray, tolerance: f
     return sample_moves(near, u)
 
 
+def choose_or_fall_back(score: np.ndarray, legal: np.ndarray, u: np.ndarray,
+                        tolerance: float = TIE_TOLERANCE) -> np.ndarray:
+    """The move with the lowest score ``(..., n_moves)`` over every move (what
+    the agent knows: its belief does not say where the map's edge is); where
+    the truth forbids it (``legal`` ``(..., n_moves)`` bool at the true state)
+    a uniform legal move instead, as the random walk flies.
+
+    The fallback is random, not the best-scored legal move: at a belief
+    that barely changes (an agent facing the edge sees nothing new), the
+    best legal move is the same every step (``stay``), and a deterministic
+    fallback keeps the agent there, blocked, for tens of steps (the long
+    tail of ``steps_to_first_match``, docs/guidance.md).  ``u`` ``(...)``
+    breaks ties or draws the fallback, never both.
+    """
+    best = best_legal(score, np.ones_like(legal, dtype=bool), u, tolerance)
+    allowed = np.take_along_axis(np.asarray(legal, bool), best[..., None], axis=-1)[..., 0]
+    return np.where(allowed, best, sample_moves(legal, u))
+
+
 @dataclass(frozen=True)
 class InformationGain:
     """Fly the move that minimises the expected entropy after the next
@@ -214,7 +234,7 @@ class InformationGain:
                heard: Heard | None = None) -> np.ndarray:
         if belief is None:
             raise ValueError(f"guidance policy {self.name!r} needs the agents' beliefs")
-        return best_legal(self.scores(belief, depth, heard), legal, u, self.tolerance)
+        return choose_or_fall_back(self.scores(belief, depth, heard), legal, u, self.tolerance)
 
 
 @dataclass(frozen=True)
