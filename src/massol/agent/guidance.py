@@ -57,14 +57,17 @@ from typing import NamedTuple, Protocol
 
 import numpy as np
 import scipy.fft
+from scipy.special import logsumexp
 
 from massol.core import motion
-from massol.core.grid import add_shifted
+from massol.core.grid import HEADING_STEPS, add_shifted
 from massol.core.motion import MotionModel, sample_moves
 from massol.sensors.adjacent import adjacent_offsets
 from massol.sensors.base import ReadingChannel
 
-GUIDANCE_POLICIES = ("random", "information", "cooperative")
+GUIDANCE_POLICIES = ("random", "information", "cooperative", "landing")
+VIEW_CHANNELS = ("hard", "soft")
+LANDING_WEIGHTS = (0.7, 0.0, 0.3)  # eq. 3.8: goodness, surroundings, reachability (landing.sites.choose_site)
 TIE_TOLERANCE = 1e-9  # nats
 MAX_DISTANCE_BINS = 32
 
@@ -87,12 +90,13 @@ class Guidance(Protocol):
     name: str
 
     def choose(self, legal: np.ndarray, u: np.ndarray, belief: np.ndarray | None = None, *, depth: int = 0,
-               heard: Heard | None = None) -> np.ndarray:
+               heard: Heard | None = None, step: int = 0) -> np.ndarray:
         """Move indices ``(..., K)`` from the legal moves ``(..., K, n_moves)``
         bool at the true state, uniforms ``u`` ``(..., K)`` (tie-breaking) and,
         for policies that use them, the agents' beliefs ``(..., K, H, W, D)``
         before the step's prediction, the adjacent-sensing depth of the
-        coming observation and the messages heard at the previous step."""
+        coming observation, the messages heard at the previous step and
+        the step index ``step`` (of the scenario's flight)."""
         ...
 
 
@@ -103,7 +107,7 @@ class RandomWalk:
     name: str = "random"
 
     def choose(self, legal: np.ndarray, u: np.ndarray, belief: np.ndarray | None = None, *, depth: int = 0,
-               heard: Heard | None = None) -> np.ndarray:
+               heard: Heard | None = None, step: int = 0) -> np.ndarray:
         return sample_moves(legal, u)
 
 
@@ -226,12 +230,12 @@ class InformationGain:
     tolerance: float = TIE_TOLERANCE
     name: str = "information"
 
-    def scores(self, belief: np.ndarray, depth: int = 0, heard: Heard | None = None) -> np.ndarray:
+    def scores(self, belief: np.ndarray, depth: int = 0, heard: Heard | None = None, step: int = 0) -> np.ndarray:
         """Expected posterior entropy (nats) of every move, ``(..., K, n_moves)``."""
         return expected_entropy(belief, self.model, self.channel, depth)[0]
 
     def choose(self, legal: np.ndarray, u: np.ndarray, belief: np.ndarray | None = None, *, depth: int = 0,
-               heard: Heard | None = None) -> np.ndarray:
+               heard: Heard | None = None, step: int = 0) -> np.ndarray:
         if belief is None:
             raise ValueError(f"guidance policy {self.name!r} needs the agents' beliefs")
         return choose_or_fall_back(self.scores(belief, depth, heard), legal, u, self.tolerance)
@@ -281,16 +285,158 @@ class CooperativeInformation(InformationGain):
         info = np.moveaxis(info.reshape(info.shape[:-1] + (K, n)), -3, -1)  # (..., K, n, Kh)
         return (info * np.asarray(heard.received, bool)[..., None, :]).sum(axis=-1)
 
-    def scores(self, belief: np.ndarray, depth: int = 0, heard: Heard | None = None) -> np.ndarray:
+    def scores(self, belief: np.ndarray, depth: int = 0, heard: Heard | None = None, step: int = 0) -> np.ndarray:
         own, pred = expected_entropy(belief, self.model, self.channel, depth)
         if heard is None or not np.asarray(heard.received).any():
             return own
         return own - self.ring_information(pred, heard)
 
 
-def guidance_policy(name: str, model: MotionModel | None = None, sensor=None) -> Guidance:
-    """The guidance policy called ``name``; ``information`` and ``cooperative``
-    need the agents' motion model and sensor (one with ``reading_channel()``)."""
+def tempered(channel: ReadingChannel, temperature: float) -> ReadingChannel:
+    """Each row of ``channel`` raised to ``temperature`` and renormalised over readings."""
+    if temperature == 1.0:
+        return channel
+    with np.errstate(divide="ignore"):
+        logp = temperature * np.log(channel.prob)
+    return ReadingChannel.of(np.exp(logp - logsumexp(logp, axis=-1, keepdims=True)))
+
+
+def soft_view_channel(table: np.ndarray, temperature: float = 1.0) -> ReadingChannel:
+    """The view table (``(N, V, 8, H, W, Dm)`` log-likelihoods, :class:`DescriptorWorld`)
+    as the filter itself reads it: the reading of a view is a tile drawn from
+    the posterior the filter would hold after that view alone (uniform prior,
+    eq. 5.2's likelihood raised to ``temperature``), in-flight variants equally
+    likely: ``P(z | seen tile, camera heading)`` ``(N, 8, N)``.
+
+    Unlike the hard decision (the best-matching tile), this channel is only
+    as informative as the filter's likelihood is sharp: a view whose
+    likelihood is flat tells the planner nothing, however distinct its best match.
+    """
+    table = np.asarray(table, dtype=float)
+    N, V, C = table.shape[:3]
+    flat = temperature * table.reshape(N, V, C, -1)
+    post = np.exp(flat - logsumexp(flat, axis=-1, keepdims=True)).reshape(N, V, C, N, -1).sum(axis=-1)
+    return ReadingChannel.of(post.mean(axis=1))
+
+
+def planning_channel(sensor, temperature: float = 1.0, view_channel: str = "hard") -> ReadingChannel:
+    """The reading channel the policies plan with.
+
+    A set sensor: its confusion channel (eq. 4.2), rows raised to
+    ``temperature`` (``(0, 1]``; below 1 the planner trusts the sensor less
+    than the filter does).  A descriptor (view-table) sensor: the hard
+    decision (``view_channel = "hard"``, :meth:`DescriptorSensor.reading_channel`;
+    ``temperature`` does not apply) or :func:`soft_view_channel` at ``temperature``.
+    """
+    if not 0 < temperature <= 1:
+        raise ValueError(f"the guidance temperature must lie in (0, 1], got {temperature}")
+    if view_channel not in VIEW_CHANNELS:
+        raise ValueError(f"the guidance view channel must be one of {VIEW_CHANNELS}, got {view_channel!r}")
+    world = getattr(sensor, "world", None)
+    table = getattr(world, "log_likelihood", None)
+    if table is not None and np.ndim(table) == 6:
+        return soft_view_channel(table, temperature) if view_channel == "soft" else sensor.reading_channel()
+    return tempered(sensor.reading_channel(), temperature)
+
+
+@dataclass(frozen=True)
+class LandingAware:
+    """Fly to localize, then to land: :attr:`seek` (information seeking)
+    while the agent's MAP tile has probability below ``threshold``; from
+    then on, head for the best reachable site of its map.
+
+    The site (eq. 3.8 with ``w = LANDING_WEIGHTS``, reachability ``D_y`` of
+    eq. 3.9 from the MAP tile) is chosen from the agent's
+    belief when it first passes the threshold, and kept (the agent commits
+    to it, :meth:`choose_committed`): ``goodness`` ``(..., K or 1, H, W)`` of its map (broadcasting
+    against the beliefs' leading axes), glide distance ``d_go`` = the steps
+    left in the flight (an agent advances at most one tile a step), and a
+    site must lie within it.  The move is the one that brings the MAP state
+    (tile and its likeliest heading) nearest the site, counting where the
+    next straight advance would take it (so that it turns toward a site
+    behind it); moves illegal at the MAP state are not planned.
+    """
+
+    seek: InformationGain
+    goodness: np.ndarray = field(repr=False)
+    threshold: float = 0.9
+    steps: int = 1
+    name: str = "landing"
+
+    @property
+    def model(self) -> MotionModel:
+        return self.seek.model
+
+    def sites(self, belief: np.ndarray, step: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(site, localized)`` ``(..., K)``: the flat index of each agent's
+        chosen site (-1 while not localized) and whether P(MAP tile) reached
+        ``threshold``; ``belief`` ``(..., K, H, W, D)``."""
+        *lead, K, H, W, D = belief.shape
+        tiles = belief.sum(axis=-1).reshape(tuple(lead) + (K, H * W))
+        own = tiles.argmax(axis=-1)
+        localized = np.take_along_axis(tiles, own[..., None], axis=-1)[..., 0] >= self.threshold
+        r0, c0 = np.divmod(own, W)
+        rr, cc = np.divmod(np.arange(H * W), W)
+        dist = np.hypot(rr - r0[..., None], cc - c0[..., None])  # (..., K, H * W) tiles
+        d_go = max(float(self.steps - step - 1), 1e-9)
+        reach = d_go / (dist + d_go)  # eq. 3.9, one agent
+        g = np.asarray(self.goodness, dtype=float)
+        g = g.reshape(g.shape[:-2] + (H * W,))
+        w = LANDING_WEIGHTS
+        G = np.where(dist <= d_go, w[0] * g + w[2] * reach, -np.inf)  # eq. 3.8 (w2 = 0: no surroundings)
+        site = G.argmax(axis=-1)
+        return np.where(localized, site, -1), localized
+
+    def approach(self, belief: np.ndarray, site: np.ndarray) -> np.ndarray:
+        """Distance score (tiles) of every move toward ``site`` ``(..., K)`` from
+        the MAP state: ``(..., K, n_moves)``; inf where illegal at the MAP state."""
+        *lead, K, H, W, D = belief.shape
+        flat = belief.reshape(tuple(lead) + (K, H * W * D))
+        state = flat.argmax(axis=-1)
+        tile, heading = np.divmod(state, D)
+        r, c = np.divmod(tile, W)
+        n = self.model.n_moves
+        moves = np.arange(n)
+        r1, c1, h1 = motion.apply_moves(self.model, r[..., None], c[..., None], heading[..., None], moves)
+        sr, sc = np.divmod(np.maximum(site, 0), W)
+        sr, sc = sr[..., None], sc[..., None]
+        near = np.hypot(r1 - sr, c1 - sc)
+        if self.model.kind == "free":
+            ahead = near
+        else:
+            ahead = np.hypot(r1 + HEADING_STEPS[h1, 0] - sr, c1 + HEADING_STEPS[h1, 1] - sc)
+        legal = self.model.legal_table[r[..., None], c[..., None], heading[..., None], moves]
+        return np.where(legal, near + ahead, np.inf)
+
+    def choose(self, legal: np.ndarray, u: np.ndarray, belief: np.ndarray | None = None, *, depth: int = 0,
+               heard: Heard | None = None, step: int = 0) -> np.ndarray:
+        return self.choose_committed(legal, u, belief, depth=depth, heard=heard, step=step)[0]
+
+    def choose_committed(self, legal: np.ndarray, u: np.ndarray, belief: np.ndarray | None, *, depth: int = 0,
+                         heard: Heard | None = None, step: int = 0,
+                         committed: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """``(moves, sites)`` ``(..., K)``: an agent keeps the site it committed
+        to (``committed`` ``(..., K)``, -1: none yet) and commits to one the
+        first step it is localized; it heads for its site from then on."""
+        if belief is None:
+            raise ValueError(f"guidance policy {self.name!r} needs the agents' beliefs")
+        fresh, _ = self.sites(belief, step)
+        site = fresh if committed is None else np.where(committed >= 0, committed, fresh)
+        score = self.seek.scores(belief, depth, heard)
+        going = site >= 0
+        if going.any():
+            score = np.where(going[..., None], self.approach(belief, site), score)
+        return choose_or_fall_back(score, legal, u, self.seek.tolerance), site
+
+
+def guidance_policy(name: str, model: MotionModel | None = None, sensor=None, *, temperature: float = 1.0,
+                    view_channel: str = "hard", goodness: np.ndarray | None = None, threshold: float = 0.9,
+                    steps: int = 1) -> Guidance:
+    """The guidance policy called ``name``; ``information``, ``cooperative``
+    and ``landing`` need the agents' motion model and sensor (one with
+    ``reading_channel()``; :func:`planning_channel` with ``temperature`` and
+    ``view_channel``); ``landing`` also the goodness ``(..., H, W)`` of the
+    agents' map, the localization ``threshold`` and the flight's ``steps``."""
     if name == "random":
         return RandomWalk()
     if name not in GUIDANCE_POLICIES:
@@ -300,5 +446,10 @@ def guidance_policy(name: str, model: MotionModel | None = None, sensor=None) ->
     if not hasattr(sensor, "reading_channel"):
         raise ValueError(f"guidance policy {name!r} needs a sensor with a reading channel "
                          f"(the set or view-table sensor), got {type(sensor).__name__}")
+    channel = planning_channel(sensor, temperature, view_channel)
+    if name == "landing":
+        if goodness is None:
+            raise ValueError("guidance policy 'landing' needs the goodness of the agents' map")
+        return LandingAware(InformationGain(model, channel), np.asarray(goodness, dtype=float), threshold, steps)
     cls = InformationGain if name == "information" else CooperativeInformation
-    return cls(model, sensor.reading_channel())
+    return cls(model, channel)

@@ -67,6 +67,48 @@ def misleading_beliefs(sc: Scenario, state: "TrueState") -> np.ndarray:
     return out
 
 
+def map_goodness(sc: Scenario, sensor) -> np.ndarray:
+    """Landing goodness of the agents' map, ``(..., H, W)`` in [0, 1], for the landing guidance.
+
+    A semantic world: eq. 6.1 on the map's category probabilities with
+    ``landing.weights``.  A set world has no categories: set ``s`` of ``M``
+    stands in with goodness ``s / (M - 1)`` (a synthetic stand-in, stated in
+    docs/guidance.md).  The map is the truth's too, so this is also each
+    site's true goodness.
+    """
+    if sc.world_kind == "semantic":
+        from massol.landing import sites
+        from massol.sim.worlds import load_semantic_maps
+
+        world_map, _ = load_semantic_maps(sc)
+        weights, _, _ = sites.load_weights(sc.landing_weights).vector(world_map.categories)
+        return sites.goodness(world_map.probs, weights)
+    labels = np.asarray(sensor.labels, dtype=float)
+    return labels / max(sc.sets - 1, 1)
+
+
+def landing_outcome(sc: Scenario, flight: "Flight", goodness: np.ndarray) -> dict[str, np.ndarray]:
+    """Per-agent landing outcome ``(R, K)`` at the end of a flight with the
+    landing guidance: ``landing_site_distance`` (tiles from the true final
+    tile to the site it committed to; NaN where the agent never localized), ``landing_site_goodness`` (that site's true goodness, NaN
+    likewise) and ``landing_goodness`` (the true goodness of the tile it ends on)."""
+    s = flight.state
+    R, K = s.row.shape
+    g = np.broadcast_to(np.asarray(goodness, dtype=float).reshape((-1, sc.rows * sc.cols))[:, None]
+                        if np.ndim(goodness) > 2 else np.asarray(goodness, dtype=float).reshape(1, 1, -1),
+                        (R, K, sc.rows * sc.cols))
+    site = flight.site if flight.site is not None else np.full((R, K), -1)
+    sr, scol = np.divmod(np.maximum(site, 0), sc.cols)
+    have = site >= 0
+    final = s.row * sc.cols + s.col
+    return {
+        "landing_site_distance": np.where(have, np.hypot(s.row - sr, s.col - scol), np.nan),
+        "landing_site_goodness": np.where(have, np.take_along_axis(g, np.maximum(site, 0)[..., None], -1)[..., 0],
+                                          np.nan),
+        "landing_goodness": np.take_along_axis(g, final[..., None], -1)[..., 0],
+    }
+
+
 @dataclass
 class TrueState:
     """True positions ``(R, K)`` int: row, column, heading."""
@@ -89,7 +131,13 @@ class Flight:
         self.run_ids = np.asarray(run_ids)
         self.model = motion.MotionModel(sc.rows, sc.cols, sc.motion, sc.moves)
         # The scenario's policy (``sensor``: the agents' sensor, which the information policies need)
-        self.guidance = guidance if guidance is not None else guidance_policy(sc.guidance, self.model, sensor)
+        if guidance is None:
+            guidance = guidance_policy(sc.guidance, self.model, sensor, temperature=sc.guidance_temperature,
+                                       view_channel=sc.guidance_view_channel,
+                                       goodness=map_goodness(sc, sensor) if sc.guidance == "landing" else None,
+                                       threshold=sc.guidance_landing_threshold, steps=sc.steps)
+        self.guidance = guidance
+        self.site = None  # (R, K) flat tile of each agent's committed landing site, -1: none yet
         self.ranging = truth_ranging(sc)
         liars = min(sc.misleading_agents, sc.agents - 1)
         self.misleading = np.arange(sc.agents) >= sc.agents - liars  # (K,) the liars; never all of them
@@ -120,8 +168,12 @@ class Flight:
         belief ``(R, K, H, W, D)`` before the step's prediction and the messages
         it heard at step ``t - 1``; returns the moves ``(R, K)``."""
         s = self.state
-        moves = self.guidance.choose(self.truth_legal[s.row, s.col, s.heading], self.draws(t).walk, belief,
-                                     depth=int(self.schedule[t]), heard=heard)
+        legal, u, depth = self.truth_legal[s.row, s.col, s.heading], self.draws(t).walk, int(self.schedule[t])
+        if hasattr(self.guidance, "choose_committed"):  # the landing guidance: sites kept from step to step
+            moves, self.site = self.guidance.choose_committed(legal, u, belief, depth=depth, heard=heard, step=t,
+                                                              committed=self.site)
+        else:
+            moves = self.guidance.choose(legal, u, belief, depth=depth, heard=heard, step=t)
         row, col, heading = motion.apply_moves(self.model, s.row, s.col, s.heading, moves)
         self.state = TrueState(row, col, heading)
         return moves

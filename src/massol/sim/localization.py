@@ -27,7 +27,7 @@ from massol.agent.agent import Agent
 from massol.agent.guidance import Heard
 from massol.cooperation.rings import RingGeometry
 from massol.core.filter import uniform_belief
-from massol.sim.flight import Flight, filter_ranging, misleading_beliefs
+from massol.sim.flight import Flight, filter_ranging, landing_outcome, misleading_beliefs
 from massol.sim.metrics import LocalizationMetrics
 from massol.sim.scenario import Scenario
 
@@ -98,7 +98,7 @@ def run_batched(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str
             recorded["position"].append(np.stack([s.row[0], s.col[0]], axis=-1))
             recorded["heading"].append(s.heading[0].copy())
     trace = {k: np.stack(v) for k, v in recorded.items()} if record else None
-    return ChunkResult(metrics.per_agent(), metrics.series, conflicts, trace, metrics.pooled())
+    return ChunkResult(_with_landing(sc, fl, metrics.per_agent()), metrics.series, conflicts, trace, metrics.pooled())
 
 
 def run_online(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str = "auto") -> ChunkResult:
@@ -140,7 +140,7 @@ def run_online(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str 
                     agent.fuse()
             s = fl.state
             metrics.add(t, np.stack([a.belief for a in agents])[None], s.row, s.col, s.heading, fl.draws(t).tie)
-        parts.append(metrics.per_agent())
+        parts.append(_with_landing(sc, fl, metrics.per_agent()))
         pooled.append(metrics.pooled())
         series.append(metrics.series)
         conflicts += sum(a.conflicts for a in agents)
@@ -148,6 +148,13 @@ def run_online(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str 
     mean_series = {name: np.mean([s[name] for s in series], axis=0) for name in series[0]}
     return ChunkResult(per_agent, mean_series, conflicts, None,
                        {name: np.concatenate([p[name] for p in pooled]) for name in pooled[0]})
+
+
+def _with_landing(sc: Scenario, fl: Flight, per_agent: dict) -> dict:
+    """``per_agent`` plus the landing outcome when the agents fly the landing guidance."""
+    if sc.guidance == "landing":
+        per_agent.update(landing_outcome(sc, fl, fl.guidance.goodness))
+    return per_agent
 
 
 def _one_agent(observation, k: int):

@@ -26,7 +26,7 @@ import numpy as np
 
 from massol.errors import MassolError
 
-from massol.agent.guidance import GUIDANCE_POLICIES
+from massol.agent.guidance import GUIDANCE_POLICIES, VIEW_CHANNELS
 from massol.cooperation.messages import BROADCAST_MODES
 from massol.cooperation.rings import NOISE_MODELS
 from massol.core.filter import CONFLICT_POLICIES
@@ -135,6 +135,9 @@ class Scenario:
 
     # [guidance]
     guidance: str = "random"
+    guidance_temperature: float = 1.0
+    guidance_view_channel: str = "hard"
+    guidance_landing_threshold: float = 0.9
 
     @property
     def headings(self) -> int:
@@ -210,6 +213,12 @@ _KEYS: dict[str, tuple[str, str, str]] = {
     "radio.window": ("radio_window", "float", "a number of seconds >= 0 a step stays open for late messages"),
 
     "guidance.policy": ("guidance", "str", f"one of {GUIDANCE_POLICIES}"),
+    "guidance.temperature": ("guidance_temperature", "float", "a number in (0, 1]: the planner's likelihood "
+                             "is the filter's raised to this power (1: trust the sensor as the filter does)"),
+    "guidance.view_channel": ("guidance_view_channel", "str", f"one of {VIEW_CHANNELS}: how the planner reads a "
+                              "descriptor view (best-matching tile, or the filter's own soft likelihood)"),
+    "guidance.landing_threshold": ("guidance_landing_threshold", "float", "a probability in (0, 1): policy "
+                                   "'landing' heads for a site once P(MAP tile) reaches it"),
 }
 SECTIONS = sorted({k.split(".")[0] for k in _KEYS if "." in k})
 
@@ -507,6 +516,12 @@ def validate_scenario(sc: Scenario) -> Scenario:
 
     if sc.guidance not in GUIDANCE_POLICIES:
         _fail("guidance.policy", sc.guidance)
+    if not 0 < sc.guidance_temperature <= 1:
+        _fail("guidance.temperature", sc.guidance_temperature)
+    if sc.guidance_view_channel not in VIEW_CHANNELS:
+        _fail("guidance.view_channel", sc.guidance_view_channel)
+    if not 0 < sc.guidance_landing_threshold < 1:
+        _fail("guidance.landing_threshold", sc.guidance_landing_threshold)
     if sc.guidance != "random" and sc.task != "localization":
         raise ConfigError(f"key 'guidance.policy' = {sc.guidance!r} needs task = 'localization' "
                           "(the policy flies on the agents' beliefs; the landing task keeps none)")
