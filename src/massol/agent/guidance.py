@@ -34,18 +34,22 @@ What a policy may use: the agent's belief, its map (the sensor model), its
 motion model and the messages it received; never the true state.  The
 truth then applies the chosen move at the true state: when that move is
 illegal there (off the map, or outside the inner region of the edge-free
-setup) the agent flies a uniform legal move instead, as the random walk
-does (the map's edge as a geofence; a deterministic fallback, the
+setup) the agent flies a uniform legal move instead, an advancing one when
+there is one (the map's edge as a geofence; a deterministic fallback, the
 best-scored legal move, kept agents that face the edge blocked for tens of
-steps).  Scores within ``tolerance`` (nats) of the best score are ties, broken by the walk's uniform draw (``StepDraws.walk``), so both
-simulator engines choose the same move although their arithmetic differs
-by round-off.
+steps).  Scores within ``tolerance`` (``NEAR_TIE`` = 0.05 nats, chosen on
+seed 0; below the lookahead's own approximation error) of the best score
+are ties, broken by the walk's uniform draw (``StepDraws.walk``), so the
+policy does not repeat one choice on differences it cannot resolve, and
+both simulator engines choose the same move although their arithmetic
+differs by round-off.
 
 Approximations, stated: one step of lookahead; the move is assumed flown
 exactly (the filter itself still predicts with the scenario's odometry
 model, and without odometry with the random-walk prior); a view of the
-descriptor sensor is reduced to the map tile it matches best (a lower bound
-on the soft likelihood's information); the others are assumed to stay
+descriptor sensor is reduced to the map tile it matches best
+(``guidance.view_channel = "hard"``) or read as the filter's own soft
+likelihood (``"soft"``, :func:`soft_view_channel`); the others are assumed to stay
 where their last message puts them.
 """
 
@@ -68,7 +72,8 @@ from massol.sensors.base import ReadingChannel
 GUIDANCE_POLICIES = ("random", "information", "cooperative", "landing")
 VIEW_CHANNELS = ("hard", "soft")
 LANDING_WEIGHTS = (0.7, 0.0, 0.3)  # eq. 3.8: goodness, surroundings, reachability (landing.sites.choose_site)
-TIE_TOLERANCE = 1e-9  # nats
+TIE_TOLERANCE = 1e-9  # nats: round-off (best_legal's default)
+NEAR_TIE = 0.05  # nats: the information policies' ties (chosen on seed 0, docs/guidance.md)
 MAX_DISTANCE_BINS = 32
 
 
@@ -196,23 +201,37 @@ def best_legal(score: np.ndarray, legal: np.ndarray, u: np.ndarray, tolerance: f
     return sample_moves(near, u)
 
 
-def choose_or_fall_back(score: np.ndarray, legal: np.ndarray, u: np.ndarray,
-                        tolerance: float = TIE_TOLERANCE) -> np.ndarray:
+def advancing_moves(model: MotionModel) -> np.ndarray:
+    """``(n_moves,)`` bool: the moves that leave the tile (new views)."""
+    if model.kind == "free":
+        return np.arange(model.n_moves) > 0  # move 0 stays
+    return np.array([advance == 1 for _, advance in model.moves])
+
+
+def choose_or_fall_back(score: np.ndarray, legal: np.ndarray, u: np.ndarray, tolerance: float = TIE_TOLERANCE,
+                        advancing: np.ndarray | None = None) -> np.ndarray:
     """The move with the lowest score ``(..., n_moves)`` over every move (what
     the agent knows: its belief does not say where the map's edge is); where
     the truth forbids it (``legal`` ``(..., n_moves)`` bool at the true state)
-    a uniform legal move instead, as the random walk flies.
+    a uniform legal move instead, among the legal ``advancing`` moves
+    ``(n_moves,)`` bool when there are any.
 
     The fallback is random, not the best-scored legal move: at a belief
     that barely changes (an agent facing the edge sees nothing new), the
     best legal move is the same every step (``stay``), and a deterministic
     fallback keeps the agent there, blocked, for tens of steps (the long
-    tail of ``steps_to_first_match``, docs/guidance.md).  ``u`` ``(...)``
-    breaks ties or draws the fallback, never both.
+    tail of ``steps_to_first_match``, docs/guidance.md); an advancing move
+    takes it to new views.  ``u`` ``(...)`` breaks ties or draws the
+    fallback, never both.
     """
-    best = best_legal(score, np.ones_like(legal, dtype=bool), u, tolerance)
-    allowed = np.take_along_axis(np.asarray(legal, bool), best[..., None], axis=-1)[..., 0]
-    return np.where(allowed, best, sample_moves(legal, u))
+    legal = np.asarray(legal, bool)
+    best = best_legal(score, np.ones_like(legal), u, tolerance)
+    allowed = np.take_along_axis(legal, best[..., None], axis=-1)[..., 0]
+    pool = legal
+    if advancing is not None:
+        onward = legal & np.asarray(advancing, bool)
+        pool = np.where(onward.any(axis=-1, keepdims=True), onward, legal)
+    return np.where(allowed, best, sample_moves(pool, u))
 
 
 @dataclass(frozen=True)
@@ -227,7 +246,7 @@ class InformationGain:
 
     model: MotionModel
     channel: ReadingChannel = field(repr=False)
-    tolerance: float = TIE_TOLERANCE
+    tolerance: float = NEAR_TIE
     name: str = "information"
 
     def scores(self, belief: np.ndarray, depth: int = 0, heard: Heard | None = None, step: int = 0) -> np.ndarray:
@@ -238,7 +257,8 @@ class InformationGain:
                heard: Heard | None = None, step: int = 0) -> np.ndarray:
         if belief is None:
             raise ValueError(f"guidance policy {self.name!r} needs the agents' beliefs")
-        return choose_or_fall_back(self.scores(belief, depth, heard), legal, u, self.tolerance)
+        return choose_or_fall_back(self.scores(belief, depth, heard), legal, u, self.tolerance,
+                                   advancing_moves(self.model))
 
 
 @dataclass(frozen=True)
@@ -426,7 +446,7 @@ class LandingAware:
         going = site >= 0
         if going.any():
             score = np.where(going[..., None], self.approach(belief, site), score)
-        return choose_or_fall_back(score, legal, u, self.seek.tolerance), site
+        return choose_or_fall_back(score, legal, u, self.seek.tolerance, advancing_moves(self.model)), site
 
 
 def guidance_policy(name: str, model: MotionModel | None = None, sensor=None, *, temperature: float = 1.0,
