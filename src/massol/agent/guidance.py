@@ -379,7 +379,7 @@ class LandingAware:
 
     seek: InformationGain
     goodness: np.ndarray = field(repr=False)
-    threshold: float = 0.9
+    threshold: float = 0.5
     steps: int = 1
     name: str = "landing"
 
@@ -450,7 +450,7 @@ class LandingAware:
 
 
 def guidance_policy(name: str, model: MotionModel | None = None, sensor=None, *, temperature: float = 1.0,
-                    view_channel: str = "hard", goodness: np.ndarray | None = None, threshold: float = 0.9,
+                    view_channel: str = "hard", goodness: np.ndarray | None = None, threshold: float = 0.5,
                     steps: int = 1) -> Guidance:
     """The guidance policy called ``name``; ``information``, ``cooperative``
     and ``landing`` need the agents' motion model and sensor (one with

@@ -137,7 +137,7 @@ class Scenario:
     guidance: str = "random"
     guidance_temperature: float = 1.0
     guidance_view_channel: str = "hard"
-    guidance_landing_threshold: float = 0.9
+    guidance_landing_threshold: float = 0.5  # chosen on seed 0 (docs/guidance.md)
 
     @property
     def headings(self) -> int:
