@@ -110,3 +110,33 @@ def test_guidance_keys_are_validated():
                      ("guidance_landing_threshold", 1.0)):
         with pytest.raises(ConfigError):
             validate_scenario(Scenario(**{key: bad}))
+
+
+def test_landing_guidance_from_the_command_line(tmp_path, capsys):
+    import json
+
+    from massol.cli.main import main
+
+    out = tmp_path / "r.json"
+    args = ["simulate", "--config", "ch5_synthetic", "--runs", "2", "--steps", "30", "--agents", "1", "--workers", "1",
+            "--quiet", "--guidance", "landing", "--json", str(out)]
+    assert main(args) == 0
+    result = json.loads(out.read_text())["results"][0]
+    assert 0 <= result["landing_goodness"] <= 1
+    assert "landing_site_distance" in result and "landing_site_goodness" in result
+
+
+def test_information_guidance_first_match_comes_sooner_than_the_walk():
+    """Same worlds and starts (common random numbers), a short flight at
+    constant depth 3: the guided agent's first match comes sooner than the
+    walk's (the issue's target, docs/guidance.md; the old deterministic
+    fallback did not: 6.70 against 6.67 steps)."""
+    from dataclasses import replace
+
+    base = validate_scenario(Scenario(p=0.6, agents=1, runs=60, steps=30, motion="nonholonomic",
+                                      odometry_accuracy=0.9, adjacent_depth=3, adjacent_schedule="constant",
+                                      world_kind="correlated", guidance="information", seed=0))
+    new = simulate(base).per_run["steps_to_first_match"]
+    walk = simulate(replace(base, guidance="random")).per_run["steps_to_first_match"]
+    diff = walk - new
+    assert diff.mean() > 2 * diff.std(ddof=1) / np.sqrt(len(diff))
