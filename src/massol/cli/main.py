@@ -338,8 +338,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     sim.add_argument("--guidance", metavar="POLICY",
                      help="how the agents fly: random (the dissertation's walk), information (expected entropy, "
-                          "one-step lookahead), cooperative (plus the others' rings) or landing (information until localized, "
-                          "then the best reachable site); overrides [guidance] policy")
+                          "one-step lookahead), cooperative (plus the others' rings) or landing (information "
+                          "until localized, then the best reachable site); overrides [guidance] policy")
     sim.set_defaults(func=cmd_simulate)
 
     data = sub.add_parser("data", help="check the packaged imagery (and classify it into cached semantic maps)")

@@ -90,13 +90,14 @@ def map_goodness(sc: Scenario, sensor) -> np.ndarray:
 def landing_outcome(sc: Scenario, flight: "Flight", goodness: np.ndarray) -> dict[str, np.ndarray]:
     """Per-agent landing outcome ``(R, K)`` at the end of a flight with the
     landing guidance: ``landing_site_distance`` (tiles from the true final
-    tile to the site it committed to; NaN where the agent never localized), ``landing_site_goodness`` (that site's true goodness, NaN
-    likewise) and ``landing_goodness`` (the true goodness of the tile it ends on)."""
+    tile to the site it committed to; NaN where it never localized),
+    ``landing_site_goodness`` (that site's true goodness, NaN likewise) and
+    ``landing_goodness`` (the true goodness of the tile it ends on).
+    ``goodness`` ``(..., H, W)`` as :func:`map_goodness` gives it."""
     s = flight.state
     R, K = s.row.shape
-    g = np.broadcast_to(np.asarray(goodness, dtype=float).reshape((-1, sc.rows * sc.cols))[:, None]
-                        if np.ndim(goodness) > 2 else np.asarray(goodness, dtype=float).reshape(1, 1, -1),
-                        (R, K, sc.rows * sc.cols))
+    g = np.asarray(goodness, dtype=float)
+    g = np.broadcast_to(g.reshape(g.shape[:-2] + (-1,)), (R, K, sc.rows * sc.cols))
     site = flight.site if flight.site is not None else np.full((R, K), -1)
     sr, scol = np.divmod(np.maximum(site, 0), sc.cols)
     have = site >= 0
