@@ -184,8 +184,15 @@ def test_agent_receive_fuses_every_ring_in_one_update():
         expected = expected * (agent.trust_prior * evidence + 1 - agent.trust_prior)
     expected = (expected / expected.sum())[..., None]
     np.testing.assert_allclose(agent.belief, expected, rtol=1e-12)
-    assert (est.row, est.col) == np.unravel_index(np.argmax(expected[..., 0]), (4, 5))
-    assert est.probability == pytest.approx(expected.max())
+    # the estimate reads the belief times each range's geometry relative to its mean, floored, once
+    position = expected[..., 0].copy()
+    for d in (2.0, 1.0):
+        wu = dense_ring_weights(u, d, 0.2)
+        position = position * ((1 - 1e-3) * wu / wu.mean() + 1e-3)
+    position = (position / position.sum())[..., None]
+    np.testing.assert_allclose(agent.position_belief, position, rtol=1e-12)
+    assert (est.row, est.col) == np.unravel_index(np.argmax(position[..., 0]), (4, 5))
+    assert est.probability == pytest.approx(position.max())
     assert est.credible_tiles.shape == (4, 5) and est.credible_size >= 1
     with pytest.raises(ValueError, match="read-only"):
         agent.belief[0, 0, 0] = 1.0

@@ -120,6 +120,7 @@ class Agent:
         views = getattr(sensor, "views", None)
         self._view_counts = np.zeros(views, dtype=np.int64) if views else None
         self._inbox: list[tuple[np.ndarray, float, object]] = []
+        self._ranges: dict = {}  # sender -> its latest range-alone factor (H, W) of this step
         self.conflicts = 0
 
     @property
@@ -129,10 +130,25 @@ class Agent:
         view.flags.writeable = False
         return view
 
+    @property
+    def position_belief(self) -> np.ndarray:
+        """The belief :meth:`estimate` reads ``(H, W, D)``: :attr:`belief` times
+        the latest range-alone factor of each sender heard since the last
+        move (:func:`massol.agent.steps.position_belief`; pending messages not
+        yet fused)."""
+        if not self._ranges:
+            return self.belief
+        product = np.ones(self._belief.shape[:-1])
+        for factor in self._ranges.values():  # in arrival order, as the simulator multiplies them
+            product = product * factor
+        return steps.position_belief(self._belief, product)
+
     def predict(self, odometry: int | None = None) -> None:
         """Move the belief by the motion model (eq. 3.7); ``odometry`` is the
-        reported body-frame move index (section 5.6), or None for none."""
+        reported body-frame move index (section 5.6), or None for none.
+        The ranges heard before the move no longer constrain the position."""
         self.fuse()
+        self._ranges = {}
         self.trust = {h: float(steps.forget_trust(np.float64(v), self.trust_prior, self.trust_forgetting))
                       for h, v in self.trust.items()}
         report = None if odometry is None else np.asarray(odometry)
@@ -165,31 +181,41 @@ class Agent:
 
     def fuse(self) -> None:
         """Fold every queued message into the belief in one update (eqs. 3.13, 3.14),
-        each weighed by the trust in its sender."""
+        each weighed by the trust in its sender, and keep each sender's
+        range-alone factor for :attr:`position_belief`.  A sender heard twice
+        before a fuse counts once (its latest message)."""
         if not self._inbox:
             return
-        q = np.stack([m for m, _, _ in self._inbox])
-        d = np.array([d for _, d, _ in self._inbox])
-        senders = [s for _, _, s in self._inbox]
+        latest = {}
+        for i, (_, _, s) in enumerate(self._inbox):
+            latest[("anonymous", i) if s is None else s] = i
+        inbox = [self._inbox[i] for i in sorted(latest.values())]
+        keys = [k for k, _ in sorted(latest.items(), key=lambda kv: kv[1])]
         self._inbox = []
-        evidence = steps.ring_evidence(q, d, self.ranging, self.geometry, self.ring_method)
+        q = np.stack([m for m, _, _ in inbox])
+        d = np.array([d for _, d, _ in inbox])
+        senders = [s for _, _, s in inbox]
+        factors = steps.ring_factors(q, d, self.ranging, self.geometry, self.ring_method)
         prior = np.array([self.trust.get(s, self.trust_prior) for s in senders])
-        tile = np.broadcast_to(self._belief.sum(axis=-1), evidence.shape)
-        mixture, posterior = steps.trusted_evidence(evidence, tile, prior)
+        tile = np.broadcast_to(self._belief.sum(axis=-1), factors.message.shape)
+        mixture, posterior = steps.trusted_evidence(factors.message, tile, prior)
         for s, v in zip(senders, posterior):
             if s is not None:
                 self.trust[s] = float(v)
-        product = np.ones(evidence.shape[1:])
+        product = np.ones(factors.message.shape[1:])
         for ring in steps.scaled(mixture):  # in arrival order, as the simulator multiplies them
             product = product * ring
         res = steps.fuse_rings(self._belief, product, self.on_conflict)
         self._belief = res.posterior
         self.conflicts += int(res.conflict)
+        for key, factor in zip(keys, steps.scaled(factors.range)):
+            self._ranges.pop(key, None)
+            self._ranges[key] = factor
 
     def estimate(self, mass: float = 0.9) -> Estimate:
         """MAP state, its probability and the ``mass`` credible set of tiles."""
         self.fuse()
-        b = self._belief
+        b = self.position_belief
         H, W, D = b.shape
         s = int(map_state(b))
         tile, heading = divmod(s, D)

@@ -15,7 +15,10 @@ A step is
    range (eq. 3.13), weighed by the listener's trust in its sender
    (:func:`trusted_evidence`);
 5. :func:`fuse_rings`: the product of every received ring in one update
-   (eq. 3.14).
+   (eq. 3.14);
+6. :func:`position_belief`: the belief the estimate reads, the filter's
+   belief times each sender's latest range-alone factor
+   (:func:`range_evidence`), counted once, never carried forward.
 """
 
 from __future__ import annotations
@@ -91,7 +94,7 @@ def sense(belief: np.ndarray, sensor, observation, on_conflict: str = "reset") -
 
 def ring_evidence(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geometry: RingGeometry,
                   method: str = "auto", source: np.ndarray | None = None) -> np.ndarray:
-    """What a message and its range say about the listener's tile, ``(B, H, W)``.
+    """What a message says about the listener's tile beyond its range, ``(B, H, W)``.
 
     The likelihood ratio of eq. 3.13's ring against the ring of a message
     that says nothing (the broadcaster anywhere on the map, ``q`` uniform),
@@ -100,30 +103,81 @@ def ring_evidence(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geometr
         l(i) = (1 - o) w_q(i) / w_u(i) + o,
 
     with ``w_q(i) = sum_j K(d - dist(i, j)) q(j)``; ``l(i) = o`` where no tile
-    of the map lies at that range from ``i``.  Dividing by ``w_u`` removes the
-    finite map's geometry from the evidence: with an uninformative message,
-    tiles near the map's centre are not made more likely just because they
-    have more ring partners (the 1-set control of section 3.6.2, where more
-    agents must bring nothing).  The floor is the probability that a range is
-    unrelated to the model (noise beyond it, a bad message): no range ever
-    rules a tile out.
+    of the map lies at that range from ``i``.  The plain ring is
+    ``w_q = (w_q / w_u) w_u``: what the message says (this function), times
+    what the range alone says about the map's geometry
+    (:func:`range_evidence`).  The two are kept apart because they repeat
+    differently: a new message carries the broadcaster's new evidence,
+    while the range-alone factor is the same constraint (the broadcaster is
+    somewhere on the map) every step, so it is used once, at its latest
+    (:func:`position_belief`), never accumulated.  An empty message (the
+    1-set control of section 3.6.2) gives ``l = 1``.  The floor is the
+    probability that a range is unrelated to the model (noise beyond it, a
+    bad message): no range ever rules a tile out.
 
     ``q`` ``(Bq, H, W)`` broadcaster tile distributions, ``distance`` ``(B,)``
     measured ranges (tiles), ``source`` ``(B,)`` the row of ``q`` each message
     reads (None: one row per message).
     """
+    return ring_factors(q, distance, ranging, geometry, method, source).message
+
+
+class RingFactors(NamedTuple):
+    """A received ring split in two ``(B, H, W)`` factors: ``message``
+    (:func:`ring_evidence`) and ``range`` (:func:`range_evidence`)."""
+
+    message: np.ndarray
+    range: np.ndarray
+
+
+def ring_factors(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geometry: RingGeometry,
+                 method: str = "auto", source: np.ndarray | None = None) -> RingFactors:
+    """:func:`ring_evidence` and :func:`range_evidence` of the same messages,
+    sharing the empty-message ring ``w_u``."""
     w = ranging.ring_weights(q, distance, geometry, method=method, source=source)
+    w_u = _empty_ring(distance, ranging, geometry, method)
+    o = ranging.outlier
+    ratio = np.divide(w, w_u, out=np.zeros_like(w), where=w_u > 1e-300)
+    return RingFactors((1.0 - o) * ratio + o, _relative_to_mean(w_u, o))
+
+
+def range_evidence(distance: np.ndarray, ranging: Ranging, geometry: RingGeometry,
+                   method: str = "auto") -> np.ndarray:
+    """What a measured range alone says about the listener's tile, ``(B, H, W)``.
+
+    The ring of a message that says nothing (eq. 3.13 with ``q`` uniform over
+    the map), relative to its mean over the map and floored:
+
+        g(i) = (1 - o) w_u(i) / mean_j w_u(j) + o.
+
+    On a finite map a range says something by itself: a tile near an edge
+    has fewer partners at a long range.  That constraint is the same every
+    step (the broadcaster is somewhere on the map), so it is true once and
+    false when multiplied in afresh each step (it piles up on the map's
+    centre: the 1-set control claimed 7.8 bits and paid 13.7).
+    :func:`position_belief` uses each sender's latest one only.
+
+    ``distance`` ``(B,)`` measured ranges (tiles).
+    """
+    return _relative_to_mean(_empty_ring(distance, ranging, geometry, method), ranging.outlier)
+
+
+def _relative_to_mean(w_u: np.ndarray, outlier: float) -> np.ndarray:
+    """``(1 - o) w_u / mean(w_u) + o`` over each ring's tiles."""
+    mean = w_u.mean(axis=(-2, -1), keepdims=True)
+    return (1.0 - outlier) * w_u / np.where(mean > 1e-300, mean, 1.0) + outlier
+
+
+def _empty_ring(distance: np.ndarray, ranging: Ranging, geometry: RingGeometry, method: str) -> np.ndarray:
+    """``w_u`` ``(B, H, W)``: eq. 3.13's ring of a uniform ``q`` for each measured range."""
     H, W = geometry.rows, geometry.cols
     if ranging.noise == "bounded" and H * W <= _COUNTED_RINGS_MAX_TILES:
         # an empty message's hard ring is the share of the map's tiles on it
         lo, hi = geometry.ring_bounds(np.asarray(distance, dtype=float), ranging.epsilon)
-        w_u = geometry.ring_counts(lo, hi) / (H * W)
-    else:
-        ranges, inverse = np.unique(np.asarray(distance, dtype=float), return_inverse=True)
-        w_u = ranging.ring_weights(np.full((1, H, W), 1.0 / (H * W)), ranges, geometry, method=method,
-                                   source=np.zeros(len(ranges), dtype=np.int64))[inverse]
-    ratio = np.divide(w, w_u, out=np.zeros_like(w), where=w_u > 1e-300)
-    return (1.0 - ranging.outlier) * ratio + ranging.outlier
+        return geometry.ring_counts(lo, hi) / (H * W)
+    ranges, inverse = np.unique(np.asarray(distance, dtype=float), return_inverse=True)
+    return ranging.ring_weights(np.full((1, H, W), 1.0 / (H * W)), ranges, geometry, method=method,
+                                source=np.zeros(len(ranges), dtype=np.int64))[inverse.reshape(-1)]
 
 
 # Up to this many tiles the ring counts of every tile and distance class are tabulated (N x classes).
@@ -158,6 +212,20 @@ def scaled(evidence: np.ndarray) -> np.ndarray:
     """Evidence ``(B, H, W)`` divided by its peak (at most one, for :func:`fuse_rings`)."""
     peak = evidence.max(axis=(-2, -1), keepdims=True)
     return evidence / np.where(peak > 0, peak, 1.0)
+
+
+def position_belief(belief: np.ndarray, range_product: np.ndarray) -> np.ndarray:
+    """The belief an estimate reads: the filter's belief times the latest
+    range-alone factor of each sender heard this step (:func:`range_evidence`).
+
+    ``belief`` ``(..., H, W, D)``, ``range_product`` ``(..., H, W)`` the product
+    of this step's :func:`scaled` range factors (one where nothing was heard).
+    The product is not carried to the next step: it is read, never folded
+    into the filter, so each range-alone constraint counts once.  Returns
+    ``(..., H, W, D)``; the filter's belief where the product would leave
+    nothing (``keep``).
+    """
+    return update_linear(belief, range_product[..., None], "keep").posterior
 
 
 def fuse_rings(belief: np.ndarray, ring_product: np.ndarray, on_conflict: str = "reset"):

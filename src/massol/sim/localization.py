@@ -12,7 +12,8 @@ thing (the tests check the JSON is equal to 1e-9).
 One step: every agent flies its guidance's move, predicts with its
 odometry, senses (own tile plus adjacent tiles per the schedule), updates,
 builds its message, then folds in the ring weights of every message it
-received in one update (eq. 3.14).  Messages are lost independently with
+received in one update (eq. 3.14); what is scored is the belief times this
+step's range-alone factors (:func:`massol.agent.steps.position_belief`).  Messages are lost independently with
 ``drop_rate``; silent and late agents follow :func:`transmit_schedule`.
 """
 
@@ -73,6 +74,7 @@ def run_batched(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str
             observation, view_counts = steps.discount_repeats(observation, view_counts, sc.repeats)
         sensed = steps.sense(belief, sensor, observation, sc.on_conflict)
         belief, conflicts = sensed.posterior, conflicts + int(sensed.conflict.sum())
+        estimate = belief  # what is scored: the belief and this step's range-alone factors
         if K > 1:
             q = broadcast.tile_distribution(broadcast.build(belief, sensed.likelihood))  # (R, K, H, W)
             if fl.misleading.any():
@@ -82,19 +84,22 @@ def run_batched(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str
             heard = Heard(q, fl.received(t))
             rr, kk, hh = np.nonzero(heard.received)
             if len(rr):
-                evidence = steps.ring_evidence(q.reshape((R * K,) + q.shape[2:]), distances[rr, kk, hh], ranging,
-                                               geometry, ring_method, source=rr * K + hh)
-                mixture, trust[rr, kk, hh] = steps.trusted_evidence(evidence, belief[rr, kk].sum(axis=-1),
+                factors = steps.ring_factors(q.reshape((R * K,) + q.shape[2:]), distances[rr, kk, hh], ranging,
+                                             geometry, ring_method, source=rr * K + hh)
+                mixture, trust[rr, kk, hh] = steps.trusted_evidence(factors.message, belief[rr, kk].sum(axis=-1),
                                                                     trust[rr, kk, hh])
                 per_pair = np.ones((R, K, K) + q.shape[2:])
                 per_pair[rr, kk, hh] = steps.scaled(mixture)
                 fused = steps.fuse_rings(belief, per_pair.prod(axis=2), sc.on_conflict)
                 belief, conflicts = fused.posterior, conflicts + int(fused.conflict.sum())
+                per_pair[...] = 1.0
+                per_pair[rr, kk, hh] = steps.scaled(factors.range)
+                estimate = steps.position_belief(belief, per_pair.prod(axis=2))
             trust = steps.forget_trust(trust, sc.trust, sc.trust_forgetting)
         s = fl.state
-        metrics.add(t, belief, s.row, s.col, s.heading, fl.draws(t).tie)
+        metrics.add(t, estimate, s.row, s.col, s.heading, fl.draws(t).tie)
         if record:
-            recorded["belief"].append(belief[0].sum(axis=-1))
+            recorded["belief"].append(estimate[0].sum(axis=-1))
             recorded["position"].append(np.stack([s.row[0], s.col[0]], axis=-1))
             recorded["heading"].append(s.heading[0].copy())
     trace = {k: np.stack(v) for k, v in recorded.items()} if record else None
@@ -139,7 +144,7 @@ def run_online(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str 
                             agent.receive(messages[h], distances[0, k, h], sender=h)
                     agent.fuse()
             s = fl.state
-            metrics.add(t, np.stack([a.belief for a in agents])[None], s.row, s.col, s.heading, fl.draws(t).tie)
+            metrics.add(t, np.stack([a.position_belief for a in agents])[None], s.row, s.col, s.heading, fl.draws(t).tie)
         parts.append(metrics.per_agent())
         pooled.append(metrics.pooled())
         series.append(metrics.series)
