@@ -339,6 +339,56 @@ def test_an_empty_message_says_nothing_and_a_liar_loses_trust():
     assert trust[0] > 0.9 and trust[1] < 0.01
 
 
+def test_a_message_heard_twice_counts_once_and_a_range_alone_never_piles_up():
+    """Counted once: the same sender's message delivered twice before a fuse
+    (a radio duplicate) changes nothing against one delivery; and the
+    range-alone geometry of an empty message (the 1-set world) enters only
+    the position belief, as the latest factor of its sender, never the
+    filter's belief: after three steps it is one factor, not three."""
+    agent, labels = _agent()
+    once, _ = _agent()
+    other, _ = _agent(seed=1)
+    other.observe(SetObservation(np.array([1]), 0))
+    msg = other.message()
+    for a, times in ((agent, 2), (once, 1)):
+        for _ in range(times):
+            a.receive(msg, 2.0, sender=7)
+        a.fuse()
+    np.testing.assert_allclose(agent.belief, once.belief, rtol=1e-12)
+    np.testing.assert_allclose(agent.position_belief, once.position_belief, rtol=1e-12)
+    assert agent.trust == once.trust
+
+    ones = np.zeros((6, 6), dtype=int)
+    kind = SetBroadcast(ones, 1)
+    ranging = BoundedRanging(0.02)
+    listener = Agent(MotionModel(6, 6, "free"), SetSensor(ones, 1, 1.0), kind, ranging)
+    alone = Agent(MotionModel(6, 6, "free"), SetSensor(ones, 1, 1.0), kind, ranging)
+    empty = kind.build(uniform_belief((6, 6, 1)))
+    for d in (1.0, 2.0, 4.0):
+        listener.predict()
+        alone.predict()
+        listener.receive(empty, d, sender=1)
+        listener.fuse()
+    factor = steps.scaled(steps.range_evidence(np.array([4.0]), ranging, RingGeometry(6, 6)))[0]
+    np.testing.assert_allclose(listener.belief, alone.belief, rtol=1e-12)
+    position = alone.belief[..., 0] * factor
+    np.testing.assert_allclose(listener.position_belief[..., 0], position / position.sum(), rtol=1e-12)
+    listener.predict()  # moved: the old range no longer constrains the position
+    np.testing.assert_allclose(listener.position_belief, listener.belief, rtol=1e-12)
+
+
+def test_with_every_message_lost_each_agent_flies_alone():
+    """Cooperation never leaves an agent worse off than alone at 100 % loss:
+    agent 0 of three scores exactly what it scores flying alone (common
+    random numbers: its flight does not depend on the others), so no stale
+    ring or range factor reaches its belief."""
+    sc = Scenario(p=0.7, agents=3, runs=6, steps=25, seed=3, drop_rate=1.0, epsilon=0.02)
+    lost = localization.run_batched(sc, np.arange(6), SetWorldModel(sc))
+    alone = localization.run_batched(replace(sc, agents=1), np.arange(6), SetWorldModel(replace(sc, agents=1)))
+    for key in ("fraction_correct", "distance_error", "log_score", "entropy_remaining"):
+        np.testing.assert_allclose(lost.per_agent[key][:, 0], alone.per_agent[key][:, 0], rtol=1e-12)
+
+
 def test_a_repeated_image_is_not_new_evidence():
     """discount_repeats against a loop: 'once' counts an image the first
     time only, 'harmonic' the n-th time 1/n; off-map entries count nothing."""

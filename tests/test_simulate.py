@@ -70,10 +70,12 @@ def test_in_the_one_set_world_more_agents_bring_nothing():
     """Section 3.6.2 control: a homogeneous world, edge-free setup.  No agent
     count finds its tile more often than a blind guess of the tile a random
     walk visits most (its stationary law is proportional to the number of
-    legal moves), and adding agents beyond two changes nothing.  (One agent
-    does worse than the blind guess: with a uniform belief its MAP is tile 0,
-    outside the inner region; a ring message from any agent makes tiles far
-    from the map's edge more likely, the geometry of a finite map.)"""
+    legal moves).  What more agents bring here is only the finite map's
+    geometry (a range alone makes tiles far from the map's edge likelier),
+    each sender's latest range counted once: it never reaches the blind
+    guess, and it never makes the belief worse than a lone agent's in log
+    score (tests/test_simulate.py's calibration test of the control checks
+    it is not falsely confident)."""
     from massol.core.grid import region_mask
     from massol.core.motion import MotionModel
 
@@ -83,8 +85,22 @@ def test_in_the_one_set_world_more_agents_bring_nothing():
     rows = {k: simulate(replace(base, agents=k)).summary() for k in (1, 2, 4)}
     for k, r in rows.items():
         assert r["fraction_correct"] <= blind_guess + 3 * r["fraction_correct_se"] + 1e-9, k
-    se = np.hypot(rows[2]["fraction_correct_se"], rows[4]["fraction_correct_se"])
-    assert abs(rows[4]["fraction_correct"] - rows[2]["fraction_correct"]) <= 3 * se
+    assert rows[4]["log_score"] <= rows[2]["log_score"] + 0.05 and rows[2]["log_score"] <= rows[1]["log_score"] + 0.05
+
+
+def test_in_the_one_set_control_cooperation_is_never_falsely_confident():
+    """The 1-set control (section 3.6.2) on a small run count: with nothing
+    to see, 4 agents are never worse than a uniform belief in log score nor
+    worse than one agent, never confidently wrong, and calibrated.  (A ring
+    multiplied in afresh every step piled up on the map's centre: 13.7 bits
+    paid against 9.8 for a uniform belief on 30x30.)"""
+    base = Scenario(p=1.0, runs=40, steps=40, world_kind="homogeneous", sets=1, rows=16, cols=16, inner=(6, 6),
+                    epsilon=0.01)
+    rows = {k: simulate(replace(base, agents=k)).summary() for k in (1, 4)}
+    for r in rows.values():
+        assert r["log_score"] <= np.log2(16 * 16) + 0.1
+        assert r["confident_wrong"] <= 0.01 and r["calibration_error"] <= 0.1
+    assert rows[4]["log_score"] <= rows[1]["log_score"] + 0.05
 
 
 def test_gaussian_ranging_with_underestimated_noise_never_collapses():

@@ -120,7 +120,7 @@ def ring_evidence(sb: SparseBelief, q: np.ndarray, distance: float, ranging: Bou
     d, eps, o = float(distance), ranging.epsilon, ranging.outlier
     w = _ring_at_tiles(q, tiles, d, eps, sb.shape, geometry)
     w_u = _ring_at_tiles(np.full((H, W), 1.0 / (H * W)), tiles, d, eps, sb.shape, geometry)
-    ratio = np.divide(w, w_u, out=np.zeros_like(w), where=w_u > 1e-300)
+    ratio = np.divide(w, w_u, out=np.ones_like(w), where=w_u > 1e-300)  # no ring: the range alone says so
     evidence = (1.0 - o) * ratio + o
     tile_belief = np.bincount(inverse, weights=sb.mass, minlength=len(tiles))
     return TileEvidence(evidence, (1.0 - o) * H * W * float(q.max()) + o, inverse, tile_belief)

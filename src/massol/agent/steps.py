@@ -102,8 +102,9 @@ def ring_evidence(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geometr
 
         l(i) = (1 - o) w_q(i) / w_u(i) + o,
 
-    with ``w_q(i) = sum_j K(d - dist(i, j)) q(j)``; ``l(i) = o`` where no tile
-    of the map lies at that range from ``i``.  The plain ring is
+    with ``w_q(i) = sum_j K(d - dist(i, j)) q(j)``; ``l(i) = 1`` where no tile
+    of the map lies at that range from ``i`` (the message adds nothing to
+    what the range alone says there: the range factor is ``o``).  The plain ring is
     ``w_q = (w_q / w_u) w_u``: what the message says (this function), times
     what the range alone says about the map's geometry
     (:func:`range_evidence`).  The two are kept apart because they repeat
@@ -137,7 +138,7 @@ def ring_factors(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geometry
     w = ranging.ring_weights(q, distance, geometry, method=method, source=source)
     w_u = _empty_ring(distance, ranging, geometry, method)
     o = ranging.outlier
-    ratio = np.divide(w, w_u, out=np.zeros_like(w), where=w_u > 1e-300)
+    ratio = np.divide(w, w_u, out=np.ones_like(w), where=w_u > 1e-300)  # no ring: the range's factor says so
     return RingFactors((1.0 - o) * ratio + o, _relative_to_mean(w_u, o))
 
 
