@@ -9,7 +9,13 @@ exactly what the simulator computes for it.
 
 Messages received during a step are buffered and fused together in one
 update (eq. 3.14) by :meth:`Agent.fuse`, which :meth:`Agent.predict` and
-:meth:`Agent.estimate` call first when messages are pending.
+:meth:`Agent.estimate` call first when messages are pending.  A received
+ring is used in two parts (:func:`massol.agent.steps.ring_factors`): what
+the message says is folded into the filter's belief; what the range alone
+says about the map's geometry is the same constraint every step, so each
+sender's latest one multiplies the belief only when it is read
+(:attr:`Agent.position_belief`, :meth:`Agent.estimate`) and is dropped when
+the agent moves: counted once, never accumulated.
 """
 
 from __future__ import annotations

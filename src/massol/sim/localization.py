@@ -92,8 +92,7 @@ def run_batched(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str
                 per_pair[rr, kk, hh] = steps.scaled(mixture)
                 fused = steps.fuse_rings(belief, per_pair.prod(axis=2), sc.on_conflict)
                 belief, conflicts = fused.posterior, conflicts + int(fused.conflict.sum())
-                per_pair[...] = 1.0
-                per_pair[rr, kk, hh] = steps.scaled(factors.range)
+                per_pair[rr, kk, hh] = steps.scaled(factors.range)  # the pairs not heard are still one
                 estimate = steps.position_belief(belief, per_pair.prod(axis=2))
             trust = steps.forget_trust(trust, sc.trust, sc.trust_forgetting)
         s = fl.state
