@@ -204,6 +204,33 @@ def trusted_evidence(evidence: np.ndarray, tile_belief: np.ndarray, trust: np.nd
     return mixture, posterior
 
 
+class TrustedRing(NamedTuple):
+    """:func:`trusted_ring`'s result: the mixtures ``(B, H, W)`` of the
+    message and range factors and the senders' posterior trust ``(B,)``."""
+
+    message: np.ndarray
+    range: np.ndarray
+    trust: np.ndarray
+
+
+def trusted_ring(factors: RingFactors, tile_belief: np.ndarray, trust: np.ndarray) -> TrustedRing:
+    """:func:`trusted_evidence` for a whole ring: a sender is honest (its
+    message and its range follow the model) with probability ``trust``;
+    otherwise its ring says nothing (both factors one).
+
+    The mixtures are ``trust * l + (1 - trust)`` and ``trust * g + (1 -
+    trust)``; the posterior trust weighs the whole ring's agreement with the
+    listener's belief, ``e = sum_i b(i) l(i) g(i)``, so ranges that keep
+    missing what the listener sees (noise beyond the model) lose their say
+    as a liar's messages do.  ``factors`` from :func:`ring_factors`,
+    ``tile_belief`` ``(B, H, W)``, ``trust`` ``(B,)``.
+    """
+    agreement = (tile_belief * factors.message * factors.range).sum(axis=(-2, -1))
+    posterior = trust * agreement / (trust * agreement + (1.0 - trust))
+    t = trust[:, None, None]
+    return TrustedRing(t * factors.message + (1.0 - t), t * factors.range + (1.0 - t), posterior)
+
+
 def forget_trust(trust: np.ndarray, prior: float, forgetting: float) -> np.ndarray:
     """One step of forgetting toward the prior, so trust can recover and never locks at 0 or 1."""
     return (1.0 - forgetting) * trust + forgetting * prior

@@ -86,13 +86,13 @@ def run_batched(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str
             if len(rr):
                 factors = steps.ring_factors(q.reshape((R * K,) + q.shape[2:]), distances[rr, kk, hh], ranging,
                                              geometry, ring_method, source=rr * K + hh)
-                mixture, trust[rr, kk, hh] = steps.trusted_evidence(factors.message, belief[rr, kk].sum(axis=-1),
-                                                                    trust[rr, kk, hh])
+                trusted = steps.trusted_ring(factors, belief[rr, kk].sum(axis=-1), trust[rr, kk, hh])
+                trust[rr, kk, hh] = trusted.trust
                 per_pair = np.ones((R, K, K) + q.shape[2:])
-                per_pair[rr, kk, hh] = steps.scaled(mixture)
+                per_pair[rr, kk, hh] = steps.scaled(trusted.message)
                 fused = steps.fuse_rings(belief, per_pair.prod(axis=2), sc.on_conflict)
                 belief, conflicts = fused.posterior, conflicts + int(fused.conflict.sum())
-                per_pair[rr, kk, hh] = steps.scaled(factors.range)  # the pairs not heard are still one
+                per_pair[rr, kk, hh] = steps.scaled(trusted.range)  # the pairs not heard are still one
                 estimate = steps.position_belief(belief, per_pair.prod(axis=2))
             trust = steps.forget_trust(trust, sc.trust, sc.trust_forgetting)
         s = fl.state
