@@ -184,11 +184,13 @@ def test_agent_receive_fuses_every_ring_in_one_update():
         expected = expected * (agent.trust_prior * evidence + 1 - agent.trust_prior)
     expected = (expected / expected.sum())[..., None]
     np.testing.assert_allclose(agent.belief, expected, rtol=1e-12)
-    # the estimate reads the belief times each range's geometry relative to its mean, floored, once
+    # the estimate reads the belief times each range's geometry relative to its mean, floored, in
+    # the trust mixture, once
     position = expected[..., 0].copy()
     for d in (2.0, 1.0):
         wu = dense_ring_weights(u, d, 0.2)
-        position = position * ((1 - 1e-3) * wu / wu.mean() + 1e-3)
+        g = (1 - 1e-3) * wu / wu.mean() + 1e-3
+        position = position * (agent.trust_prior * g + 1 - agent.trust_prior)
     position = (position / position.sum())[..., None]
     np.testing.assert_allclose(agent.position_belief, position, rtol=1e-12)
     assert (est.row, est.col) == np.unravel_index(np.argmax(position[..., 0]), (4, 5))
@@ -361,7 +363,7 @@ def test_a_message_heard_twice_counts_once_and_a_range_alone_never_piles_up():
     ones = np.zeros((6, 6), dtype=int)
     kind = SetBroadcast(ones, 1)
     ranging = BoundedRanging(0.02)
-    listener = Agent(MotionModel(6, 6, "free"), SetSensor(ones, 1, 1.0), kind, ranging)
+    listener = Agent(MotionModel(6, 6, "free"), SetSensor(ones, 1, 1.0), kind, ranging, trust=1.0)
     alone = Agent(MotionModel(6, 6, "free"), SetSensor(ones, 1, 1.0), kind, ranging)
     empty = kind.build(uniform_belief((6, 6, 1)))
     for d in (1.0, 2.0, 4.0):
