@@ -7,7 +7,11 @@ states holding all but ``delta`` of the mass are kept after each update, and
 the ring weights are evaluated at the kept tiles only
 (:func:`massol.cooperation.rings.ring_weights_at`), as the evidence of
 :func:`massol.agent.steps.ring_evidence` (against an empty message, with the
-outlier floor) and, optionally, the sender-trust mixture.  Memory and work are
+outlier floor) and, optionally, the sender-trust mixture.  The dense step's
+range-alone factor (:func:`massol.agent.steps.position_belief`, read by the
+estimate, never folded into the filter) is not applied here: a sparse
+agent's estimate reads its filter's belief, and its trust weighs the
+message factor only.  Memory and work are
 linear in the map (the sensor's likelihood map, a message) and in the kept
 states times the ring, never ``N x N``; the equations are those of the
 dense step (``tests/test_sparse.py`` checks both against each other, and the
