@@ -261,7 +261,7 @@ def fly_run(cfg: FlyConfig, data: FlyData, run: int, sensor: LiveDescriptorSenso
                 tr.est_xy[t, k] = ex, ey
                 tr.error_m[t, k] = np.hypot(ex - pose.x[k], ey - pose.y[k])
                 tr.within[t, k] = (est.row, est.col) == (r0, c0)
-                b = agent.belief
+                b = agent.position_belief  # what est reads (the range factors of this step)
                 inside = 0 <= r0 < cfg.rows and 0 <= c0 < cfg.cols
                 tr.p_true[t, k] = b[r0, c0, h] if inside else 0.0
                 tr.p_map[t, k] = est.probability
