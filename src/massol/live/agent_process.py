@@ -123,7 +123,7 @@ class LiveAgent:
         self.agent.fuse()
         self.floor = t + 1
         self.seq += 1
-        payload = wire.encode_report([m[1] for m in messages], self.rejected, self.agent.belief.reshape(-1))
+        payload = wire.encode_report([m[1] for m in messages], self.rejected, self.agent.position_belief.reshape(-1))
         return wire.encode_frame(self.key, wire.REPORT, self.id, self.seq, t, payload)
 
 
