@@ -7,7 +7,11 @@ states holding all but ``delta`` of the mass are kept after each update, and
 the ring weights are evaluated at the kept tiles only
 (:func:`massol.cooperation.rings.ring_weights_at`), as the evidence of
 :func:`massol.agent.steps.ring_evidence` (against an empty message, with the
-outlier floor) and, optionally, the sender-trust mixture.  Memory and work are
+outlier floor) and, optionally, the sender-trust mixture.  The dense step's
+range-alone factor (:func:`massol.agent.steps.position_belief`, read by the
+estimate, never folded into the filter) is not applied here: a sparse
+agent's estimate reads its filter's belief, and its trust weighs the
+message factor only.  Memory and work are
 linear in the map (the sensor's likelihood map, a message) and in the kept
 states times the ring, never ``N x N``; the equations are those of the
 dense step (``tests/test_sparse.py`` checks both against each other, and the
@@ -122,7 +126,7 @@ def ring_evidence(sb: SparseBelief, q: np.ndarray, distance: float, ranging: Bou
     # the empty message's ring: the share of the map's tiles on the ring, exact counts (no second gather)
     lo, hi = geometry.ring_bounds(np.array([d]), eps)
     w_u = geometry.ring_counts(lo, hi)[0].ravel()[tiles] / (H * W)
-    ratio = np.divide(w, w_u, out=np.zeros_like(w), where=w_u > 1e-300)
+    ratio = np.divide(w, w_u, out=np.ones_like(w), where=w_u > 1e-300)  # no ring: the range alone says so
     evidence = (1.0 - o) * ratio + o
     tile_belief = np.bincount(inverse, weights=sb.mass, minlength=len(tiles))
     return TileEvidence(evidence, (1.0 - o) * H * W * float(q.max()) + o, inverse, tile_belief)
