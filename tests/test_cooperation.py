@@ -169,7 +169,7 @@ def test_ring_evidence_on_a_big_map_divides_by_the_uniform_ring():
     got = ring_evidence(q, d, ranging, g, source=source)
     w = ring_weights(q, d, g, epsilon=0.3, source=source)
     w_u = ring_weights(np.full((1, H, W), 1.0 / (H * W)), d, g, epsilon=0.3, source=np.zeros(4, int))
-    ratio = np.divide(w, w_u, out=np.zeros_like(w), where=w_u > 1e-300)
+    ratio = np.divide(w, w_u, out=np.ones_like(w), where=w_u > 1e-300)  # no ring: the range factor's job
     np.testing.assert_allclose(got, (1 - 1e-3) * ratio + 1e-3, rtol=1e-9)
 
 
