@@ -7,13 +7,12 @@ sizes), ``runs``, ``steps``, ``seed`` and the sections below; every key is optio
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, fields, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from massol.sim.scenario import ConfigError
+from massol.sim.scenario import ConfigError, read_toml
 
 FLIGHT_IMAGES = ("wv2_mul", "wv2_pan")
 DESCRIPTORS = ("probs", "embedding")
@@ -203,15 +202,6 @@ def load_fly(name: str | Path, overrides: dict[str, Any] | None = None) -> FlyCo
         if not builtin.is_file():
             raise ConfigError(f"{name}: no such fly scenario file (built-in: fly_longmont)")
         path = Path(str(builtin))
-    try:
-        raw = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: not valid TOML ({e})") from None
-    except UnicodeDecodeError as e:
-        raise ConfigError(f"{path}: not a text (UTF-8) fly scenario file: {e.reason} at byte {e.start}") from None
-    except OSError as e:
-        raise ConfigError(f"{path}: cannot read the fly scenario file ({e.strerror or e})") from None
-    if not raw:
-        raise ConfigError(f"{path}: the fly scenario file is empty (no keys; docs/fly.md lists them)")
+    raw = read_toml(path, "fly scenario file", "docs/fly.md")
     raw.update({k: v for k, v in (overrides or {}).items() if v is not None})
     return parse_fly(raw)

@@ -252,21 +252,28 @@ class Sweep:
         return d
 
 
-def load_sweep(path: str | Path, overrides: dict[str, Any] | None = None) -> Sweep:
-    """Read and validate a scenario file; ``overrides`` (dotted keys) win."""
-    path = Path(path)
+def read_toml(path: Path, what: str, docs: str) -> dict[str, Any]:
+    """The table of a TOML file (a scenario, a fly scenario), or :class:`ConfigError` naming the
+    file: missing, unreadable, not UTF-8, not TOML, or empty (``docs`` lists the keys)."""
     try:
         raw = tomllib.loads(path.read_text())
     except FileNotFoundError:
-        raise ConfigError(f"{path}: no such scenario file") from None
+        raise ConfigError(f"{path}: no such {what}") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML: {e}") from None
     except UnicodeDecodeError as e:
-        raise ConfigError(f"{path}: not a text (UTF-8) scenario file: {e.reason} at byte {e.start}") from None
+        raise ConfigError(f"{path}: not a text (UTF-8) {what}: {e.reason} at byte {e.start}") from None
     except OSError as e:
-        raise ConfigError(f"{path}: cannot read the scenario file ({e.strerror or e})") from None
+        raise ConfigError(f"{path}: cannot read the {what} ({e.strerror or e})") from None
     if not raw:
-        raise ConfigError(f"{path}: the scenario file is empty (no keys; docs/scenarios.md lists them)")
+        raise ConfigError(f"{path}: the {what} is empty (no keys; {docs} lists them)")
+    return raw
+
+
+def load_sweep(path: str | Path, overrides: dict[str, Any] | None = None) -> Sweep:
+    """Read and validate a scenario file; ``overrides`` (dotted keys) win."""
+    path = Path(path)
+    raw = read_toml(path, "scenario file", "docs/scenarios.md")
     _resolve_relative_paths(raw, path.parent)
     try:
         return parse_sweep(raw, overrides)
