@@ -16,9 +16,10 @@ from pathlib import Path
 from typing import Callable
 
 from massol.app.experiments import Experiment, builtin_sweep, run_experiment
-from massol.app.maps import DEMO_EVALUATION_METRICS, format_evaluation
+from massol.app.maps import DEMO_EVALUATION_METRICS, format_evaluation, format_selection
 from massol.files import write_json, write_text
 
+DEMO_EVALUATION_ROWS = 12
 REAL_EXPERIMENTS = ("ch5_real_10x10", "ch5_real_best_10x10")
 LANDING_EXPERIMENT = "ch6_real_10x10"
 
@@ -68,8 +69,18 @@ def run_demo(out_dir: str | Path = "massol-demo", runs: int = 200, real_runs: in
     rows = evaluate_queries(world_map, queries[0])
     write_json(out / "map_evaluation.json", rows)
     files.append(out / "map_evaluation.json")
+    # the whole grid of sensors is 100+ rows: the report shows the held-out selection and the best few
+    shown = sorted((r for r in rows if r.get("temperature") == "held-out"), key=lambda r: r["tile_log_score"])
+    dissertation = [r for r in rows if (r["descriptor"], r["distance"], r["likelihood"], r["matching"])
+                    == ("probs", "euclidean", "inverse", "north-up") and r.get("temperature") == "held-out"]
+    shown = (shown[:DEMO_EVALUATION_ROWS] or rows[:DEMO_EVALUATION_ROWS]) + dissertation
     lines += ["## Map evaluation (WorldView-2 multispectral queries against the WorldView-3 map, 10x10)\n",
-              format_evaluation(rows, DEMO_EVALUATION_METRICS, markdown=True), ""]
+              "Sensor selection on held-out tiles (each half of the map chooses, the other half scores):\n",
+              *(f"* {line}" for line in format_selection(rows).splitlines()), "",
+              f"The {len(shown) - len(dissertation)} best of {len(rows)} rows by the tile log score (bits; temperatures "
+              "fitted on the other half), then the dissertation's sensor (probabilities, Euclidean, eq. 5.2); every "
+              "row is in `map_evaluation.json`:\n",
+              format_evaluation(shown, DEMO_EVALUATION_METRICS, markdown=True), ""]
 
     for name in REAL_EXPERIMENTS:
         say(f"3/6 chapter-5 experiment {name} ({real_runs} runs x 400 steps x 1-4 agents) ...")
