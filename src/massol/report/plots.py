@@ -322,10 +322,16 @@ def _pyplot():
 def _save(fig, path: str | Path, dpi: int) -> Path:
     from massol.files import write_with
 
-    fig.tight_layout()
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:  # a tall legend can defeat tight_layout: crop instead
+        warnings.simplefilter("always")
+        fig.tight_layout()
+    crop = {"bbox_inches": "tight"} if any("ight layout" in str(w.message) for w in caught) else {}
     path = Path(path)
     try:  # atomically: a temporary file in the same folder, then os.replace (massol.files)
-        write_with(path, lambda tmp: fig.savefig(tmp, dpi=dpi, format=path.suffix[1:].lower() or "png"), "plot")
+        write_with(path, lambda tmp: fig.savefig(tmp, dpi=dpi, format=path.suffix[1:].lower() or "png", **crop),
+                   "plot")
     finally:
         _pyplot().close(fig)
     return path
