@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import json
 import os
 import signal
@@ -409,3 +410,26 @@ def test_ctrl_c_stops_the_swarm_and_every_agent(tmp_path):
     time.sleep(0.2)
     assert not _agent_processes(str(config))
     assert not (tmp_path / "never.json").exists()
+
+
+def test_a_cancel_that_arrives_with_a_packet_is_not_swallowed():
+    # Ctrl-C cancels the swarm's task; asyncio.wait_for on Python 3.11 drops a
+    # cancel that lands as the awaited packet does, and the swarm flew on.
+    from massol.live.common import get_within
+
+    async def trial():
+        queue: asyncio.Queue = asyncio.Queue()
+        task = asyncio.create_task(get_within(queue, 10.0))
+        await asyncio.sleep(0)
+        queue.put_nowait(b"packet")
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
+        return queue.qsize()
+
+    assert asyncio.run(trial()) == 1  # the packet stays for whoever reads next
+
+    async def timed_out():
+        return await get_within(asyncio.Queue(), 0.01)
+
+    assert asyncio.run(timed_out()) is None

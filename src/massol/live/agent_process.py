@@ -29,7 +29,7 @@ from collections import defaultdict
 from massol.agent.agent import Agent
 from massol.errors import MassolError
 from massol.live import wire
-from massol.live.common import LOOPBACK, LiveWorld
+from massol.live.common import LOOPBACK, LiveWorld, get_within
 from massol.sim.scenario import Scenario
 
 
@@ -147,9 +147,8 @@ async def run_agent(sc: Scenario, agent_id: int, key: bytes, emulator_port: int,
         control.sendto(wire.encode_frame(key, wire.HELLO, agent_id, live.seq, 0, struct.pack(">H", my_radio)), emulator)
         idle = 0.0
         while True:
-            try:
-                data = await asyncio.wait_for(queue.get(), timeout=1.0)
-            except asyncio.TimeoutError:
+            data = await get_within(queue, 1.0)
+            if data is None:
                 idle += 1.0
                 if os.getppid() != parent:
                     raise MassolError("the swarm that started this agent is gone") from None

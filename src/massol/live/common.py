@@ -7,6 +7,7 @@ broadcaster's raw-measurement distribution from the observation alone.
 
 from __future__ import annotations
 
+import asyncio
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,6 +22,20 @@ from massol.sim.scenario import ConfigError, Scenario
 from massol.sim.worlds import world_model
 
 LOOPBACK = "127.0.0.1"
+
+
+async def get_within(queue: asyncio.Queue, seconds: float):
+    """The next item of ``queue``, or None when ``seconds`` pass first.
+
+    Not ``asyncio.wait_for``: on Python 3.11 it can swallow a cancellation
+    that arrives as the item does (CPython gh-86296), and a swallowed Ctrl-C
+    left ``massol swarm`` flying on.
+    """
+    try:
+        async with asyncio.timeout(max(0.0, seconds)):
+            return await queue.get()
+    except TimeoutError:
+        return None
 
 
 @dataclass

@@ -33,7 +33,7 @@ import numpy as np
 
 from massol.core.filter import map_state
 from massol.live import wire
-from massol.live.common import LOOPBACK, LiveWorld
+from massol.live.common import LOOPBACK, LiveWorld, get_within
 from massol.live.radio import Attacks, Radio, RadioConfig
 from massol.sim.flight import Flight
 from massol.sim.localization import _one_agent
@@ -121,10 +121,10 @@ class Emulator:
                 left = deadline - time.monotonic()
                 if left <= 0:
                     return None
-                try:
-                    data, addr = await asyncio.wait_for(self._control_q.get(), timeout=left)
-                except asyncio.TimeoutError:
+                got = await get_within(self._control_q, left)
+                if got is None:
                     return None
+                data, addr = got
                 try:
                     frame, value = self.control_check.check(data, validate)
                 except wire.WireError as e:
@@ -216,10 +216,10 @@ class Emulator:
             if left <= 0:
                 self.packets["broadcasts_missing"] += len(waiting)
                 return
-            try:
-                data, _ = await asyncio.wait_for(self._air_q.get(), timeout=left)
-            except asyncio.TimeoutError:
+            got = await get_within(self._air_q, left)
+            if got is None:
                 continue
+            data, _ = got
             try:
                 frame, _ = self.air_check.check(data, validate)
             except wire.WireError as e:
