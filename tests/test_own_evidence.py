@@ -36,18 +36,24 @@ def test_spatial_folds_split_west_from_east():
     assert (f[:, :2] == 0).all() and (f[:, 2:] == 1).all()
 
 
-def test_a_shared_error_makes_the_grouped_temperature_softer():
-    """The filter multiplies a tile's images as if independent; when they share
-    an error, the temperature fitted on each image alone is too sharp for their
-    product, and the grouped fit says so."""
-    world, queries = _maps()
+def _single_and_grouped_fits(**maps):
+    """Distances ``(2 n 8, n)`` of every in-flight image to every map tile, each
+    image's true tile, and the exponential's temperature fitted per image
+    and per tile group (a tile's images as one product)."""
+    world, queries = _maps(**maps)
     n = world.rows * world.cols
     ref = world.descriptor("embedding").reshape(n, -1)
     q = np.concatenate([x.descriptor("embedding", True).reshape(n * 8, -1) for x in queries])
     tile = np.tile(np.repeat(np.arange(n), 8), 2)
     d = dsc.distances(q, ref, "euclidean")
-    single = dsc.fit_temperature(d, tile, "exponential")
-    grouped = dsc.fit_temperature(d, tile, "exponential", groups=tile)
+    return d, tile, dsc.fit_temperature(d, tile, "exponential"), dsc.fit_temperature(d, tile, "exponential", groups=tile)
+
+
+def test_a_shared_error_makes_the_grouped_temperature_softer():
+    """The filter multiplies a tile's images as if independent; when they share
+    an error, the temperature fitted on each image alone is too sharp for their
+    product, and the grouped fit says so."""
+    d, tile, single, grouped = _single_and_grouped_fits()
     assert grouped > 2 * single
     at_single = dsc.calibration(*dsc.group_posterior(dsc.log_likelihood(d, "exponential", tau=single), tile, tile))
     at_grouped = dsc.calibration(*dsc.group_posterior(dsc.log_likelihood(d, "exponential", tau=grouped), tile, tile))
@@ -58,14 +64,7 @@ def test_a_shared_error_makes_the_grouped_temperature_softer():
 def test_without_a_shared_error_the_grouped_fit_does_not_soften():
     """Images with independent errors: their product is already right at the
     single-image temperature, and the grouped fit is no softer."""
-    world, queries = _maps(shared=0.0, own=1.2)
-    n = world.rows * world.cols
-    ref = world.descriptor("embedding").reshape(n, -1)
-    q = np.concatenate([x.descriptor("embedding", True).reshape(n * 8, -1) for x in queries])
-    tile = np.tile(np.repeat(np.arange(n), 8), 2)
-    d = dsc.distances(q, ref, "euclidean")
-    single = dsc.fit_temperature(d, tile, "exponential")
-    grouped = dsc.fit_temperature(d, tile, "exponential", groups=tile)
+    d, tile, single, grouped = _single_and_grouped_fits(shared=0.0, own=1.2)
     assert grouped <= single
     at_single = dsc.calibration(*dsc.group_posterior(dsc.log_likelihood(d, "exponential", tau=single), tile, tile))
     assert at_single["confident_wrong"] == 0 and at_single["log_score"] < 0.01
