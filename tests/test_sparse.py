@@ -2,6 +2,8 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from massol.agent import sparse as sparse_step
 from massol.agent import steps
@@ -56,6 +58,48 @@ def test_truncate_drops_at_most_delta_and_is_within_it():
         assert t.bound == pytest.approx(total / (1 - total), abs=1e-12)
     with pytest.raises(ValueError, match="delta"):
         sparse.truncate(sb, 1.0)
+
+
+def _sort_and_cut(mass, delta):
+    """The loop reference of truncation: sort every state by mass (stable), drop while the total stays <= delta."""
+    order = np.argsort(mass, kind="stable")
+    dropped, total = [], 0.0
+    for i in order:
+        if mass[i] == 0:
+            continue
+        if total + mass[i] > delta:
+            break
+        dropped.append(i)
+        total += mass[i]
+    return np.array(sorted(dropped), dtype=np.int64)
+
+
+@settings(max_examples=200, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 3000), spread=st.floats(0.5, 40.0),
+       ties=st.booleans(), delta=st.sampled_from([1e-12, 1e-9, 1e-6, 1e-3, 0.05, 0.5]))
+def test_binned_truncation_drops_what_the_full_sort_drops(seed, n, spread, ties, delta):
+    rng = np.random.default_rng(seed)
+    mass = 2.0 ** (-spread * rng.random(n))  # masses over `spread` octaves
+    if ties:
+        mass = np.round(mass * 64) / 64 + (mass < 1 / 128) / 128.0  # many exact ties
+    mass[rng.random(n) < 0.05] = 0.0
+    if mass.sum() == 0:
+        mass[0] = 1.0
+    mass /= mass.sum()
+    got = np.sort(sparse._smallest_within(mass, delta))
+    ref = _sort_and_cut(mass, delta)
+    assert float(mass[got].sum()) <= delta * (1 + 1e-12)
+    # equal but for round-off in the running total: at most the one state at the budget's edge differs
+    assert len(np.setxor1d(got, ref)) <= 1, (len(got), len(ref))
+
+
+@given(values=st.lists(st.integers(0, 50), max_size=200))
+def test_sorted_unique_is_numpy_unique_on_sorted_input(values):
+    v = np.sort(np.array(values, dtype=np.int64))
+    want, want_inverse = np.unique(v, return_inverse=True)
+    got, inverse = sparse.sorted_unique(v)
+    np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(inverse, want_inverse.ravel())
 
 
 @pytest.mark.parametrize("d,eps", [(0.0, 0.0), (1.0, 0.0), (1.5, 0.1), (2.3, 0.5), (6.0, 0.1), (9.9, 1.5), (40.0, 0.1)])

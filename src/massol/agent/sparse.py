@@ -31,7 +31,7 @@ from massol.cooperation.ranging import BoundedRanging
 from massol.cooperation.rings import RingGeometry, ring_offsets, ring_weights, ring_weights_at
 from massol.core import motion as motion_model
 from massol.core import sparse
-from massol.core.sparse import SparseBelief
+from massol.core.sparse import SparseBelief, sorted_unique
 
 DEFAULT_DELTA = 1e-9
 # The FFT ring is taken once gathering at the kept tiles would read more than this many values per
@@ -120,7 +120,7 @@ def ring_evidence(sb: SparseBelief, q: np.ndarray, distance: float, ranging: Bou
     H, W, D = sb.shape
     q = np.asarray(q, dtype=float)
     geometry = geometry or RingGeometry(H, W)
-    tiles, inverse = np.unique(sb.index // D, return_inverse=True)
+    tiles, inverse = sorted_unique(sb.index // D)
     d, eps, o = float(distance), ranging.epsilon, ranging.outlier
     w = _ring_at_tiles(q, tiles, d, eps, sb.shape, geometry)
     # the empty message's ring: the share of the map's tiles on the ring, exact counts (no second gather)

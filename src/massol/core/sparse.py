@@ -81,6 +81,18 @@ class SparseBelief(NamedTuple):
         return self.index % self.shape[2]
 
 
+def sorted_unique(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.unique(values, return_inverse=True)`` for an already sorted ``(n,)``
+    array, in O(n) (a kept state's tile ``index // D`` is sorted with ``index``)."""
+    values = np.asarray(values)
+    if len(values) == 0:
+        return values.copy(), np.zeros(0, dtype=np.int64)
+    start = np.empty(len(values), dtype=bool)
+    start[0] = True
+    np.not_equal(values[1:], values[:-1], out=start[1:])
+    return values[start], np.cumsum(start) - 1
+
+
 def from_dense(belief: np.ndarray, delta: float = 0.0) -> SparseBelief:
     """The states of an ``(H, W, D)`` belief with mass > 0, truncated by ``delta``."""
     belief = np.asarray(belief, dtype=float)
@@ -108,17 +120,50 @@ def truncate(sb: SparseBelief, delta: float) -> SparseBelief:
         raise ValueError(f"truncation delta must lie in [0, 1), got {delta}")
     keep = sb.mass > 0
     if delta > 0 and keep.any():
-        # only states of mass <= delta can be dropped: sort those alone
-        small = np.flatnonzero(sb.mass <= delta)
-        order = small[np.argsort(sb.mass[small], kind="stable")]
-        cut = np.cumsum(sb.mass[order]) <= delta
-        keep[order[cut]] = False
+        keep[_smallest_within(sb.mass, delta)] = False
     dropped = float(sb.mass[~keep].sum())
     if dropped >= 1.0 or not keep.any():
         raise ValueError("truncation would drop every state")
     mass = sb.mass[keep]
     return SparseBelief(sb.index[keep], mass / mass.sum(), sb.shape,
                         (sb.bound + dropped) / (1.0 - dropped) if dropped else sb.bound)
+
+
+# Bins per octave of mass in _smallest_within: only the states of the one bin where the budget runs out are sorted.
+_BINS_PER_OCTAVE = 16
+
+
+def _smallest_within(mass: np.ndarray, delta: float) -> np.ndarray:
+    """Positions of the smallest states whose total mass is at most ``delta``:
+    the states a stable sort by mass would drop while the running total stays
+    within ``delta``, in O(n).
+
+    Only states of mass in ``(0, delta]`` can go.  They are binned by
+    ``log2(mass)`` (``_BINS_PER_OCTAVE`` per octave, so a lighter bin holds only
+    lighter states); the bins whose cumulative mass fits go whole, and only the
+    bin where the budget runs out is sorted.  The decisions equal the global
+    stable sort's up to round-off in the running total (a state within a few
+    ulps of the budget may go either way; the total dropped never exceeds
+    ``delta``).
+    """
+    small = np.flatnonzero((mass > 0) & (mass <= delta))
+    if len(small) == 0:
+        return small
+    m = mass[small]
+    total = float(m.sum())
+    if total <= delta:
+        return small
+    bins = np.floor(np.log2(m) * _BINS_PER_OCTAVE).astype(np.int64)
+    bins -= bins.min()
+    per_bin = np.bincount(bins, weights=m)
+    below = np.concatenate([[0.0], np.cumsum(per_bin)])  # mass of the bins lighter than bin b
+    edge = int(np.searchsorted(below, delta, side="right")) - 1  # the first bin that no longer fits whole
+    whole = bins < edge
+    inside = np.flatnonzero(bins == edge)
+    order = inside[np.argsort(m[inside], kind="stable")]
+    budget = delta - float(m[whole].sum())
+    cut = order[np.cumsum(m[order]) <= budget] if budget > 0 else order[:0]
+    return small[np.concatenate([np.flatnonzero(whole), cut])]
 
 
 def _move_tables(model: MotionModel) -> tuple[np.ndarray, np.ndarray]:
@@ -169,8 +214,14 @@ def predict(sb: SparseBelief, model: MotionModel, odometry: np.ndarray | None = 
         weight = np.where(stuck, legal / counts, w / np.where(stuck, 1.0, s))
     dest = ((r2 * W + c2) * D + new_h[:, h].T)[legal]
     moved = (sb.mass[:, None] * weight)[legal]
-    index, inverse = np.unique(dest, return_inverse=True)
-    mass = np.bincount(inverse, weights=moved, minlength=len(index))
+    if len(dest) * np.log2(max(len(dest), 2)) > H * W * D:
+        # many moved states: one pass over a map-sized array beats sorting them (the same sums, in the same order)
+        total = np.bincount(dest, weights=moved, minlength=H * W * D)
+        index = np.flatnonzero(np.bincount(dest, minlength=H * W * D))
+        mass = total[index]
+    else:
+        index, inverse = np.unique(dest, return_inverse=True)
+        mass = np.bincount(inverse, weights=moved, minlength=len(index))
     return SparseBelief(index, mass / mass.sum(), sb.shape, sb.bound)
 
 
