@@ -124,7 +124,7 @@ def load_params(path: str | Path | None = None) -> dict:
 class LandcoverClassifier:
     """Terrain classes (:data:`CLASSES`) from true-colour images, numpy only."""
 
-    name = "landcover-mlp2"  # the cache key of maps it builds: change it when the weights change
+    name = "landcover-mlp3"  # the cache key of maps it builds: change it when the weights change
     categories = CLASSES
 
     def __init__(self, weights: str | Path | None = None, params: dict | None = None):
