@@ -134,12 +134,22 @@ class RingFactors(NamedTuple):
 def ring_factors(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geometry: RingGeometry,
                  method: str = "auto", source: np.ndarray | None = None) -> RingFactors:
     """:func:`ring_evidence` and :func:`range_evidence` of the same messages,
-    sharing the empty-message ring ``w_u``."""
+    sharing the empty-message ring ``w_u``.
+
+    ``w_u`` and everything derived from it alone (the ratio's scale, the
+    floor, the range factor) depend on the measured range only through its
+    ring, so they are computed once per distinct ring of the batch and
+    gathered: ``message = w * ((1 - o) / w_u) + o`` (one where ``w_u`` is
+    zero) in two passes over the messages (the same value as
+    ``(1 - o) w / w_u + o`` to round-off)."""
     w = ranging.ring_weights(q, distance, geometry, method=method, source=source)
-    w_u = _empty_ring(distance, ranging, geometry, method)
+    w_u, inverse = _distinct_empty_rings(distance, ranging, geometry, method)  # (U, H, W), (B,)
     o = ranging.outlier
-    ratio = np.divide(w, w_u, out=np.ones_like(w), where=w_u > 1e-300)  # no ring: the range's factor says so
-    return RingFactors((1.0 - o) * ratio + o, _relative_to_mean(w_u, o))
+    on_ring = w_u > 1e-300  # no ring: the range's factor says so
+    scale = np.divide(1.0 - o, w_u, out=np.zeros_like(w_u), where=on_ring)
+    message = np.multiply(w, scale[inverse], out=w)
+    message += np.where(on_ring, o, 1.0)[inverse]
+    return RingFactors(message, _relative_to_mean(w_u, o)[inverse])
 
 
 def range_evidence(distance: np.ndarray, ranging: Ranging, geometry: RingGeometry,
@@ -160,7 +170,8 @@ def range_evidence(distance: np.ndarray, ranging: Ranging, geometry: RingGeometr
 
     ``distance`` ``(B,)`` measured ranges (tiles).
     """
-    return _relative_to_mean(_empty_ring(distance, ranging, geometry, method), ranging.outlier)
+    w_u, inverse = _distinct_empty_rings(distance, ranging, geometry, method)
+    return _relative_to_mean(w_u, ranging.outlier)[inverse]
 
 
 def _relative_to_mean(w_u: np.ndarray, outlier: float) -> np.ndarray:
@@ -169,17 +180,21 @@ def _relative_to_mean(w_u: np.ndarray, outlier: float) -> np.ndarray:
     return (1.0 - outlier) * w_u / np.where(mean > 1e-300, mean, 1.0) + outlier
 
 
-def _empty_ring(distance: np.ndarray, ranging: Ranging, geometry: RingGeometry, method: str) -> np.ndarray:
-    """``w_u`` ``(B, H, W)``: eq. 3.13's ring of a uniform ``q`` for each measured range."""
+def _distinct_empty_rings(distance: np.ndarray, ranging: Ranging, geometry: RingGeometry,
+                          method: str) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct rings of a uniform ``q`` among the measured ranges, ``(U, H, W)``,
+    and which of them each range's is, ``(B,)`` (``w_u = rings[inverse]``)."""
     H, W = geometry.rows, geometry.cols
+    distance = np.asarray(distance, dtype=float)
     if ranging.noise == "bounded":
         # an empty message's hard ring is the share of the map's tiles on it (exact counts, any map size)
-        lo, hi = geometry.ring_bounds(np.asarray(distance, dtype=float), ranging.epsilon)
-        return geometry.ring_counts(lo, hi) / (H * W)
-    ranges, inverse = np.unique(np.asarray(distance, dtype=float), return_inverse=True)
+        lo, hi = geometry.ring_bounds(distance, ranging.epsilon)
+        keys, inverse = np.unique(lo.astype(np.int64) * (len(geometry.class_distance) + 1) + hi, return_inverse=True)
+        k_lo, k_hi = np.divmod(keys, len(geometry.class_distance) + 1)
+        return geometry.ring_counts(k_lo, k_hi) / (H * W), inverse.reshape(-1)
+    ranges, inverse = np.unique(distance, return_inverse=True)
     return ranging.ring_weights(np.full((1, H, W), 1.0 / (H * W)), ranges, geometry, method=method,
-                                source=np.zeros(len(ranges), dtype=np.int64))[inverse.reshape(-1)]
-
+                                source=np.zeros(len(ranges), dtype=np.int64)), inverse.reshape(-1)
 
 
 def trusted_evidence(evidence: np.ndarray, tile_belief: np.ndarray, trust: np.ndarray):
@@ -222,10 +237,14 @@ def trusted_ring(factors: RingFactors, tile_belief: np.ndarray, trust: np.ndarra
     as a liar's messages do.  ``factors`` from :func:`ring_factors`,
     ``tile_belief`` ``(B, H, W)``, ``trust`` ``(B,)``.
     """
-    agreement = (tile_belief * factors.message * factors.range).sum(axis=(-2, -1))
+    agreement = np.einsum("bij,bij,bij->b", tile_belief, factors.message, factors.range)
     posterior = trust * agreement / (trust * agreement + (1.0 - trust))
     t = trust[:, None, None]
-    return TrustedRing(t * factors.message + (1.0 - t), t * factors.range + (1.0 - t), posterior)
+    message = factors.message * t
+    message += 1.0 - t
+    ring_range = factors.range * t
+    ring_range += 1.0 - t
+    return TrustedRing(message, ring_range, posterior)
 
 
 def forget_trust(trust: np.ndarray, prior: float, forgetting: float) -> np.ndarray:
