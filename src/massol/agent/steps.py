@@ -28,7 +28,7 @@ from typing import NamedTuple
 import numpy as np
 
 from massol.cooperation.ranging import Ranging
-from massol.cooperation.rings import RingGeometry
+from massol.cooperation.rings import RingGeometry, ring_groups
 from massol.core import motion as motion_model
 from massol.core.filter import update, update_linear
 
@@ -188,10 +188,8 @@ def _distinct_empty_rings(distance: np.ndarray, ranging: Ranging, geometry: Ring
     distance = np.asarray(distance, dtype=float)
     if ranging.noise == "bounded":
         # an empty message's hard ring is the share of the map's tiles on it (exact counts, any map size)
-        lo, hi = geometry.ring_bounds(distance, ranging.epsilon)
-        keys, inverse = np.unique(lo.astype(np.int64) * (len(geometry.class_distance) + 1) + hi, return_inverse=True)
-        k_lo, k_hi = np.divmod(keys, len(geometry.class_distance) + 1)
-        return geometry.ring_counts(k_lo, k_hi) / (H * W), inverse.reshape(-1)
+        k_lo, k_hi, inverse = ring_groups(*geometry.ring_bounds(distance, ranging.epsilon))
+        return geometry.ring_counts(k_lo, k_hi) / (H * W), inverse
     ranges, inverse = np.unique(distance, return_inverse=True)
     return ranging.ring_weights(np.full((1, H, W), 1.0 / (H * W)), ranges, geometry, method=method,
                                 source=np.zeros(len(ranges), dtype=np.int64)), inverse.reshape(-1)

@@ -120,9 +120,8 @@ class RingGeometry:
         if self.n_tiles * (len(self.class_distance) + 1) <= COUNT_TABLE_MAX_ENTRIES:
             cum = self.class_tile_cumcount
             # each distinct ring once, then one gather for the batch
-            keys, inverse = np.unique(lo * (len(self.class_distance) + 1) + hi, return_inverse=True)
-            k_lo, k_hi = np.divmod(keys, len(self.class_distance) + 1)
-            return (cum[k_hi] - cum[k_lo])[inverse.ravel()].reshape((len(lo), self.rows, self.cols))
+            k_lo, k_hi, inverse = ring_groups(lo, hi)
+            return (cum[k_hi] - cum[k_lo])[inverse].reshape((len(lo), self.rows, self.cols))
         sq = self.class_squares
         out = np.zeros((len(lo), self.rows, self.cols))
         for b in range(len(lo)):  # big maps carry few messages per batch
@@ -166,9 +165,47 @@ class RingGeometry:
     def ring_bounds(self, distance: np.ndarray, epsilon: float) -> tuple[np.ndarray, np.ndarray]:
         """Class interval ``[lo, hi)`` of ``|class_distance - distance| <= epsilon``."""
         d = np.asarray(distance, dtype=float)
-        lo = np.searchsorted(self.class_distance, d - epsilon - DIST_TOL, side="left")
-        hi = np.searchsorted(self.class_distance, d + epsilon + DIST_TOL, side="right")
+        lo = self.class_rank(d - epsilon - DIST_TOL, "left")
+        hi = self.class_rank(d + epsilon + DIST_TOL, "right")
         return lo, np.maximum(hi, lo)
+
+    def class_rank(self, x: np.ndarray, side: str) -> np.ndarray:
+        """``np.searchsorted(class_distance, x, side)``, exactly, in O(1) per value.
+
+        Class distances are square roots of integers, so the rank of ``x`` is
+        the number of classes whose squared distance is below ``x**2``,
+        tabulated per integer (:attr:`_squares_at_most`); the estimate is off
+        by at most one class where ``x**2`` rounds across an integer, and one
+        comparison each way against ``class_distance`` makes it exact.  (A
+        binary search per value, ``np.searchsorted`` on unsorted values, was
+        the larger part of a step's ring bookkeeping.)"""
+        x = np.asarray(x, dtype=float)
+        cd, table = self.class_distance, self._squares_at_most
+        if table is None or not np.isfinite(x).all():
+            return np.searchsorted(cd, x, side=side)
+        n, top = len(cd), len(table) - 1
+        sq = np.square(np.maximum(x, 0.0))
+        if side == "left":  # #{class_distance < x} ~ #{class square <= ceil(x^2) - 1}
+            s = np.minimum(np.ceil(sq), top + 1).astype(np.int64) - 1
+            rank = np.where((s >= 0) & (x > 0), table[np.maximum(s, 0)], 0)
+            rank += (rank < n) & (cd[np.minimum(rank, n - 1)] < x)
+            rank -= (rank > 0) & (cd[np.maximum(rank - 1, 0)] >= x)
+        else:  # #{class_distance <= x} ~ #{class square <= floor(x^2)}
+            s = np.minimum(np.floor(sq), top).astype(np.int64)
+            rank = np.where(x >= 0, table[s], 0)
+            rank += (rank < n) & (cd[np.minimum(rank, n - 1)] <= x)
+            rank -= (rank > 0) & (cd[np.maximum(rank - 1, 0)] > x)
+        return rank
+
+    @cached_property
+    def _squares_at_most(self) -> np.ndarray | None:
+        """``(s_max + 1,)`` int64: how many classes have a squared distance at
+        most ``s``, for every integer ``s`` up to the largest; None past
+        ``RANK_TABLE_MAX_ENTRIES`` (then :meth:`class_rank` searches)."""
+        sq = self.class_squares
+        if sq[-1] + 1 > RANK_TABLE_MAX_ENTRIES:
+            return None
+        return np.cumsum(np.bincount(sq, minlength=int(sq[-1]) + 1))
 
     @cached_property
     def _offsets_by_class(self) -> tuple[np.ndarray, np.ndarray]:
@@ -231,8 +268,45 @@ def ring_geometry(rows: int, cols: int) -> RingGeometry:
 
 # Largest ``N x (n_classes + 1)`` ring-count table kept (8 bytes each): 40x40 maps and below.
 COUNT_TABLE_MAX_ENTRIES = 2**21
+# Largest table of class ranks by integer squared distance (8 bytes each): maps up to about 1000 x 1000.
+RANK_TABLE_MAX_ENTRIES = 2**21
 # Non-zeros of cached sparse ring matrices per geometry (12 bytes each, about 100 MB).
 SPARSE_CACHE_MAX_NONZEROS = 2**23
+
+
+def ring_groups(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The distinct class intervals among ``[lo, hi)`` ``(B,)``, sorted, and
+    which one each message's is: ``(u_lo, u_hi, inverse)`` with
+    ``lo == u_lo[inverse]`` and ``hi == u_hi[inverse]`` (``np.unique`` of the
+    pairs, by a presence table over the small keys ``(lo, hi - lo)`` instead
+    of a sort where the keys are few)."""
+    lo, hi = np.asarray(lo, dtype=np.int64).reshape(-1), np.asarray(hi, dtype=np.int64).reshape(-1)
+    if len(lo) == 0:
+        return lo, hi, np.zeros(0, dtype=np.int64)
+    width = hi - lo
+    span, base = int(width.max()) + 1, int(lo.min())
+    keys = (lo - base) * span + width
+    bound = int(keys.max()) + 1
+    if bound <= 4 * len(keys) + 4096:
+        present = np.zeros(bound, dtype=bool)
+        present[keys] = True
+        uniq = np.flatnonzero(present)
+        inverse = (np.cumsum(present) - 1)[keys]
+    else:
+        uniq, inverse = np.unique(keys, return_inverse=True)
+    u_lo = uniq // span + base
+    return u_lo, u_lo + uniq % span, inverse.reshape(-1)
+
+
+def group_order(inverse: np.ndarray, groups: int) -> tuple[np.ndarray, np.ndarray]:
+    """Messages sorted by group, stably, and each group's start ``(groups + 1,)``
+    (a radix sort where the group index fits 16 bits)."""
+    inverse = np.asarray(inverse).reshape(-1)
+    keys = inverse.astype(np.uint16) if groups <= 2**16 else inverse
+    order = np.argsort(keys, kind="stable")
+    starts = np.zeros(groups + 1, dtype=np.int64)
+    np.cumsum(np.bincount(inverse, minlength=groups), out=starts[1:])
+    return order, starts
 
 
 def _interval_ring_counts(rows: int, cols: int, sq_lo: int, sq_hi: int) -> np.ndarray:
@@ -419,12 +493,9 @@ def _sparse_ring(q: np.ndarray, source: np.ndarray, geometry: RingGeometry, lo: 
     N = H * W
     flat = q.reshape(len(q), N)
     out = np.zeros((B, N))
-    keys = lo.astype(np.int64) * (len(geometry.class_distance) + 1) + hi
-    order = np.argsort(keys, kind="stable")
-    uniq, starts = np.unique(keys[order], return_index=True)
-    ends = np.r_[starts[1:], B]
-    for key, a, b in zip(uniq, starts, ends):
-        c0, c1 = divmod(int(key), len(geometry.class_distance) + 1)
+    u_lo, u_hi, inverse = ring_groups(lo, hi)
+    order, starts = group_order(inverse, len(u_lo))
+    for c0, c1, a, b in zip(u_lo.tolist(), u_hi.tolist(), starts[:-1].tolist(), starts[1:].tolist()):
         if c1 <= c0:
             continue
         idx = order[a:b]
