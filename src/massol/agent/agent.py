@@ -204,17 +204,17 @@ class Agent:
         factors = steps.ring_factors(q, d, self.ranging, self.geometry, self.ring_method)
         prior = np.array([self.trust.get(s, self.trust_prior) for s in senders])
         tile = np.broadcast_to(self._belief.sum(axis=-1), factors.message.shape)
-        trusted = steps.trusted_ring(factors, tile, prior)
+        trusted = steps.trusted_ring(factors, tile, prior, scale=True)
         for s, v in zip(senders, trusted.trust):
             if s is not None:
                 self.trust[s] = float(v)
         product = np.ones(factors.message.shape[1:])
-        for ring in steps.scaled(trusted.message):  # in arrival order, as the simulator multiplies them
+        for ring in trusted.message:  # in arrival order, as the simulator multiplies them
             product = product * ring
         res = steps.fuse_rings(self._belief, product, self.on_conflict)
         self._belief = res.posterior
         self.conflicts += int(res.conflict)
-        for key, factor in zip(keys, steps.scaled(trusted.range)):
+        for key, factor in zip(keys, trusted.range):
             self._ranges.pop(key, None)
             self._ranges[key] = factor
 

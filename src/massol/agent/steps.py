@@ -223,7 +223,7 @@ class TrustedRing(NamedTuple):
     trust: np.ndarray
 
 
-def trusted_ring(factors: RingFactors, tile_belief: np.ndarray, trust: np.ndarray) -> TrustedRing:
+def trusted_ring(factors: RingFactors, tile_belief: np.ndarray, trust: np.ndarray, scale: bool = False) -> TrustedRing:
     """:func:`trusted_evidence` for a whole ring: a sender is honest (its
     message and its range follow the model) with probability ``trust``;
     otherwise its ring says nothing (both factors one).
@@ -234,15 +234,28 @@ def trusted_ring(factors: RingFactors, tile_belief: np.ndarray, trust: np.ndarra
     missing what the listener sees (noise beyond the model) lose their say
     as a liar's messages do.  ``factors`` from :func:`ring_factors`,
     ``tile_belief`` ``(B, H, W)``, ``trust`` ``(B,)``.
+
+    With ``scale`` the mixtures come divided by their peaks, as
+    :func:`fuse_rings` and :func:`position_belief` take them (:func:`scaled`
+    of each, to round-off): the peak of ``trust * l + (1 - trust)`` is
+    ``trust * max(l) + (1 - trust)``, so each mixture is one multiply-add
+    pass over the messages.
     """
     agreement = np.einsum("bij,bij,bij->b", tile_belief, factors.message, factors.range)
     posterior = trust * agreement / (trust * agreement + (1.0 - trust))
-    t = trust[:, None, None]
-    message = factors.message * t
-    message += 1.0 - t
-    ring_range = factors.range * t
-    ring_range += 1.0 - t
-    return TrustedRing(message, ring_range, posterior)
+    return TrustedRing(_mixture(factors.message, trust, scale), _mixture(factors.range, trust, scale), posterior)
+
+
+def _mixture(factor: np.ndarray, trust: np.ndarray, scale: bool) -> np.ndarray:
+    """``trust * factor + (1 - trust)`` ``(B, H, W)``, divided by its peak when ``scale``."""
+    weight, rest = trust, 1.0 - trust
+    if scale:
+        peak = trust * factor.reshape(len(factor), -1).max(axis=1) + rest
+        peak = np.where(peak > 0, peak, 1.0)
+        weight, rest = weight / peak, rest / peak
+    out = factor * weight[:, None, None]
+    out += rest[:, None, None]
+    return out
 
 
 def forget_trust(trust: np.ndarray, prior: float, forgetting: float) -> np.ndarray:

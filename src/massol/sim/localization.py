@@ -86,13 +86,13 @@ def run_batched(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str
             if len(rr):
                 factors = steps.ring_factors(q.reshape((R * K,) + q.shape[2:]), distances[rr, kk, hh], ranging,
                                              geometry, ring_method, source=rr * K + hh)
-                trusted = steps.trusted_ring(factors, belief.sum(axis=-1)[rr, kk], trust[rr, kk, hh])
+                trusted = steps.trusted_ring(factors, belief.sum(axis=-1)[rr, kk], trust[rr, kk, hh], scale=True)
                 trust[rr, kk, hh] = trusted.trust
                 listener = rr * K + kk  # sorted: np.nonzero walks (run, listener, sender) in order
-                ring_product = _product_per_listener(steps.scaled(trusted.message), listener, R * K)
+                ring_product = _product_per_listener(trusted.message, listener, R * K)
                 fused = steps.fuse_rings(belief, ring_product.reshape((R, K) + q.shape[2:]), sc.on_conflict)
                 belief, conflicts = fused.posterior, conflicts + int(fused.conflict.sum())
-                range_product = _product_per_listener(steps.scaled(trusted.range), listener, R * K)
+                range_product = _product_per_listener(trusted.range, listener, R * K)
                 estimate = steps.position_belief(belief, range_product.reshape((R, K) + q.shape[2:]))
             trust = steps.forget_trust(trust, sc.trust, sc.trust_forgetting)
         s = fl.state
