@@ -135,6 +135,21 @@ class MotionModel:
         return legal / legal.sum(axis=-1, keepdims=True)
 
     @cached_property
+    def _moved_index(self) -> tuple[np.ndarray, np.ndarray]:
+        """Where each state ``(r, c, h)`` (flat) reads its staying and its
+        advancing mass in the ``(H * W + 1) x 2D`` flat layout of the
+        nonholonomic prediction: ``(r, c)``'s column ``h``, and column ``D + h``
+        of the tile ``(r, c) - HEADING_STEPS[h]`` (the zero row past the map
+        when that tile is off it)."""
+        H, W, D = self.shape
+        r, c, h = np.meshgrid(np.arange(H), np.arange(W), np.arange(D), indexing="ij")
+        stay = (r * W + c) * 2 * D + h
+        r0, c0 = r - HEADING_STEPS[h % N_HEADINGS, 0], c - HEADING_STEPS[h % N_HEADINGS, 1]
+        inside = (r0 >= 0) & (r0 < H) & (c0 >= 0) & (c0 < W)
+        advance = np.where(inside, (r0 * W + c0) * 2 * D + D + h, H * W * 2 * D)
+        return stay.ravel(), advance.ravel()
+
+    @cached_property
     def _legal_flat(self) -> np.ndarray:
         return self.legal_table.reshape(-1, self.n_moves).astype(float)
 
@@ -230,15 +245,22 @@ def _apply_moves(scaled: np.ndarray, model: MotionModel, odometry: np.ndarray | 
             add_shifted(out, src * odometry[..., m, None, None, None], int(dr), int(dc))
         return np.moveaxis(out, -3, -1)
     if model.kind == "free":
-        # The 9 moves (stay + 8 neighbours) form a 3x3 box: two separable passes.
-        src = np.moveaxis(scaled, -1, -3)  # a view: (..., D, H, W)
-        rows = src.copy()
-        add_shifted(rows, src, 1, 0)
-        add_shifted(rows, src, -1, 0)
+        # The 9 moves (stay + 8 neighbours) form a 3x3 box: two separable
+        # passes, each shift one slice-add over the whole batch's grids laid
+        # end to end (D = 1): a row shift is a flat shift by W, a column shift
+        # a flat shift by 1, and the row or column that read across a grid's
+        # edge (another grid's or row's values) is put back as it was.  The
+        # same additions as shifting each (H, W) grid, so the same numbers.
+        flat = scaled.reshape(-1)
+        rows = flat.copy()
+        grids = rows.reshape(-1, H * W)
+        _add_flat_shifted(rows, flat, W, grids[:, :W])  # out[r] += a[r - 1]
+        _add_flat_shifted(rows, flat, -W, grids[:, -W:])  # out[r] += a[r + 1]
         out = rows.copy()
-        add_shifted(out, rows, 0, 1)
-        add_shifted(out, rows, 0, -1)
-        return np.moveaxis(out, -3, -1)
+        lines = out.reshape(-1, W)
+        _add_flat_shifted(out, rows, 1, lines[:, :1])  # out[c] += a[c - 1]
+        _add_flat_shifted(out, rows, -1, lines[:, -1:])  # out[c] += a[c + 1]
+        return out.reshape(scaled.shape)
     # Turning is a circular convolution along the heading axis; with per-batch
     # odometry weights it is one batched product with a (D, 2D) matrix whose
     # first D columns collect the staying moves and the last D the advancing.
@@ -248,16 +270,31 @@ def _apply_moves(scaled: np.ndarray, model: MotionModel, odometry: np.ndarray | 
         weight = 1.0 if odometry is None else odometry[..., m, None]
         mix[..., h, adv * D + (h + turn) % D] += weight
     lead = np.broadcast_shapes(scaled.shape[:-3], mix.shape[:-2])
-    moved = np.matmul(np.broadcast_to(scaled, lead + (H, W, D)).reshape(lead + (H * W, D)), mix)
-    moved = moved.reshape(lead + (H, W, 2 * D))
-    stay = np.ascontiguousarray(moved[..., :D])
-    advance = moved[..., D:]
-    out = np.moveaxis(stay, -1, -3)  # a view: (..., D, H, W)
-    adv_view = np.moveaxis(advance, -1, -3)
-    for h in range(D):
-        dr, dc = HEADING_STEPS[h]
-        add_shifted(out[..., h, :, :], adv_view[..., h, :, :], int(dr), int(dc))
-    return stay
+    # (..., H * W + 1, 2 D): the moved mass per tile, and a row of zeros that
+    # the advances from off the map read
+    moved = np.empty(lead + (H * W + 1, 2 * D))
+    moved[..., H * W, :] = 0.0
+    np.matmul(np.broadcast_to(scaled, lead + (H, W, D)).reshape(lead + (H * W, D)), mix, out=moved[..., :H * W, :])
+    # each state's staying mass plus the mass advancing into it along its
+    # heading: two gathers and one addition per state (the advance of heading
+    # h from tile (r, c) - HEADING_STEPS[h]), instead of a slice-add per heading
+    flat = moved.reshape(lead + (-1,))
+    stay_index, advance_index = model._moved_index
+    out = np.take(flat, stay_index, axis=-1)
+    out += np.take(flat, advance_index, axis=-1)
+    return out.reshape(lead + (H, W, D))
+
+
+def _add_flat_shifted(out: np.ndarray, a: np.ndarray, shift: int, edge: np.ndarray) -> None:
+    """In place: ``out[i] += a[i - shift]`` over flat arrays, except that
+    ``edge`` (a view into ``out``: the values that would read across a grid's
+    or a row's edge) keeps its values."""
+    kept = edge.copy()
+    if shift > 0:
+        out[shift:] += a[:-shift]
+    else:
+        out[:shift] += a[-shift:]
+    edge[...] = kept
 
 
 def dense_transition(model: MotionModel, odometry: np.ndarray | None = None) -> np.ndarray:
