@@ -249,6 +249,9 @@ def map_margin(belief: np.ndarray) -> np.ndarray:
     flat = belief.reshape(belief.shape[:-3] + (-1,))
     if flat.shape[-1] < 2:
         return np.ones(flat.shape[:-1])
-    n = flat.shape[-1]
-    top2 = np.partition(flat, n - 2, axis=-1)[..., n - 2:]  # (second best, best)
-    return top2[..., 1] - top2[..., 0]
+    # the best, then the best of the others (the best masked out): the same two
+    # entries a partition finds, in two passes instead of a selection
+    top = np.argmax(flat, axis=-1)[..., None]
+    best = np.take_along_axis(flat, top, axis=-1)[..., 0]
+    second = np.where(np.arange(flat.shape[-1]) == top, -np.inf, flat).max(axis=-1)
+    return best - second

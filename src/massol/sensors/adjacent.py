@@ -18,6 +18,8 @@ Every function here is sensor-agnostic and works on log-likelihoods.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from massol.core.grid import HEADING_STEPS, N_HEADINGS
@@ -28,9 +30,15 @@ SCHEDULES = ("descending", "constant")
 
 def adjacent_offsets(depth: int) -> np.ndarray:
     """``(8, 3 * depth, 2)`` tile offsets (d_row, d_col) of the adjacent tiles
-    seen at each heading, ordered by depth level then lateral (-1, 0, +1)."""
+    seen at each heading, ordered by depth level then lateral (-1, 0, +1)
+    (a read-only table, built once per depth)."""
     if not 0 <= depth <= MAX_ADJACENT_DEPTH:
         raise ValueError(f"adjacent depth must lie in 0..{MAX_ADJACENT_DEPTH}, got {depth}")
+    return _adjacent_offsets(int(depth))
+
+
+@lru_cache(maxsize=None)
+def _adjacent_offsets(depth: int) -> np.ndarray:
     out = np.zeros((N_HEADINGS, 3 * depth, 2), dtype=np.int64)
     for h in range(N_HEADINGS):
         j = 0
@@ -38,6 +46,7 @@ def adjacent_offsets(depth: int) -> np.ndarray:
             for lateral in (-1, 0, 1):
                 out[h, j] = HEADING_STEPS[(h + lateral) % N_HEADINGS] + (level - 1) * HEADING_STEPS[h]
                 j += 1
+    out.flags.writeable = False
     return out
 
 
@@ -145,7 +154,7 @@ def _combine_batch_last(log_maps: np.ndarray, seen: np.ndarray, log_neutral: np.
     padded = np.empty((n - 1, H + 2 * pad, W + 2 * pad, B))
     padded[:] = neutral_t[:, None, None, :]
     padded[:, pad:pad + H, pad:pad + W, :] = np.moveaxis(maps[:, 1:], 0, -1)
-    padded = np.where(seen_t[:, None, None, :], padded, 0.0)  # an unseen tile adds nothing
+    np.copyto(padded, 0.0, where=~seen_t[:, None, None, :])  # an unseen tile adds nothing
     out = np.empty((headings, H, W, B))
     out[:] = np.moveaxis(maps[:, 0], 0, -1)
     offsets = adjacent_offsets(depth)

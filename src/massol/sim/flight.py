@@ -147,7 +147,9 @@ class Flight:
         self.schedule = adjacent.depth_schedule(sc.steps, sc.adjacent_depth, sc.adjacent_schedule)
         self.tx = transmit_schedule(sc)
         K = sc.agents
-        self._streams = AgentStreams(sc.seed, self.run_ids, K, 1 + 3 * adjacent.MAX_ADJACENT_DEPTH, block=block)
+        # a flight shorter than a block draws only its own steps (the draws do not depend on the block)
+        self._streams = AgentStreams(sc.seed, self.run_ids, K, 1 + 3 * adjacent.MAX_ADJACENT_DEPTH,
+                                     block=max(1, min(block, sc.steps)))
         self._step, self._draws = -1, None
         r0, r1, c0, c1 = grid.inner_region(sc.rows, sc.cols, sc.inner)
         u = self._streams.start
