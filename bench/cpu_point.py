@@ -29,9 +29,13 @@ def main(argv=None) -> int:
     sweep = load_sweep(ROOT / "configs" / f"{name}.toml", {"runs": int(runs)})
     sc = [dataclasses.replace(s, steps=int(steps)) for _, s in sweep.points() if s.agents == int(agents)][-1]
     simulate_many([dataclasses.replace(sc, runs=4, steps=3)], workers=1)  # imports and caches outside the timing
+    import resource
+
+    f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     c0 = time.process_time()
     simulate_many([sc], workers=1)
-    print(f"{name} agents={agents} runs={runs} steps={steps}: {time.process_time() - c0:.3f} CPU s")
+    faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0
+    print(f"{name} agents={agents} runs={runs} steps={steps}: {time.process_time() - c0:.3f} CPU s, {faults} page faults")
     return 0
 
 

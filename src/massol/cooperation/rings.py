@@ -491,7 +491,7 @@ def _sparse_ring(q: np.ndarray, source: np.ndarray, geometry: RingGeometry, lo: 
     B = len(source)
     H, W = geometry.rows, geometry.cols
     N = H * W
-    flat = q.reshape(len(q), N)
+    flat_t = q.reshape(len(q), N).T  # (N, Bq) view: a group's messages are gathered as columns in one pass
     out = np.zeros((B, N))
     u_lo, u_hi, inverse = ring_groups(lo, hi)
     order, starts = group_order(inverse, len(u_lo))
@@ -500,7 +500,7 @@ def _sparse_ring(q: np.ndarray, source: np.ndarray, geometry: RingGeometry, lo: 
             continue
         idx = order[a:b]
         # (N, n) = ring (N, N) @ q^T (N, n); CSR rows sum their ring partners in index order
-        out[idx] = (geometry.ring_matrix(c0, c1) @ np.ascontiguousarray(flat[source[idx]].T)).T
+        out[idx] = (geometry.ring_matrix(c0, c1) @ flat_t[:, source[idx]]).T
     return out.reshape(B, H, W)
 
 
