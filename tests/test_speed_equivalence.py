@@ -97,6 +97,25 @@ def ref_map_margin(belief):
     return top2[..., 1] - top2[..., 0]
 
 
+def ref_map_state(belief, u=None, rtol=belief_filter.MAP_TIE_RTOL):
+    flat = belief.reshape(belief.shape[:-3] + (-1,))
+    top = np.argmax(flat, axis=-1)
+    peak = np.take_along_axis(flat, top[..., None], axis=-1)
+    ties = flat >= peak * (1.0 - rtol)
+    n_ties = ties.sum(axis=-1)
+    if u is None:
+        return np.argmax(ties, axis=-1)
+    tied = n_ties > 1
+    if not tied.any():
+        return top
+    rank = np.cumsum(ties[tied], axis=-1)
+    pick = np.minimum((np.broadcast_to(np.asarray(u), tied.shape)[tied] * n_ties[tied]).astype(np.int64),
+                      n_ties[tied] - 1)
+    out = top.copy()
+    out[tied] = np.argmax(rank > pick[..., None], axis=-1)
+    return out
+
+
 def ref_apply_moves(scaled, model, odometry):
     H, W, D = model.shape
     if model.kind == "free" and odometry is not None:
@@ -138,7 +157,7 @@ def reference(monkeypatch):
     monkeypatch.setattr(steps, "ring_factors", ref_ring_factors)
     monkeypatch.setattr(steps, "trusted_ring", ref_trusted_ring)
     monkeypatch.setattr(localization, "_product_per_listener", ref_product_per_listener)
-    monkeypatch.setattr(metrics, "map_margin", ref_map_margin)
+    monkeypatch.setattr(metrics, "map_state_and_margin", lambda b, u=None: (ref_map_state(b, u), ref_map_margin(b)))
     monkeypatch.setattr(motion, "_apply_moves", ref_apply_moves)
     monkeypatch.setattr(RingGeometry, "ring_bounds", ref_ring_bounds)
     monkeypatch.setattr(RingGeometry, "class_rank", lambda self, x, side: pytest.fail("fast path used"))
@@ -228,13 +247,19 @@ def test_product_per_listener_is_the_product_over_senders():
                                       ref_product_per_listener(factors, listener, 6))
 
 
-def test_map_margin_is_the_partition_margin():
+def test_map_state_and_margin_are_the_partition_and_tie_ranking_decoding():
     rng = np.random.default_rng(6)
-    for shape in ((5, 3, 2, 2, 1), (40, 4, 10, 10, 8), (7, 1, 1, 2, 1)):
+    for shape in ((5, 3, 2, 2, 1), (40, 4, 10, 10, 8), (7, 1, 1, 2, 1), (4, 1, 1, 1, 1)):
         b = rng.random(shape)
-        b[..., 0, 0, 0] = b.reshape(shape[:-3] + (-1,)).max(axis=-1)  # a tie at the top
+        b[1:3, ..., 0, 0, 0] = b[1:3].reshape((2,) + shape[1:-3] + (-1,)).max(axis=-1)  # a tie at the top
+        b[3:4, ..., 0, 0, 0] = b[3:4].reshape((1,) + shape[1:-3] + (-1,)).max(axis=-1) * (1 - 1e-12)  # within rtol
         b[0] = 1.0 / np.prod(shape[-3:])  # everything tied
+        u = rng.random(shape[:-3])
         assert np.array_equal(belief_filter.map_margin(b), ref_map_margin(b))
+        for uu in (None, u):
+            state, margin = belief_filter.map_state_and_margin(b, uu)
+            assert np.array_equal(state, ref_map_state(b, uu)) and np.array_equal(margin, ref_map_margin(b))
+            assert np.array_equal(belief_filter.map_state(b, uu), ref_map_state(b, uu))
 
 
 # ---- whole sweep points ---------------------------------------------------------------------------

@@ -147,7 +147,12 @@ def _bayes(belief: np.ndarray, likelihood: np.ndarray, shift: np.ndarray, log_li
     ``log L`` broadcastable to the belief (computed only when some batch
     element needs the log domain).
     """
-    product = belief * likelihood
+    if likelihood.shape[-1] == 1 < belief.shape[-1] and likelihood.shape[:-1] == belief.shape[:-1]:
+        # a likelihood over tiles: repeated over headings first (the same products;
+        # one contiguous product is faster than a broadcast over a short last axis)
+        product = belief * np.repeat(likelihood, belief.shape[-1], axis=-1)
+    else:
+        product = belief * likelihood
     total = product.sum(axis=STATE_AXES, keepdims=True)
     if not np.isfinite(total).all():
         raise ValueError("belief or likelihood contains NaN or infinite values")
@@ -206,23 +211,43 @@ def map_state(belief: np.ndarray, u: np.ndarray | None = None, rtol: float = MAP
     (uniformly among the tied states), or go to the lowest index when ``u``
     is None.
     """
+    return map_state_and_margin(belief, u, rtol)[0]
+
+
+def map_state_and_margin(belief: np.ndarray, u: np.ndarray | None = None,
+                         rtol: float = MAP_TIE_RTOL) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`map_state` and :func:`map_margin` of the same belief, sharing
+    the best state and the second best value: a belief has a tie exactly
+    where the second best lies within ``rtol`` of the best, so the tied
+    states are ranked only there."""
     flat = belief.reshape(belief.shape[:-3] + (-1,))
     top = np.argmax(flat, axis=-1)
     peak = np.take_along_axis(flat, top[..., None], axis=-1)
-    ties = flat >= peak * (1.0 - rtol)
-    n_ties = ties.sum(axis=-1)
+    if flat.shape[-1] < 2:
+        return top, np.ones(flat.shape[:-1])
+    second = _second_best(flat, top)
+    margin = peak[..., 0] - second
     if u is None:
-        return np.argmax(ties, axis=-1)
-    tied = n_ties > 1
+        ties = flat >= peak * (1.0 - rtol)
+        return np.argmax(ties, axis=-1), margin
+    tied = second >= peak[..., 0] * (1.0 - rtol)
     if not tied.any():  # the usual case: one state at the peak, nothing to break
-        return top
+        return top, margin
     # the ranks of the tied states, only where there is a tie
-    rank = np.cumsum(ties[tied], axis=-1)
-    pick = np.minimum((np.broadcast_to(np.asarray(u), tied.shape)[tied] * n_ties[tied]).astype(np.int64),
-                      n_ties[tied] - 1)
+    ties = flat[tied] >= peak[tied] * (1.0 - rtol)
+    n_ties = ties.sum(axis=-1)
+    rank = np.cumsum(ties, axis=-1)
+    pick = np.minimum((np.broadcast_to(np.asarray(u), tied.shape)[tied] * n_ties).astype(np.int64), n_ties - 1)
     out = top.copy()
     out[tied] = np.argmax(rank > pick[..., None], axis=-1)
-    return out
+    return out, margin
+
+
+def _second_best(flat: np.ndarray, top: np.ndarray) -> np.ndarray:
+    """The largest value of ``flat`` ``(..., S)`` other than at ``top`` ``(...)`` (the best)."""
+    others = flat.copy()
+    np.put_along_axis(others, top[..., None], -np.inf, axis=-1)
+    return others.max(axis=-1)
 
 
 def credible_tiles(belief: np.ndarray, mass: float = 0.9) -> np.ndarray:
@@ -249,9 +274,6 @@ def map_margin(belief: np.ndarray) -> np.ndarray:
     flat = belief.reshape(belief.shape[:-3] + (-1,))
     if flat.shape[-1] < 2:
         return np.ones(flat.shape[:-1])
-    # the best, then the best of the others (the best masked out): the same two
-    # entries a partition finds, in two passes instead of a selection
-    top = np.argmax(flat, axis=-1)[..., None]
-    best = np.take_along_axis(flat, top, axis=-1)[..., 0]
-    second = np.where(np.arange(flat.shape[-1]) == top, -np.inf, flat).max(axis=-1)
-    return best - second
+    # the best, then the best of the others: the same two entries a partition finds, in fewer passes
+    top = np.argmax(flat, axis=-1)
+    return np.take_along_axis(flat, top[..., None], axis=-1)[..., 0] - _second_best(flat, top)

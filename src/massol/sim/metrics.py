@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from massol.core import grid
-from massol.core.filter import map_margin, map_state
+from massol.core.filter import map_state_and_margin
 from massol.core.metrics import (CALIBRATION_BINS, CONFIDENT, calibration_bins, entropy_bits,
                                  expected_calibration_error, log_score_bits)
 
@@ -38,13 +38,12 @@ class LocalizationMetrics:
         MAP ties are broken by the uniforms ``u_tie`` ``(R, K)`` (lowest index when None)."""
         D, W = self.D, self.W
         flat = belief.reshape(belief.shape[:-3] + (-1,))
-        est = map_state(belief, u_tie)
+        est, margin = map_state_and_margin(belief, u_tie)
         est_tile, est_head = np.divmod(est, D)
         est_r, est_c = np.divmod(est_tile, W)
         tile_ok = (est_r == row) & (est_c == col)
         ok = tile_ok & (est_head == heading)
         dist = np.hypot(est_r - row, est_c - col) / self._dmax
-        margin = map_margin(belief)
         acc = self._acc
         acc["correct"] += ok
         acc["correct_tile"] += tile_ok
