@@ -151,10 +151,10 @@ def _combine_batch_last(log_maps: np.ndarray, seen: np.ndarray, log_neutral: np.
     maps = log_maps.reshape((B, n, H, W))
     seen_t = np.ascontiguousarray(np.broadcast_to(seen, lead + (n,)).reshape(B, n)[:, 1:].T)  # (n - 1, B)
     neutral_t = np.broadcast_to(log_neutral, lead + (n,)).reshape(B, n)[:, 1:].T
+    # the neutral value around the map, the observation maps inside; an unseen tile adds nothing
     padded = np.empty((n - 1, H + 2 * pad, W + 2 * pad, B))
-    padded[:] = neutral_t[:, None, None, :]
-    padded[:, pad:pad + H, pad:pad + W, :] = np.moveaxis(maps[:, 1:], 0, -1)
-    np.copyto(padded, 0.0, where=~seen_t[:, None, None, :])  # an unseen tile adds nothing
+    padded[:] = np.where(seen_t, neutral_t, 0.0)[:, None, None, :]
+    np.copyto(padded[:, pad:pad + H, pad:pad + W, :], np.moveaxis(maps[:, 1:], 0, -1), where=seen_t[:, None, None, :])
     out = np.empty((headings, H, W, B))
     out[:] = np.moveaxis(maps[:, 0], 0, -1)
     offsets = adjacent_offsets(depth)
