@@ -28,7 +28,7 @@ from typing import NamedTuple
 import numpy as np
 
 from massol.cooperation.ranging import Ranging
-from massol.cooperation.rings import RingGeometry
+from massol.cooperation.rings import RingGeometry, ring_groups
 from massol.core import motion as motion_model
 from massol.core.filter import update, update_linear
 
@@ -134,12 +134,22 @@ class RingFactors(NamedTuple):
 def ring_factors(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geometry: RingGeometry,
                  method: str = "auto", source: np.ndarray | None = None) -> RingFactors:
     """:func:`ring_evidence` and :func:`range_evidence` of the same messages,
-    sharing the empty-message ring ``w_u``."""
+    sharing the empty-message ring ``w_u``.
+
+    ``w_u`` and everything derived from it alone (the ratio's scale, the
+    floor, the range factor) depend on the measured range only through its
+    ring, so they are computed once per distinct ring of the batch and
+    gathered: ``message = w * ((1 - o) / w_u) + o`` (one where ``w_u`` is
+    zero) in two passes over the messages (the same value as
+    ``(1 - o) w / w_u + o`` to round-off)."""
     w = ranging.ring_weights(q, distance, geometry, method=method, source=source)
-    w_u = _empty_ring(distance, ranging, geometry, method)
+    w_u, inverse = _distinct_empty_rings(distance, ranging, geometry, method)  # (U, H, W), (B,)
     o = ranging.outlier
-    ratio = np.divide(w, w_u, out=np.ones_like(w), where=w_u > 1e-300)  # no ring: the range's factor says so
-    return RingFactors((1.0 - o) * ratio + o, _relative_to_mean(w_u, o))
+    on_ring = w_u > 1e-300  # no ring: the range's factor says so
+    scale = np.divide(1.0 - o, w_u, out=np.zeros_like(w_u), where=on_ring)
+    message = np.multiply(w, scale[inverse], out=w)
+    message += np.where(on_ring, o, 1.0)[inverse]
+    return RingFactors(message, _relative_to_mean(w_u, o)[inverse])
 
 
 def range_evidence(distance: np.ndarray, ranging: Ranging, geometry: RingGeometry,
@@ -160,7 +170,8 @@ def range_evidence(distance: np.ndarray, ranging: Ranging, geometry: RingGeometr
 
     ``distance`` ``(B,)`` measured ranges (tiles).
     """
-    return _relative_to_mean(_empty_ring(distance, ranging, geometry, method), ranging.outlier)
+    w_u, inverse = _distinct_empty_rings(distance, ranging, geometry, method)
+    return _relative_to_mean(w_u, ranging.outlier)[inverse]
 
 
 def _relative_to_mean(w_u: np.ndarray, outlier: float) -> np.ndarray:
@@ -169,17 +180,19 @@ def _relative_to_mean(w_u: np.ndarray, outlier: float) -> np.ndarray:
     return (1.0 - outlier) * w_u / np.where(mean > 1e-300, mean, 1.0) + outlier
 
 
-def _empty_ring(distance: np.ndarray, ranging: Ranging, geometry: RingGeometry, method: str) -> np.ndarray:
-    """``w_u`` ``(B, H, W)``: eq. 3.13's ring of a uniform ``q`` for each measured range."""
+def _distinct_empty_rings(distance: np.ndarray, ranging: Ranging, geometry: RingGeometry,
+                          method: str) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct rings of a uniform ``q`` among the measured ranges, ``(U, H, W)``,
+    and which of them each range's is, ``(B,)`` (``w_u = rings[inverse]``)."""
     H, W = geometry.rows, geometry.cols
+    distance = np.asarray(distance, dtype=float)
     if ranging.noise == "bounded":
         # an empty message's hard ring is the share of the map's tiles on it (exact counts, any map size)
-        lo, hi = geometry.ring_bounds(np.asarray(distance, dtype=float), ranging.epsilon)
-        return geometry.ring_counts(lo, hi) / (H * W)
-    ranges, inverse = np.unique(np.asarray(distance, dtype=float), return_inverse=True)
+        k_lo, k_hi, inverse = ring_groups(*geometry.ring_bounds(distance, ranging.epsilon))
+        return geometry.ring_counts(k_lo, k_hi) / (H * W), inverse
+    ranges, inverse = np.unique(distance, return_inverse=True)
     return ranging.ring_weights(np.full((1, H, W), 1.0 / (H * W)), ranges, geometry, method=method,
-                                source=np.zeros(len(ranges), dtype=np.int64))[inverse.reshape(-1)]
-
+                                source=np.zeros(len(ranges), dtype=np.int64)), inverse.reshape(-1)
 
 
 def trusted_evidence(evidence: np.ndarray, tile_belief: np.ndarray, trust: np.ndarray):
@@ -210,7 +223,7 @@ class TrustedRing(NamedTuple):
     trust: np.ndarray
 
 
-def trusted_ring(factors: RingFactors, tile_belief: np.ndarray, trust: np.ndarray) -> TrustedRing:
+def trusted_ring(factors: RingFactors, tile_belief: np.ndarray, trust: np.ndarray, scale: bool = False) -> TrustedRing:
     """:func:`trusted_evidence` for a whole ring: a sender is honest (its
     message and its range follow the model) with probability ``trust``;
     otherwise its ring says nothing (both factors one).
@@ -221,11 +234,28 @@ def trusted_ring(factors: RingFactors, tile_belief: np.ndarray, trust: np.ndarra
     missing what the listener sees (noise beyond the model) lose their say
     as a liar's messages do.  ``factors`` from :func:`ring_factors`,
     ``tile_belief`` ``(B, H, W)``, ``trust`` ``(B,)``.
+
+    With ``scale`` the mixtures come divided by their peaks, as
+    :func:`fuse_rings` and :func:`position_belief` take them (:func:`scaled`
+    of each, to round-off): the peak of ``trust * l + (1 - trust)`` is
+    ``trust * max(l) + (1 - trust)``, so each mixture is one multiply-add
+    pass over the messages.
     """
-    agreement = (tile_belief * factors.message * factors.range).sum(axis=(-2, -1))
+    agreement = np.einsum("bij,bij,bij->b", tile_belief, factors.message, factors.range)
     posterior = trust * agreement / (trust * agreement + (1.0 - trust))
-    t = trust[:, None, None]
-    return TrustedRing(t * factors.message + (1.0 - t), t * factors.range + (1.0 - t), posterior)
+    return TrustedRing(_mixture(factors.message, trust, scale), _mixture(factors.range, trust, scale), posterior)
+
+
+def _mixture(factor: np.ndarray, trust: np.ndarray, scale: bool) -> np.ndarray:
+    """``trust * factor + (1 - trust)`` ``(B, H, W)``, divided by its peak when ``scale``."""
+    weight, rest = trust, 1.0 - trust
+    if scale:
+        peak = trust * factor.reshape(len(factor), -1).max(axis=1) + rest
+        peak = np.where(peak > 0, peak, 1.0)
+        weight, rest = weight / peak, rest / peak
+    out = factor * weight[:, None, None]
+    out += rest[:, None, None]
+    return out
 
 
 def forget_trust(trust: np.ndarray, prior: float, forgetting: float) -> np.ndarray:
