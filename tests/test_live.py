@@ -433,3 +433,60 @@ def test_a_cancel_that_arrives_with_a_packet_is_not_swallowed():
         return await get_within(asyncio.Queue(), 0.01)
 
     assert asyncio.run(timed_out()) is None
+
+
+@pytest.mark.parametrize("policy,agents", [("cooperative", 3), ("landing", 1)])
+def test_a_guided_swarm_flies_the_guided_simulators_flight(tmp_path, policy, agents):
+    """Each agent process chooses its own moves (PLAN / COMMAND frames) from its own belief and the
+    messages it fused; the emulator flies them at the truth with the simulator's fallback.  With the
+    tie-break uniform of the flight's walk stream, the moves, and so every metric, are massol
+    simulate's with the same policy (to 1e-12); and they are not the random walk's."""
+    from massol.app.swarm import live_scenario, swarm
+    from massol.sim.harness import simulate
+
+    config = _scenario(tmp_path, agents, 16, "")
+    config.write_text(config.read_text().replace('[cooperation]', '[cooperation]\ndrop_rate = 0.3'))
+    res = swarm(str(config), agents, run=1, guidance=policy)
+    sc, _ = live_scenario(str(config), agents, guidance=policy)
+    assert sc.guidance == policy
+    sim = simulate(sc)
+    walk = simulate(live_scenario(str(config), agents)[0])
+    assert res["packets"]["rejected_total"] == 0
+    differs = False
+    for row in res["agents"]:
+        k = row["id"] - 1
+        assert row["alive"] and row["steps"] == 16
+        for name in ("fraction_correct", "distance_error", "heading_error", "entropy_remaining", "map_confidence"):
+            assert row[name] == pytest.approx(float(sim.per_agent[name][1, k]), abs=1e-12), name
+        differs |= abs(row["entropy_remaining"] - float(walk.per_agent["entropy_remaining"][1, k])) > 1e-9
+    assert differs
+    assert not _agent_processes(str(config))
+
+
+def test_plan_and_command_frames_are_validated():
+    assert wire.decode_plan(wire.encode_plan(0.25)) == 0.25
+    assert wire.decode_command(wire.encode_command(5), 6) == 5
+    for bad in (struct.pack(">d", 1.0), struct.pack(">d", float("nan")), struct.pack(">d", -0.1), b"\x00" * 7):
+        with pytest.raises(wire.WireError, match="payload"):
+            wire.decode_plan(bad)
+    for bad in (struct.pack(">h", 6), struct.pack(">h", -1), b"\x00"):
+        with pytest.raises(wire.WireError, match="payload"):
+            wire.decode_command(bad, 6)
+    with pytest.raises(ValueError):
+        wire.encode_plan(1.5)
+
+
+def test_a_walking_agent_refuses_a_plan_and_a_guided_one_answers_with_a_legal_move():
+    walker = LiveAgent(load_scenario(str(CH5), {"agents": 2}).base, 0, KEY)
+    with pytest.raises(wire.WireError, match="type"):
+        walker.plan(0, wire.encode_plan(0.5))
+    guided = LiveAgent(load_scenario(str(CH5), {"agents": 2, "guidance.policy": "information"}).base, 0, KEY)
+    frame = wire.parse_frame(KEY, guided.plan(0, wire.encode_plan(0.5)))
+    assert frame.kind == wire.COMMAND and 0 <= wire.decode_command(frame.payload, guided.world.model.n_moves) < 6
+
+
+def test_swarm_refuses_a_bad_guidance(capsys, tmp_path):
+    rc = main(["swarm", "--config", str(CH5), "--agents", "2", "--guidance", "greedy", "--json",
+               str(tmp_path / "x.json"), "--quiet"])
+    assert rc == 2 and "guidance.policy" in capsys.readouterr().err
+    assert not (tmp_path / "x.json").exists()

@@ -38,8 +38,10 @@ def parse_kills(items: list[str] | None, agents: int) -> dict[int, float]:
     return out
 
 
-def live_scenario(config: str, agents: int, steps: int | None = None, seed: int | None = None) -> tuple[Scenario, dict]:
-    """The single scenario point a swarm flies (``agents`` overrides the file's), and its config dict."""
+def live_scenario(config: str, agents: int, steps: int | None = None, seed: int | None = None,
+                  guidance: str | None = None) -> tuple[Scenario, dict]:
+    """The single scenario point a swarm flies (``agents`` overrides the file's, ``guidance``
+    its ``[guidance] policy``), and its config dict."""
     if agents < 1:
         raise ConfigError(f"--agents must be >= 1, got {agents}")
     overrides: dict[str, Any] = {"agents": agents}
@@ -47,6 +49,8 @@ def live_scenario(config: str, agents: int, steps: int | None = None, seed: int 
         overrides["steps"] = steps
     if seed is not None:
         overrides["seed"] = seed
+    if guidance is not None:
+        overrides["guidance.policy"] = guidance
     sweep = load_scenario(config, overrides)
     if sweep.axes:
         raise ConfigError(f"a swarm flies one scenario point, but the file sweeps {', '.join(sweep.axes)}; "
@@ -70,11 +74,11 @@ def write_json_atomic(path: Path, payload: dict) -> None:
 
 def swarm(config: str, agents: int, *, steps: int | None = None, seed: int | None = None, run: int = 0,
           inject: str | None = None, kill: list[str] | None = None, json_out: Path | None = None,
-          status: TextIO | None = None) -> dict:
+          status: TextIO | None = None, guidance: str | None = None) -> dict:
     """Fly a live swarm (:func:`massol.live.swarm.run_swarm`) and write its JSON document."""
     if run < 0:
         raise ConfigError(f"--run must be >= 0, got {run}")
-    sc, config_dict = live_scenario(config, agents, steps, seed)
+    sc, config_dict = live_scenario(config, agents, steps, seed, guidance)
     attacks = Attacks.parse(inject)
     kills = parse_kills(kill, sc.agents)
     result = run_swarm(sc, AgentCommand(str(resolve_config(config).resolve())), run=run, attacks=attacks,
@@ -88,14 +92,15 @@ def swarm(config: str, agents: int, *, steps: int | None = None, seed: int | Non
 
 
 def agent(config: str, agent_id: int, agents: int, emulator_port: int, radio_port: int, key_file: str, *,
-          steps: int | None = None, seed: int | None = None, run: int = 0, idle_timeout: float = 30.0) -> int:
+          steps: int | None = None, seed: int | None = None, run: int = 0, idle_timeout: float = 30.0,
+          guidance: str | None = None) -> int:
     """One live agent process (1-based ``agent_id``); returns the steps it flew."""
     if not idle_timeout > 0:
         raise ConfigError(f"--idle-timeout must be > 0 seconds, got {idle_timeout}")
     for name, port in (("--emulator", emulator_port), ("--radio", radio_port)):
         if not 1 <= port <= 65535:
             raise ConfigError(f"{name} must be a UDP port in 1..65535, got {port}")
-    sc, _ = live_scenario(config, agents, steps, seed)
+    sc, _ = live_scenario(config, agents, steps, seed, guidance)
     if not 1 <= agent_id <= sc.agents:
         raise ConfigError(f"--id must lie in 1..{sc.agents}, got {agent_id}")
     key = read_key(key_file)

@@ -268,7 +268,8 @@ def cmd_swarm(args) -> int:
     from massol.app.swarm import swarm
 
     res = swarm(args.config, args.agents, steps=args.steps, seed=args.seed, run=args.run, inject=args.inject,
-                kill=args.kill, json_out=_optional_path(args.json), status=None if args.quiet else sys.stderr)
+                kill=args.kill, json_out=_optional_path(args.json), status=None if args.quiet else sys.stderr,
+                guidance=args.guidance)
     if not args.quiet:
         p, s = res["packets"], res["survivors"]
         print(f"{s['count']} of {len(res['agents'])} agents finished all steps; fraction correct "
@@ -283,7 +284,7 @@ def cmd_agent(args) -> int:
     from massol.app.swarm import agent
 
     agent(args.config, args.id, args.agents, args.emulator, args.radio, args.key, steps=args.steps, seed=args.seed,
-          run=args.run, idle_timeout=args.idle_timeout)
+          run=args.run, idle_timeout=args.idle_timeout, guidance=args.guidance)
     return 0
 
 
@@ -434,6 +435,10 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--inject", help="attacks per delivery, e.g. forged:0.2,replay:0.2,garbage:0.1")
     sw.add_argument("--kill", action="append", metavar="ID@FRACTION",
                     help="SIGKILL agent ID (1-based) at this fraction of the flight; repeatable")
+    sw.add_argument("--guidance", metavar="POLICY",
+                    help="how the agents fly: random (the walk, drawn by the emulator), or information, cooperative "
+                         "or landing, each agent process choosing its own moves from its own belief "
+                         "(docs/guidance.md); overrides [guidance] policy")
     sw.add_argument("--json", help="write the results here")
     sw.add_argument("--quiet", action="store_true", help="no status lines")
     sw.set_defaults(func=cmd_swarm)
@@ -448,6 +453,7 @@ def build_parser() -> argparse.ArgumentParser:
     ag.add_argument("--emulator", type=int, required=True, help="UDP port of the emulator's control socket")
     ag.add_argument("--radio", type=int, required=True, help="UDP port of the emulated radio")
     ag.add_argument("--key", required=True, help="file holding the swarm's shared key (at least 16 bytes)")
+    ag.add_argument("--guidance", metavar="POLICY", help="the swarm's guidance policy (overrides [guidance] policy)")
     ag.add_argument("--idle-timeout", type=float, default=30.0, help="exit after this many silent seconds")
     ag.set_defaults(func=cmd_agent)
 

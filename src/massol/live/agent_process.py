@@ -13,6 +13,12 @@ range it measured).  Per step (see ``docs/wire.md``):
    update (eq. 3.14) and the agent reports its belief; whatever of step t
    comes later is dropped as stale.
 
+In a guided swarm (``[guidance] policy`` other than ``random``) each step starts with
+PLAN t: the agent chooses its next move from its own belief, map, motion model and
+the messages it fused at step t - 1 (:mod:`massol.agent.guidance`, the policy
+``massol simulate`` flies) and answers COMMAND t; the emulator flies that move at
+the truth (or the geofence's fallback where the truth forbids it).
+
 The agent never waits for a peer: only the emulator's clock (END) moves it
 on.  It exits on STOP, when the emulator is silent for ``idle_timeout``
 seconds, or when its parent process is gone.
@@ -26,10 +32,15 @@ import socket
 import struct
 from collections import defaultdict
 
+import numpy as np
+
 from massol.agent.agent import Agent
+from massol.agent.guidance import Heard
 from massol.errors import MassolError
 from massol.live import wire
 from massol.live.common import LOOPBACK, LiveWorld, get_within
+from massol.sensors import adjacent
+from massol.sim.flight import scenario_guidance
 from massol.sim.scenario import Scenario
 
 
@@ -71,7 +82,13 @@ class LiveAgent:
                            on_conflict=sc.on_conflict)
         peers = [k for k in range(sc.agents) if k != agent_id]
         self.radio_check = wire.Verifier(key, peers, wire.BROADCAST_TYPES)
-        self.control_check = wire.Verifier(key, [wire.EMULATOR_ID], (wire.STEP, wire.END, wire.STOP))
+        self.control_check = wire.Verifier(key, [wire.EMULATOR_ID], (wire.STEP, wire.END, wire.STOP, wire.PLAN))
+        # guidance: the scenario's policy, built as the simulator builds it (same sensor, same channel)
+        self.guidance = None if sc.guidance == "random" else scenario_guidance(sc, self.world.model,
+                                                                              self.world.runs.sensor())
+        self.schedule = adjacent.depth_schedule(sc.steps, sc.adjacent_depth, sc.adjacent_schedule)
+        self.heard: Heard | None = None  # tile distributions of the messages fused at the previous step
+        self.site = np.full((1, 1), -1)  # the landing guidance's committed site
         self.rejected: dict[str, int] = defaultdict(int)
         self.floor = 0  # the lowest step whose messages are still wanted
         self.buffer: dict[int, list] = defaultdict(list)
@@ -113,14 +130,37 @@ class LiveAgent:
         self.seq += 1
         return wire.encode_frame(self.key, kind, self.id, self.seq, t, body)
 
+    def plan(self, t: int, payload: bytes) -> bytes:
+        """PLAN t: the move of step t from this agent's belief (before the step's
+        prediction) and the messages it fused at step t - 1, as ``massol simulate``'s
+        policy chooses it (ties broken by the plan's uniform); returns the COMMAND frame."""
+        if self.guidance is None:
+            raise wire.WireError("type", "a plan in a swarm that flies the random walk")
+        u = np.full((1, 1), wire.decode_plan(payload))
+        belief = self.agent.belief[None, None]  # (R = 1, K = 1, H, W, D)
+        anything = np.ones((1, 1, self.world.model.n_moves), bool)  # the truth's geofence is the emulator's
+        depth = int(self.schedule[min(t, len(self.schedule) - 1)])
+        if hasattr(self.guidance, "choose_committed"):
+            move, self.site = self.guidance.choose_committed(anything, u, belief, depth=depth, heard=self.heard,
+                                                             step=t, committed=self.site)
+        else:
+            move = self.guidance.choose(anything, u, belief, depth=depth, heard=self.heard, step=t)
+        self.seq += 1
+        return wire.encode_frame(self.key, wire.COMMAND, self.id, self.seq, t, wire.encode_command(int(move[0, 0])))
+
     def end(self, t: int) -> bytes:
         """END t: fuse step t's messages (by sender) and return the REPORT frame."""
         messages = sorted(self.buffer.pop(t, []), key=lambda m: (m[0], m[1]))
         for old in [s for s in self.buffer if s < t]:
             self.rejected["stale"] += len(self.buffer.pop(old))
+        heard = {}
         for sender, _, message, distance in messages:
             self.agent.receive(message, distance, sender=sender)
+            heard.setdefault(sender, message)
         self.agent.fuse()
+        if self.guidance is not None:  # what the cooperative policy reads at the next plan
+            q = [self.agent.broadcast.tile_distribution(m) for _, m in sorted(heard.items())]
+            self.heard = Heard(np.stack(q)[None], np.ones((1, 1, len(q)), bool)) if q else None
         self.floor = t + 1
         self.seq += 1
         payload = wire.encode_report([m[1] for m in messages], self.rejected, self.agent.position_belief.reshape(-1))
@@ -163,7 +203,12 @@ async def run_agent(sc: Scenario, agent_id: int, key: bytes, emulator_port: int,
                 continue
             if frame.kind == wire.STOP:
                 return done
-            if frame.kind == wire.STEP:
+            if frame.kind == wire.PLAN:
+                try:
+                    control.sendto(live.plan(frame.step, frame.payload), emulator)
+                except wire.WireError as e:
+                    live.rejected[e.reason] += 1
+            elif frame.kind == wire.STEP:
                 radio.sendto(live.step(frame.step, frame.payload), air)
             elif frame.kind == wire.END:
                 _drain(radio, live)  # every delivery sent before END is in the socket by now (loopback)

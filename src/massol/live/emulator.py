@@ -31,7 +31,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from massol.agent.guidance import TIE_TOLERANCE, advancing_moves, choose_or_fall_back
 from massol.core.filter import map_state
+from massol.core.motion import MotionModel, sample_moves
 from massol.live import wire
 from massol.live.common import LOOPBACK, LiveWorld, get_within
 from massol.live.radio import Attacks, Radio, RadioConfig
@@ -41,6 +43,28 @@ from massol.sim.metrics import LocalizationMetrics
 from massol.sim.scenario import Scenario
 
 RADIO_STREAM = 9  # spawn key (run, 0, 9): the radio's impairments and attacks (not the flight's loss draws)
+
+
+class Commanded:
+    """The truth's side of a guided swarm: each agent flies the move it commanded
+    (``commands`` ``(K,)``, -1 for an agent that sent none: a dead one flies the
+    random walk); where the truth forbids it, the fallback of
+    :func:`massol.agent.guidance.choose_or_fall_back` (a uniform legal move,
+    an advancing one when there is one, from the same uniform), exactly as
+    the simulator's policies fall back."""
+
+    name = "commanded"
+
+    def __init__(self, model: MotionModel, agents: int):
+        self.model = model
+        self.commands = np.full(agents, -1, dtype=np.int64)
+
+    def choose(self, legal, u, belief=None, *, depth=0, heard=None, step=0):
+        legal = np.asarray(legal, bool)
+        cmd = self.commands  # (K,), broadcasting against the batch of one run (1, K)
+        score = np.where(np.arange(self.model.n_moves) == np.maximum(cmd, 0)[:, None], 0.0, np.inf)
+        moves = choose_or_fall_back(score, legal, u, TIE_TOLERANCE, advancing_moves(self.model))
+        return np.where(cmd >= 0, moves, sample_moves(legal, u))
 
 
 class _Queue(asyncio.DatagramProtocol):
@@ -73,7 +97,11 @@ class Emulator:
     def __init__(self, sc: Scenario, key: bytes, run: int = 0, attacks: Attacks | None = None,
                  broadcast_timeout: float = 5.0, report_timeout: float = 20.0):
         self.sc, self.key, self.run = sc, key, run
-        self.flight = Flight(sc, np.array([run]), block=1)
+        model = MotionModel(sc.rows, sc.cols, sc.motion, sc.moves)
+        # guided: every agent chooses its own move from its own belief (PLAN / COMMAND frames)
+        self.guided = sc.guidance != "random"
+        self.commanded = Commanded(model, sc.agents) if self.guided else None
+        self.flight = Flight(sc, np.array([run]), guidance=self.commanded, block=1)
         self.world = LiveWorld.build(sc, run, self.flight.model)
         self.radio_config = RadioConfig.of(sc)
         self.attacks = attacks or Attacks()
@@ -84,7 +112,7 @@ class Emulator:
         self.links = [AgentLink(k) for k in range(K)]
         H, W, D = self.world.model.shape
         self.metrics = [LocalizationMetrics(1, 1, sc.steps, H, W, D) for _ in range(K)]
-        self.control_check = wire.Verifier(key, range(K), (wire.HELLO, wire.REPORT))
+        self.control_check = wire.Verifier(key, range(K), (wire.HELLO, wire.REPORT, wire.COMMAND))
         self.air_check = wire.Verifier(key, range(K), wire.BROADCAST_TYPES)
         self.packets = Counter()
         self.injected = Counter()
@@ -174,6 +202,8 @@ class Emulator:
         """One lockstep step of the swarm (see the module docstring)."""
         fl, world, sc = self.flight, self.world, self.sc
         self.step = t
+        if self.guided:
+            await self._commands(t)
         moves = fl.move(t)
         reported = fl.odometry(moves, t)
         depth, tr, tc, on_map, u = fl.seen(t)
@@ -198,6 +228,37 @@ class Emulator:
         for link in live:
             self.control.sendto(self._frame(wire.END, t), link.control)
         await self._reports(t, live)
+
+    async def _commands(self, t: int) -> None:
+        """PLAN t to every live agent (the step's tie-break uniform, the flight's own
+        walk draw, which says nothing of the state), then its COMMAND t: the move it
+        chose from its own belief.  An agent that does not answer within the report
+        timeout is lost; it and every dead agent fly the random walk."""
+        live = self.alive_links()
+        u = self.flight.draws(t).walk[0]
+        self.commanded.commands[:] = -1
+        for link in live:
+            self.control.sendto(self._frame(wire.PLAN, t, wire.encode_plan(u[link.index])), link.control)
+        waiting = {link.index for link in live}
+        n_moves = self.world.model.n_moves
+
+        def validate(frame):
+            if frame.kind != wire.COMMAND or frame.step != t:
+                raise wire.WireError("stale", f"a {wire.TYPES[frame.kind]} frame of step {frame.step}")
+            return wire.decode_command(frame.payload, n_moves)
+
+        get = self._control(validate)
+        deadline = time.monotonic() + self.report_timeout
+        while waiting:
+            got = await get(deadline)
+            if got is None:
+                for k in waiting:
+                    self.mark_dead(k, killed=False)
+                return
+            frame, move, _ = got
+            if frame.sender in waiting:
+                waiting.discard(frame.sender)
+                self.commanded.commands[frame.sender] = move
 
     async def _air(self, t: int, live: list[AgentLink], hears: np.ndarray, ranges: np.ndarray) -> None:
         """Take every broadcast of step ``t`` and schedule its deliveries."""

@@ -37,14 +37,14 @@ class SwarmError(MassolError):
 
 @dataclass(frozen=True)
 class AgentCommand:
-    """How to start agent processes: the scenario file they read (with the swarm's steps, seed and run)."""
+    """How to start agent processes: the scenario file they read (with the swarm's steps, seed, run and guidance)."""
 
     config: str
 
     def argv(self, agent_id: int, agents: int, sc: Scenario, run: int, control: int, radio: int, key: Path) -> list[str]:
         return [sys.executable, "-m", "massol", "agent", "--config", self.config, "--id", str(agent_id + 1),
                 "--agents", str(agents), "--steps", str(sc.steps), "--seed", str(sc.seed), "--run", str(run),
-                "--emulator", str(control), "--radio", str(radio), "--key", str(key)]
+                "--guidance", sc.guidance, "--emulator", str(control), "--radio", str(radio), "--key", str(key)]
 
 
 class Status:

@@ -41,10 +41,12 @@ MAX_AGENTS = 255
 MIN_KEY_BYTES = 16
 
 # Frame types.  Emulator -> agent: STEP (the agent's camera and IMU of one
-# step), END (the step's radio window closed), STOP.  Agent -> emulator: HELLO,
-# REPORT.  Agent -> radio (over the air): SETS, RAW.
-STEP, END, STOP, HELLO, REPORT, SETS, RAW = 1, 2, 3, 16, 17, 32, 33
-TYPES = {STEP: "step", END: "end", STOP: "stop", HELLO: "hello", REPORT: "report", SETS: "sets", RAW: "raw"}
+# step), END (the step's radio window closed), STOP, PLAN (guided swarms: choose
+# the move of a step).  Agent -> emulator: HELLO, REPORT, COMMAND (the chosen
+# move).  Agent -> radio (over the air): SETS, RAW.
+STEP, END, STOP, PLAN, HELLO, REPORT, COMMAND, SETS, RAW = 1, 2, 3, 4, 16, 17, 18, 32, 33
+TYPES = {STEP: "step", END: "end", STOP: "stop", PLAN: "plan", HELLO: "hello", REPORT: "report",
+         COMMAND: "command", SETS: "sets", RAW: "raw"}
 BROADCAST_TYPES = (SETS, RAW)
 
 # Why a datagram was rejected, in the order the checks run.
@@ -308,6 +310,43 @@ def decode_step(payload: bytes, sets: int | None = None, views: int | None = Non
     if odo < -1 or (moves is not None and odo >= moves):
         raise WireError("payload", f"odometry report {odo} outside 0..{(moves or 1) - 1}")
     return (None if odo == -1 else odo), decode_observation(payload[2:], sets, views)
+
+
+def encode_plan(u: float) -> bytes:
+    """PLAN payload: the tie-break uniform of the step, float64 in [0, 1)."""
+    u = float(u)
+    if not 0.0 <= u < 1.0:
+        raise ValueError(f"a tie-break uniform must lie in [0, 1), got {u}")
+    return struct.pack(">d", u)
+
+
+def decode_plan(payload: bytes) -> float:
+    """The tie-break uniform of a PLAN payload; raises :class:`WireError` "payload"."""
+    if len(payload) != 8:
+        raise WireError("payload", f"plan of {len(payload)} bytes, expected 8")
+    (u,) = struct.unpack(">d", payload)
+    if not 0.0 <= u < 1.0:  # NaN fails too
+        raise WireError("payload", f"tie-break uniform {u} outside [0, 1)")
+    return u
+
+
+def encode_command(move: int) -> bytes:
+    """COMMAND payload: the body-frame move index the agent chose, i16."""
+    move = int(move)
+    if not 0 <= move < 2 ** 15:
+        raise ValueError(f"a commanded move must be a move index >= 0, got {move}")
+    return struct.pack(">h", move)
+
+
+def decode_command(payload: bytes, moves: int) -> int:
+    """The move index of a COMMAND payload, checked against the ``moves`` of the
+    motion model; raises :class:`WireError` "payload"."""
+    if len(payload) != 2:
+        raise WireError("payload", f"command of {len(payload)} bytes, expected 2")
+    (move,) = struct.unpack(">h", payload)
+    if not 0 <= move < moves:
+        raise WireError("payload", f"commanded move {move} outside 0..{moves - 1}")
+    return move
 
 
 def encode_report(accepted_ids, rejected: dict[str, int], belief: np.ndarray) -> bytes:

@@ -110,6 +110,15 @@ def landing_outcome(sc: Scenario, flight: "Flight", goodness: np.ndarray) -> dic
     }
 
 
+def scenario_guidance(sc: Scenario, model: motion.MotionModel, sensor) -> Guidance:
+    """The scenario's ``[guidance]`` policy for agents with motion model ``model`` and
+    sensor ``sensor`` (the simulator's truth and a live agent build it alike)."""
+    return guidance_policy(sc.guidance, model, sensor, temperature=sc.guidance_temperature,
+                           view_channel=sc.guidance_view_channel,
+                           goodness=map_goodness(sc, sensor) if sc.guidance == "landing" else None,
+                           threshold=sc.guidance_landing_threshold, steps=sc.steps)
+
+
 @dataclass
 class TrueState:
     """True positions ``(R, K)`` int: row, column, heading."""
@@ -133,10 +142,7 @@ class Flight:
         self.model = motion.MotionModel(sc.rows, sc.cols, sc.motion, sc.moves)
         # The scenario's policy (``sensor``: the agents' sensor, which the information policies need)
         if guidance is None:
-            guidance = guidance_policy(sc.guidance, self.model, sensor, temperature=sc.guidance_temperature,
-                                       view_channel=sc.guidance_view_channel,
-                                       goodness=map_goodness(sc, sensor) if sc.guidance == "landing" else None,
-                                       threshold=sc.guidance_landing_threshold, steps=sc.steps)
+            guidance = scenario_guidance(sc, self.model, sensor)
         self.guidance = guidance
         self.site = None  # (R, K) flat tile of each agent's committed landing site, -1: none yet
         self.ranging = truth_ranging(sc)
