@@ -26,14 +26,16 @@ MAX_FLY_RUNS = 10_000
 
 
 def fly_config(config: str | Path, agents: list[int] | None = None, runs: int | None = None,
-               steps: int | None = None, seed: int | None = None) -> FlyConfig:
-    """The scenario ``config`` (file or built-in name) with the command line's overrides."""
+               steps: int | None = None, seed: int | None = None, guidance: str | None = None) -> FlyConfig:
+    """The scenario ``config`` (file or built-in name) with the command line's overrides
+    (``guidance`` overrides ``[guidance] policy``)."""
     for name, v in (("--runs", runs), ("--steps", steps)):
         if v is not None and v < 1:
             raise ConfigError(f"{name} must be >= 1, got {v}")
     if seed is not None and seed < 0:
         raise ConfigError(f"--seed must be >= 0, got {seed}")
-    cfg = load_fly(config, {"agents": agents, "runs": runs, "steps": steps, "seed": seed})
+    cfg = load_fly(config, {"agents": agents, "runs": runs, "steps": steps, "seed": seed},
+                   {"policy": guidance} if guidance is not None else None)
     # A descent of a few minutes is hundreds of steps; far beyond that is a typo, and its tracks alone
     # (steps x agents x runs poses) would not fit in memory.
     for name, v, most in (("steps", cfg.steps, MAX_FLY_STEPS), ("runs", cfg.runs, MAX_FLY_RUNS)):

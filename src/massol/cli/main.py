@@ -307,7 +307,8 @@ def cmd_fly(args) -> int:
                                  (args.plot, (".png",), "--plot")):
         if path is not None:
             _out_path(path, suffixes, flag)
-    cfg = fly_config(args.config, _parse_agents(args.agents) if args.agents else None, args.runs, args.steps, args.seed)
+    cfg = fly_config(args.config, _parse_agents(args.agents) if args.agents else None, args.runs, args.steps, args.seed,
+                     args.guidance)
     res, _ = run_fly(cfg, json_out=args.json, gif=args.gif, geojson=args.geojson, plot=args.plot, quiet=args.quiet)
     if not args.quiet:
         print(f"{cfg.name}: {cfg.runs} runs x {cfg.steps} steps ({res.elapsed_s:.1f} s, mean ± standard error over runs)")
@@ -480,6 +481,10 @@ def build_parser() -> argparse.ArgumentParser:
     fl.add_argument("--runs", type=int)
     fl.add_argument("--steps", type=int)
     fl.add_argument("--seed", type=int)
+    fl.add_argument("--guidance", metavar="POLICY",
+                    help="how the parafoils fly: random (the unguided flight, default), information or cooperative "
+                         "(each agent steers to where it expects to learn most, docs/guidance.md); "
+                         "overrides [guidance] policy")
     fl.add_argument("--quiet", action="store_true", help="no progress bar or table")
     fl.add_argument("--json", required=True, help="write results here")
     fl.add_argument("--gif", help="animated GIF of run 1's largest team: camera frames beside beliefs and tracks")

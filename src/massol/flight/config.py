@@ -19,6 +19,8 @@ DESCRIPTORS = ("probs", "embedding")
 DISTANCES = ("euclidean", "hellinger", "cosine")
 LIKELIHOODS = ("inverse", "exponential")
 CALIBRATIONS = ("map_frames", "map_tiles")
+FLY_GUIDANCE = ("random", "information", "cooperative")  # no landing guidance in flight (docs/guidance.md)
+VIEW_CHANNELS = ("hard", "soft")
 
 
 @dataclass(frozen=True)
@@ -72,6 +74,11 @@ class FlyConfig:
     ranging_sd_m: float = 10.0
     drop_rate: float = 0.0
     outlier: float = 1e-3
+    # [guidance] (docs/guidance.md, fly_longmont): policy, how the planner reads a view, its temperature
+    guidance: str = "random"
+    guidance_view_channel: str = "soft"
+    guidance_temperature: float = 1.0
+    guidance_autopilot: bool = False
 
     @property
     def sink_rate_m_s(self) -> float:
@@ -95,22 +102,28 @@ _SECTIONS = {
     "sensing": ("descriptor", "distance", "likelihood", "heading_aware", "max_depth", "frame_weight", "frame_every",
                 "evidence_weight", "calibration", "calibration_frames"),
     "radio": ("ranging_sd_m", "drop_rate", "outlier"),
+    "guidance": ("policy", "view_channel", "temperature", "autopilot"),
 }
+# (section, key) -> FlyConfig field where the two differ
+_FIELDS = {("guidance", "policy"): "guidance", ("guidance", "view_channel"): "guidance_view_channel",
+           ("guidance", "temperature"): "guidance_temperature", ("guidance", "autopilot"): "guidance_autopilot"}
 _POSITIVE = {"runs", "steps", "rows", "cols", "dt_s", "airspeed_m_s", "glide_ratio", "start_altitude_m",
              "min_altitude_m", "fov_deg", "frame_px", "crop_px",
              "frame_every", "calibration_frames"}
 _NON_NEGATIVE = {"seed", "max_turn_rate_deg_s", "turn_noise_deg_s", "edge_margin_m", "roll_sd_deg", "pitch_sd_deg",
                  "yaw_sd_deg", "heading_sd_deg", "distance_sd", "ranging_sd_m"}
 _CHOICES = {"flight_image": FLIGHT_IMAGES, "descriptor": DESCRIPTORS, "distance": DISTANCES,
-            "likelihood": LIKELIHOODS, "calibration": CALIBRATIONS}
+            "likelihood": LIKELIHOODS, "calibration": CALIBRATIONS, "guidance": FLY_GUIDANCE,
+            "guidance_view_channel": VIEW_CHANNELS}
 
 
 def _key(section: str, key: str) -> str:
     return f"{section}.{key}" if section else key
 
 
-def _check(section: str, key: str, value: Any, default: Any) -> Any:
+def _check(section: str, key: str, value: Any, default: Any, field: str | None = None) -> Any:
     where = _key(section, key)
+    key = field or key
     if isinstance(default, bool):
         if not isinstance(value, bool):
             raise ConfigError(f"key {where!r} must be true or false, got {value!r}")
@@ -158,7 +171,8 @@ def parse_fly(raw: dict[str, Any]) -> FlyConfig:
                 if sub not in _SECTIONS[key]:
                     raise ConfigError(f"unknown key {key + '.' + sub!r} (section [{key}] has: "
                                       f"{', '.join(_SECTIONS[key])})")
-                values[sub] = _check(key, sub, v, getattr(defaults, sub))
+                name = _FIELDS.get((key, sub), sub)
+                values[name] = _check(key, sub, v, getattr(defaults, name), name)
         elif key in _SECTIONS[""]:
             values[key] = _check("", key, value, getattr(defaults, key))
         else:
@@ -179,6 +193,8 @@ def _check_together(cfg: FlyConfig) -> None:
         raise ConfigError(f"key 'sensing.frame_weight' must lie in (0, 1], got {cfg.frame_weight}")
     if not 0 < cfg.evidence_weight <= 1:
         raise ConfigError(f"key 'sensing.evidence_weight' must lie in (0, 1], got {cfg.evidence_weight}")
+    if not 0 < cfg.guidance_temperature <= 1:
+        raise ConfigError(f"key 'guidance.temperature' must lie in (0, 1], got {cfg.guidance_temperature}")
     if not 0 <= cfg.max_depth <= 3:
         raise ConfigError(f"key 'sensing.max_depth' must lie in 0..3, got {cfg.max_depth}")
     if not cfg.fov_deg < 170:
@@ -193,8 +209,10 @@ def _check_together(cfg: FlyConfig) -> None:
 BUILTIN = resources.files("massol") / "data" / "configs"
 
 
-def load_fly(name: str | Path, overrides: dict[str, Any] | None = None) -> FlyConfig:
-    """Read a fly scenario file or a built-in name (``fly_longmont``); ``overrides`` are top-level keys."""
+def load_fly(name: str | Path, overrides: dict[str, Any] | None = None,
+             guidance: dict[str, Any] | None = None) -> FlyConfig:
+    """Read a fly scenario file or a built-in name (``fly_longmont``); ``overrides`` are top-level keys,
+    ``guidance`` keys of ``[guidance]`` (checked as the file's)."""
     path = Path(name)
     if not path.exists():
         text = str(name)
@@ -204,4 +222,9 @@ def load_fly(name: str | Path, overrides: dict[str, Any] | None = None) -> FlyCo
         path = Path(str(builtin))
     raw = read_toml(path, "fly scenario file", "docs/fly.md")
     raw.update({k: v for k, v in (overrides or {}).items() if v is not None})
+    if guidance:
+        section = raw.get("guidance", {})
+        if not isinstance(section, dict):
+            raise ConfigError("key 'guidance' must be a [guidance] section")
+        raw["guidance"] = {**section, **guidance}
     return parse_fly(raw)

@@ -54,6 +54,7 @@ from massol.cooperation.ranging import GaussianRanging
 from massol.core.metrics import CONFIDENT, calibration_bins, expected_calibration_error, log_score_bits
 from massol.core.motion import MOVE_SETS, MotionModel
 from massol.flight.config import FlyConfig
+from massol.flight.guide import STREAM_GUIDANCE, TURN_STEP_DEG, Autopilot, choose_command, fly_policy, guided
 from massol.flight.render import FlightCamera
 from massol.flight.truth import GridOdometry, ParafoilFlight
 from massol.sensors.base import DescriptorObservation
@@ -177,6 +178,8 @@ class TeamTrace:
     correct: np.ndarray
     est_xy: np.ndarray  # (T, K, 2) MAP tile centres
     belief: list = field(default_factory=list)  # optional (T, K, H, W) tile beliefs
+    true_xy: np.ndarray | None = None  # (T, K, 2) guided flights: this team's own true track
+    moves: np.ndarray | None = None  # (T, K) guided flights: the commanded move of each decision (-1: none)
 
 
 @dataclass
@@ -272,20 +275,34 @@ def fly_views(cfg: FlyConfig, data: FlyData, run: int, keep_frames: int = 0, fra
             if keep:
                 v.frames.setdefault(t, np.zeros((K, frame_px, frame_px, 3), np.uint8))[k] = cv2.resize(
                     frame, (frame_px, frame_px), interpolation=cv2.INTER_AREA)
-            centres, h = cam.body_offsets(pose.heading[k])
             if not look:
                 continue
-            depth = cam.depth(centres, pose.altitude[k], pose.roll[k], pose.pitch[k]) if moves[k] >= 0 else 0
-            n = 1 + 3 * depth
-            rr, cc = r0[k] + cam.offsets[h, :n, 0], c0[k] + cam.offsets[h, :n, 1]
-            seen = (rr >= 0) & (rr < cfg.rows) & (cc >= 0) & (cc < cfg.cols)
-            seen[0] = True  # the own tile's view always counts (the parafoil stays over the map)
+            n, seen, weight, crops = look_at(cfg, cam, frame, pose, k, int(moves[k]), int(since[k]), r0[k], c0[k])
             v.observed[t, k], v.start[t, k], v.count[t, k] = True, len(v.crops), n
             v.seen[t, k, :n] = seen
-            v.weight[t, k] = cfg.evidence_weight * (1.0 if moves[k] >= 0 else min(1.0, cfg.frame_weight * since[k]))
-            v.crops.extend(cam.crops(frame, centres[:n], pose.altitude[k], pose.roll[k], pose.pitch[k]))
+            v.weight[t, k] = weight
+            v.crops.extend(crops)
             since[k] = 0
     return v
+
+
+def look_at(cfg: FlyConfig, cam: FlightCamera, frame: np.ndarray, pose, k: int, move: int, since: int,
+            r0: int, c0: int) -> tuple[int, np.ndarray, float, list]:
+    """Parafoil ``k``'s observation of ``frame`` at ``pose``: ``(n, seen (n,), weight, crops)``.
+
+    On a grid-move step (``move`` >= 0) its own tile and the tiles ahead the footprint holds (the
+    depth), at full weight; between moves its own tile only, at ``frame_weight`` times the
+    ``since`` steps since its last observation; every weight times ``evidence_weight`` (see
+    :func:`fly_views`).  ``(r0, c0)`` is the tile under it; ``seen`` marks crops of tiles on the map.
+    """
+    centres, h = cam.body_offsets(pose.heading[k])
+    depth = cam.depth(centres, pose.altitude[k], pose.roll[k], pose.pitch[k]) if move >= 0 else 0
+    n = 1 + 3 * depth
+    rr, cc = r0 + cam.offsets[h, :n, 0], c0 + cam.offsets[h, :n, 1]
+    seen = (rr >= 0) & (rr < cfg.rows) & (cc >= 0) & (cc < cfg.cols)
+    seen[0] = True  # the own tile's view always counts (the parafoil stays over the map)
+    weight = cfg.evidence_weight * (1.0 if move >= 0 else min(1.0, cfg.frame_weight * since))
+    return n, seen, weight, cam.crops(frame, centres[:n], pose.altitude[k], pose.roll[k], pose.pitch[k])
 
 
 def _descriptors(cfg: FlyConfig, classifier, crops: list) -> np.ndarray:
@@ -376,54 +393,198 @@ def fly_run(cfg: FlyConfig, data: FlyData, run: int, sensor: LiveDescriptorSenso
         rec[n] = TeamTrace(np.zeros((T, m)), np.zeros((T, m), bool), np.zeros((T, m)), np.zeros((T, m)),
                            np.zeros((T, m), bool), np.zeros((T, m, 2)))
     for t in range(T):
-        moves = views.moves[t]
-        x, y = views.true_xy[t, :, 0], views.true_xy[t, :, 1]
-        altitude = views.altitude[t]
         for n_team in teams:
-            team = agents[n_team]  # agent i flies parafoil i
-            for k, agent in enumerate(team):
-                if moves[k] >= 0:
-                    agent.predict(int(moves[k]))
-                if views.observed[t, k]:
-                    agent.observe(FrameEvidence(log_lik[t, k], float(views.weight[t, k])))
-            for group in groups[n_team]:
-                for h_ in group:
-                    if moves[h_] < 0 or n_team == 1:
-                        continue
-                    msg = team[h_].message()
-                    for k in group:
-                        if k == h_:
-                            continue
-                        u = radio[k].random(2)
-                        if u[0] < cfg.drop_rate:
-                            continue
-                        dz = altitude[k] - altitude[h_]
-                        d3 = np.sqrt((x[k] - x[h_]) ** 2 + (y[k] - y[h_]) ** 2 + dz ** 2)
-                        measured = d3 + cfg.ranging_sd_m * _normal(u[1])  # RF ranging between true 3-D positions
-                        horizontal = np.sqrt(max(measured ** 2 - dz ** 2, 0.0))  # section 5.7: known altitudes
-                        team[k].receive(msg, horizontal / tile_m, sender=h_)
-            tr = rec[n_team]
-            for k, agent in enumerate(team):
-                est = agent.estimate()
-                r0, c0 = views.tile[t, k]
-                h = views.heading_state[t, k]
-                ex, ey = left + (est.col + 0.5) * tile_m, top - (est.row + 0.5) * tile_m
-                tr.est_xy[t, k] = ex, ey
-                tr.error_m[t, k] = np.hypot(ex - x[k], ey - y[k])
-                tr.within[t, k] = (est.row, est.col) == (r0, c0)
-                b = agent.position_belief  # what est reads (the range factors of this step)
-                inside = 0 <= r0 < cfg.rows and 0 <= c0 < cfg.cols
-                tr.p_true[t, k] = b[r0, c0, h] if inside else 0.0
-                tr.p_map[t, k] = est.probability
-                tr.correct[t, k] = tr.within[t, k] and est.heading == h
-                if keep_beliefs:
-                    tr.belief.append(b.sum(axis=-1).copy())
+            team_step(cfg, t, agents[n_team], groups[n_team], views, log_lik[t], radio, tile_m, (left, top),
+                      rec[n_team], keep_beliefs)
         if progress is not None:
             progress(1)
     for tr in rec.values():
         if keep_beliefs:
             tr.belief = np.array(tr.belief).reshape(T, -1, cfg.rows, cfg.cols)
     return RunTrace(views.true_xy, views.altitude, rec, views.distinct_view_fraction, views.frames)
+
+
+def team_step(cfg: FlyConfig, t: int, team: list, groups: list, views: FlightViews, log_lik_t: np.ndarray,
+              radio: list, tile_m: float, origin: tuple[float, float], tr: TeamTrace, keep_beliefs: bool,
+              heard: list | None = None) -> None:
+    """Step ``t`` of one team's estimators (agent ``i`` flies parafoil ``i`` of ``views``): predict
+    with the grid move, observe the frame's evidence ``log_lik_t`` ``(K, H, W, D)``, broadcast on
+    move steps to the group's mates over the radio (``radio``: each listener's generator), estimate,
+    and record into ``tr``.  ``heard`` (one dict per agent) collects the latest message heard from
+    each sender, for the cooperative guidance."""
+    moves = views.moves[t]
+    x, y = views.true_xy[t, :, 0], views.true_xy[t, :, 1]
+    altitude = views.altitude[t]
+    left, top = origin
+    for k, agent in enumerate(team):
+        if moves[k] >= 0:
+            agent.predict(int(moves[k]))
+        if views.observed[t, k]:
+            agent.observe(FrameEvidence(log_lik_t[k], float(views.weight[t, k])))
+    for group in groups:
+        for h_ in group:
+            if moves[h_] < 0 or len(group) == 1:
+                continue
+            msg = team[h_].message()
+            for k in group:
+                if k == h_:
+                    continue
+                u = radio[k].random(2)
+                if u[0] < cfg.drop_rate:
+                    continue
+                dz = altitude[k] - altitude[h_]
+                d3 = np.sqrt((x[k] - x[h_]) ** 2 + (y[k] - y[h_]) ** 2 + dz ** 2)
+                measured = d3 + cfg.ranging_sd_m * _normal(u[1])  # RF ranging between true 3-D positions
+                horizontal = np.sqrt(max(measured ** 2 - dz ** 2, 0.0))  # section 5.7: known altitudes
+                team[k].receive(msg, horizontal / tile_m, sender=h_)
+                if heard is not None:
+                    heard[k][h_] = msg
+    for k, agent in enumerate(team):
+        est = agent.estimate()
+        r0, c0 = views.tile[t, k]
+        h = views.heading_state[t, k]
+        ex, ey = left + (est.col + 0.5) * tile_m, top - (est.row + 0.5) * tile_m
+        tr.est_xy[t, k] = ex, ey
+        tr.error_m[t, k] = np.hypot(ex - x[k], ey - y[k])
+        tr.within[t, k] = (est.row, est.col) == (r0, c0)
+        b = agent.position_belief  # what est reads (the range factors of this step)
+        inside = 0 <= r0 < cfg.rows and 0 <= c0 < cfg.cols
+        tr.p_true[t, k] = b[r0, c0, h] if inside else 0.0
+        tr.p_map[t, k] = est.probability
+        tr.correct[t, k] = tr.within[t, k] and est.heading == h
+        if keep_beliefs:
+            tr.belief.append(b.sum(axis=-1).copy())
+
+
+class _StepViews:
+    """One step's observations of every guided parafoil, in the layout :func:`frame_log_likelihoods` reads."""
+
+    def __init__(self, count, start, seen):
+        self.observed = (np.asarray(count) > 0)[None]
+        self.count, self.start, self.seen = np.asarray(count)[None], np.asarray(start)[None], np.asarray(seen)[None]
+
+
+def fly_run_guided(cfg: FlyConfig, data: FlyData, run: int, sensor: LiveDescriptorSensor, keep_frames: int = 0,
+                   keep_beliefs: bool = False, progress: Callable[[int], None] | None = None,
+                   frame_px: int = 160) -> RunTrace:
+    """Run ``run`` with guided parafoils (:mod:`massol.flight.guide`; ``[guidance] policy``).
+
+    Where a parafoil flies now depends on its team's estimates, so each team size flies its own
+    parafoils (the same starts: parafoil ``k`` has the same generators in every team size), and a
+    step's crops are classified as they come.  Per step: every agent whose dead reckoning reported
+    a tile flown (and every agent at the start) chooses its next command from its belief; the
+    parafoils fly their autopilot's turn rates; the cameras look (:func:`look_at`); the crops are
+    classified and matched; each team filters (:func:`team_step`).  The returned trace's
+    ``true_xy``, ``altitude`` and ``frames`` are the largest team's; each team's own track is in
+    its ``TeamTrace.true_xy``.
+    """
+    import cv2
+
+    teams = sorted(set(cfg.agents))
+    K, T = max(teams), cfg.steps
+    cam = FlightCamera(data.flight_rgb, data.flight_bounds, cfg.rows, cfg.cols, cfg.fov_deg, cfg.frame_px,
+                       cfg.crop_px, cfg.max_depth)
+    motion = MotionModel(cfg.rows, cfg.cols, "nonholonomic", MOVES)
+    policy = fly_policy(cfg, sensor, motion)
+    advance_m = cam.tile_m * (1 + np.sqrt(2)) / 2
+    rate = min(cfg.max_turn_rate_deg_s, TURN_STEP_DEG * cfg.airspeed_m_s / advance_m)
+    tile_m = ((data.flight_bounds[2] - data.flight_bounds[0]) / cfg.cols
+              + (data.flight_bounds[3] - data.flight_bounds[1]) / cfg.rows) / 2
+    origin = (data.flight_bounds[0], data.flight_bounds[3])
+    ranging = GaussianRanging(float(np.sqrt((cfg.ranging_sd_m / tile_m) ** 2 + 1 / 6)), cfg.outlier)
+    frame_sensor = FrameSensor(cfg.rows, cfg.cols)
+    n_all = 1 + 3 * cfg.max_depth
+    side: dict[int, dict] = {}
+    for n in teams:
+        m = n * (K // n)
+        side[n] = {
+            "flight": ParafoilFlight(cfg, data.flight_bounds, [_rng(cfg.seed, run, k, STREAM_FLIGHT) for k in range(m)]),
+            "odo": GridOdometry(m, MOVES, advance_m), "pilot": Autopilot(m, rate, cfg.dt_s),
+            "radio": [_rng(cfg.seed, run, k, STREAM_RADIO) for k in range(m)],
+            "tie": [_rng(cfg.seed, run, k, STREAM_GUIDANCE) for k in range(m)],
+            "agents": [Agent(motion, frame_sensor, RawBroadcast(), ranging, odometry_accuracy=cfg.odometry_accuracy)
+                       for _ in range(m)],
+            "groups": [list(range(g * n, (g + 1) * n)) for g in range(K // n)],
+            "heard": [{} for _ in range(m)], "since": np.zeros(m, np.int64), "depth": np.full(m, cfg.max_depth),
+            "decide": np.ones(m, bool),
+            "views": FlightViews(np.zeros((T, m, 2)), np.zeros((T, m)), np.full((T, m), -1),
+                                 np.zeros((T, m, 2), np.int64), np.zeros((T, m), np.int64), np.zeros((T, m), bool),
+                                 np.zeros((T, m), np.int64), np.zeros((T, m), np.int64), np.zeros((T, m, n_all), bool),
+                                 np.zeros((T, m)), [], {}),
+            "trace": TeamTrace(np.zeros((T, m)), np.zeros((T, m), bool), np.zeros((T, m)), np.zeros((T, m)),
+                               np.zeros((T, m), bool), np.zeros((T, m, 2)), moves=np.full((T, m), -1)),
+        }
+    hashes: list[bytes] = []
+    for t in range(T):
+        crops, count, start, seen = [], [], [], []
+        for n in teams:
+            sd, v = side[n], side[n]["views"]
+            for k in np.flatnonzero(sd["decide"]):  # 1. choose from the belief after step t - 1
+                agent = sd["agents"][k]
+                q = [agent.broadcast.tile_distribution(msg) for _, msg in sorted(sd["heard"][k].items())]
+                move = choose_command(policy, motion, agent.belief, float(sd["tie"][k].random()),
+                                      int(sd["depth"][k]), q)
+                sd["heard"][k] = {}
+                sd["pilot"].command(k, MOVES[move][0])
+                sd["trace"].moves[t, k] = move
+            odo = sd["flight"].step(sd["pilot"].turn_rate())  # 2. fly the commands
+            sd["pilot"].flown(odo.turn_deg)
+            moves = sd["odo"].report(odo)
+            sd["decide"] = np.array([mv >= 0 and MOVES[mv][1] == 1 for mv in moves])
+            pose = sd["flight"].pose
+            v.moves[t] = moves
+            v.true_xy[t] = np.stack([pose.x, pose.y], axis=1)
+            v.altitude[t] = pose.altitude
+            r0, c0 = cam.tile_of(pose.x, pose.y)
+            v.tile[t] = np.stack([r0, c0], axis=1)
+            v.heading_state[t] = np.round(pose.heading / 45.0).astype(np.int64) % 8
+            sd["since"] += 1
+            keep = n == K and bool(keep_frames) and (t % keep_frames == 0 or t == T - 1)
+            for k in range(len(moves)):  # 3. the cameras
+                look = moves[k] >= 0 or sd["since"][k] >= cfg.frame_every
+                if not (look or keep):
+                    count.append(0), start.append(0), seen.append(np.zeros(n_all, bool))
+                    continue
+                frame = cam.render(pose.x[k], pose.y[k], pose.altitude[k], pose.roll[k], pose.pitch[k], pose.yaw[k])
+                if keep:
+                    v.frames.setdefault(t, np.zeros((len(moves), frame_px, frame_px, 3), np.uint8))[k] = cv2.resize(
+                        frame, (frame_px, frame_px), interpolation=cv2.INTER_AREA)
+                if not look:
+                    count.append(0), start.append(0), seen.append(np.zeros(n_all, bool))
+                    continue
+                n_k, seen_k, weight, crops_k = look_at(cfg, cam, frame, pose, k, int(moves[k]), int(sd["since"][k]),
+                                                       r0[k], c0[k])
+                v.observed[t, k], v.count[t, k], v.weight[t, k] = True, n_k, weight
+                v.seen[t, k, :n_k] = seen_k
+                if moves[k] >= 0:
+                    sd["depth"][k] = (n_k - 1) // 3  # the footprint it last saw ahead (known to the agent)
+                hashes.extend(hashlib.blake2b(crops_k[j].tobytes(), digest_size=16).digest()
+                              for j in np.flatnonzero(seen_k))
+                start.append(len(crops)), count.append(n_k)
+                seen.append(np.pad(seen_k, (0, n_all - n_k)))
+                crops.extend(crops_k)
+                sd["since"][k] = 0
+        # 4. classify and match this step's crops of every parafoil at once
+        desc = _descriptors(cfg, data.classifier, crops) if crops else np.zeros((0, 1))
+        log_lik = frame_log_likelihoods(cfg, _StepViews(count, start, np.array(seen)), desc, sensor, motion.headings)[0]
+        i = 0
+        for n in teams:  # 5. the teams filter
+            sd = side[n]
+            m = len(sd["agents"])
+            team_step(cfg, t, sd["agents"], sd["groups"], sd["views"], log_lik[i:i + m], sd["radio"], tile_m, origin,
+                      sd["trace"], keep_beliefs, sd["heard"])
+            i += m
+        if progress is not None:
+            progress(1)
+    rec = {}
+    for n in teams:
+        tr = side[n]["trace"]
+        tr.true_xy = side[n]["views"].true_xy
+        if keep_beliefs:
+            tr.belief = np.array(tr.belief).reshape(T, -1, cfg.rows, cfg.cols)
+        rec[n] = tr
+    big = side[K]["views"]
+    return RunTrace(big.true_xy, big.altitude, rec, len(set(hashes)) / max(len(hashes), 1), big.frames)
 
 
 def _normal(u: float) -> float:
@@ -470,8 +631,9 @@ def fly(cfg: FlyConfig, data: FlyData | None = None, keep: int = 0, progress: Ca
     per_run = {n: [] for n in cfg.agents}
     series = {n: {s: np.zeros(cfg.steps) for s in SERIES} for n in cfg.agents}
     kept = []
+    run_one = fly_run_guided if guided(cfg) else fly_run
     for r in range(cfg.runs):
-        tr = fly_run(cfg, data, r, sensor, keep_frames=keep_frames if r < keep else 0, keep_beliefs=r < keep,
+        tr = run_one(cfg, data, r, sensor, keep_frames=keep_frames if r < keep else 0, keep_beliefs=r < keep,
                      progress=progress)
         for n, team in tr.teams.items():
             per_run[n].append(run_metrics(team, tr.distinct_view_fraction))

@@ -4,8 +4,11 @@ Positions are metres in the map's CRS (``x`` east, ``y`` north), headings degree
 north, altitude metres above ground.  Per step of ``dt`` seconds (arrays over agents ``(K,)``):
 
 * turn rate ``omega`` follows a damped random walk, ``omega <- 0.9 omega + N(0, turn_noise)``,
-  clipped to ``+-max_turn_rate``; when the point ``lookahead`` seconds ahead leaves the map less
-  its edge margin, the parafoil turns toward the map's centre at up to the maximum rate;
+  clipped to ``+-max_turn_rate``; a guided parafoil (``step(turn_rate)``, :mod:`massol.flight.guide`)
+  flies its autopilot's commanded rate plus a gust, ``omega = command + N(0, turn_noise)``, clipped
+  likewise (the same random numbers); when the point ``lookahead`` seconds ahead leaves the map less
+  its edge margin, the parafoil turns toward the map's centre at up to the maximum rate (a guided
+  one too: the geofence);
 * the heading advances, ``psi <- psi + omega dt``, and the parafoil always flies at airspeed:
   ``(x, y) <- (x, y) + dt (v sin psi + w_e, v cos psi + w_n)`` with wind ``(w_e, w_n)``;
 * it sinks at ``v / glide_ratio`` (the glide model behind eq. 3.9's reachability) down to ``min_altitude``;
@@ -88,8 +91,11 @@ class ParafoilFlight:
         return Pose(self.x.copy(), self.y.copy(), self.heading.copy(), self.altitude.copy(),
                     c.roll_sd_deg * z[:, 0], c.pitch_sd_deg * z[:, 1], self.heading + c.yaw_sd_deg * z[:, 2])
 
-    def step(self) -> Odometry:
-        """Fly one step of ``dt``; returns the odometry of the step and updates :attr:`pose`."""
+    def step(self, turn_rate: np.ndarray | None = None) -> Odometry:
+        """Fly one step of ``dt``; returns the odometry of the step and updates :attr:`pose`.
+
+        ``turn_rate`` ``(K,)`` deg/s: the autopilot's commands of guided parafoils (then the
+        turn rate is the command plus a gust, not the damped random walk); None: unguided."""
         c, dt = self.cfg, self.cfg.dt_s
         z = self._normal(3)
         left, bottom, right, top = self.bounds
@@ -103,6 +109,8 @@ class ParafoilFlight:
         home = np.degrees(np.arctan2(cx - self.x, cy - self.y))  # bearing to the centre, clockwise from north
         rate_max = c.max_turn_rate_deg_s
         omega = 0.9 * self.omega + c.turn_noise_deg_s * z[:, 0]
+        if turn_rate is not None:  # guided: the commanded rate and a gust (the same draw)
+            omega = np.asarray(turn_rate, dtype=float) + c.turn_noise_deg_s * z[:, 0]
         omega = np.where(leaving, wrap_deg(home - self.heading) / dt, omega)
         self.omega = np.clip(omega, -rate_max, rate_max)
         self.heading = (self.heading + self.omega * dt) % 360.0
