@@ -41,6 +41,15 @@ def test_builtin_fly_longmont_parses_with_its_documented_grid():
     ({"agents": [0]}, "agents"),
     ({"flight": {"wind_m_s": [1.0]}}, "flight.wind_m_s"),
     ({"sensing": {"heading_aware": "yes"}}, "sensing.heading_aware"),
+    ({"guidance": {"policy": "landing"}}, "guidance.policy"),  # no landing guidance in flight
+    ({"guidance": {"policy": 3}}, "guidance.policy"),
+    ({"guidance": {"view_channel": "fuzzy"}}, "guidance.view_channel"),
+    ({"guidance": {"temperature": 0.0}}, "guidance.temperature"),
+    ({"guidance": {"temperature": 1.5}}, "guidance.temperature"),
+    ({"guidance": {"temperature": float("nan")}}, "guidance.temperature"),
+    ({"guidance": {"autopilot": 1}}, "guidance.autopilot"),
+    ({"guidance": {"depth": 2}}, "guidance.depth"),
+    ({"guidance": "information"}, "guidance"),
 ])
 def test_a_bad_fly_key_is_a_config_error_naming_it(raw, fragment):
     with pytest.raises(ConfigError, match=fragment.replace(".", r"\.")):
@@ -343,3 +352,90 @@ def test_frame_every_classifies_fewer_frames_at_the_same_evidence_per_second():
     # the power-weighted evidence between moves is the same, but for the last < 4 steps before each move
     w1, w4, moves = every1.weight[between1].sum(), every4.weight[between4].sum(), (every1.moves >= 0).sum()
     assert w1 - 0.3 * moves - 1e-9 <= w4 <= w1 + 1e-9 and w4 > 0.5 * w1
+
+
+# --- guidance in flight (massol.flight.guide) -----------------------------------------------------------------------
+
+def test_the_autopilot_turns_one_heading_step_by_its_measured_turn_then_flies_straight():
+    from massol.flight.guide import Autopilot
+
+    cfg = FlyConfig(turn_noise_deg_s=0.0, heading_sd_deg=0.0, distance_sd=0.0)
+    big = (0.0, 0.0, 100000.0, 100000.0)  # far from any edge: no geofence
+    f = ParafoilFlight(cfg, big, _rngs(3))
+    pilot = Autopilot(3, 45.0 * 10.0 / 120.7, cfg.dt_s)
+    for k, turn in enumerate((-1, 0, 1)):
+        pilot.command(k, turn)
+    start = f.heading.copy()
+    rates = []
+    for _ in range(30):
+        rates.append(pilot.turn_rate())
+        odo = f.step(pilot.turn_rate())
+        pilot.flown(odo.turn_deg)
+    turned = (f.heading - start + 180) % 360 - 180
+    np.testing.assert_allclose(turned, [-45.0, 0.0, 45.0], atol=1e-9)
+    rates = np.array(rates)
+    assert np.abs(rates).max() <= 45.0 * 10.0 / 120.7 + 1e-12 and np.all(rates[-15:] == 0)  # then straight
+
+
+def test_a_guided_agent_flies_the_best_feasible_command():
+    from massol.core.motion import MotionModel
+    from massol.flight.guide import choose_command
+    from massol.flight.run import MOVES
+
+    motion = MotionModel(10, 10, "nonholonomic", MOVES)
+
+    class Fixed:
+        tolerance = 0.05
+
+        def __init__(self, score):
+            self.score = np.array([score])
+
+        def scores(self, belief, depth, heard):
+            return self.score
+
+    belief = np.full((10, 10, 8), 1 / 800)
+    # an in-place move scores best, but a parafoil always advances: the best advancing move is flown
+    assert MOVES[choose_command(Fixed([0.0, 0.0, 0.0, 0.5, 0.3, 0.9]), motion, belief, 0.5, 3, [])] == (-1, 1)
+    # scores within the tolerance are ties, broken by the uniform
+    picks = {choose_command(Fixed([0.0, 0.0, 0.0, 0.31, 0.3, 0.9]), motion, belief, u, 3, []) for u in (0.1, 0.9)}
+    assert {MOVES[m] for m in picks} == {(0, 1), (-1, 1)}
+
+
+def test_the_planners_views_of_the_map_credit_what_the_filter_takes():
+    from massol.agent.guidance import planning_channel
+    from massol.flight.guide import reference_views
+    from massol.flight.run import flight_sensor
+
+    cfg = _small_cfg(calibration_frames=30)
+    data = _synthetic_map_data()
+    sensor, _ = flight_sensor(cfg, data)
+    views = reference_views(sensor)
+    assert views.world.log_likelihood.shape == (100, 1, 8, 10, 10, 1)
+    hard = planning_channel(views, 1.0, "hard")
+    soft_full = planning_channel(views, 1.0, "soft")
+    soft_weak = planning_channel(views, cfg.evidence_weight * 0.1, "soft")
+    for ch in (hard, soft_full, soft_weak):
+        np.testing.assert_allclose(ch.prob.sum(axis=-1), 1.0)
+    # a map tile's own descriptor matches itself best; the filter's likelihood raised to a small
+    # power tells less about the tile (higher conditional entropy) than at full power
+    np.testing.assert_allclose(hard.prob[np.arange(100), 0, np.arange(100)], 1.0)
+    assert hard.entropy.mean() < soft_full.entropy.mean() < soft_weak.entropy.mean()
+
+
+@pytest.mark.parametrize("policy", ["information", "cooperative"])
+def test_guided_parafoils_fly_feasible_commands_each_team_its_own_flight(policy):
+    from massol.flight.run import MOVES, fly_run_guided, flight_sensor
+
+    cfg = _small_cfg(steps=60, calibration_frames=30, guidance=policy)
+    data = _synthetic_map_data()
+    sensor, _ = flight_sensor(cfg, data)
+    tr = fly_run_guided(cfg, data, 0, sensor)
+    for n, team in tr.teams.items():
+        assert np.all(team.moves[0] >= 0)  # every agent decides at the start
+        chosen = team.moves[team.moves >= 0]
+        assert len(chosen) > 3 * 3 and all(MOVES[m][1] == 1 for m in chosen)  # a decision per tile flown
+        assert np.isfinite(team.error_m).all() and team.error_m[len(team.error_m) // 2:].mean() < 200
+    # the same starts, then each team size flies where its own beliefs send it
+    np.testing.assert_allclose(tr.teams[1].true_xy[0], tr.teams[3].true_xy[0])
+    unguided = fly_run(cfg.__class__(**{**cfg.__dict__, "guidance": "random"}), data, 0, sensor)
+    assert not np.allclose(unguided.true_xy, tr.true_xy)

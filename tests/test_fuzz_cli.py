@@ -131,6 +131,13 @@ KNOWN_BAD = [  # each was accepted or crashed before (issue 11)
     ["fly", "--config", "fly_longmont", "--steps", "2", "--quiet", "--json", "{d}/kb/f.json", "--plot", "{d}/kb/f.gif"],
     ["fly", "--config", "{d}/binary.toml", "--quiet", "--json", "{d}/kb/f.json"],
     ["fly", "--config", "{d}/empty.toml", "--quiet", "--json", "{d}/kb/f.json"],
+    # guidance in fly and swarm (issue 13)
+    ["fly", "--config", "fly_longmont", "--guidance", "landing", "--steps", "2", "--quiet", "--json", "{d}/kb/f.json"],
+    ["fly", "--config", "fly_longmont", "--guidance", "", "--steps", "2", "--quiet", "--json", "{d}/kb/f.json"],
+    ["fly", "--config", "fly_longmont", "--guidance", "Information", "--quiet", "--json", "{d}/kb/f.json"],
+    ["swarm", "--config", "ch5_synthetic", "--agents", "2", "--guidance", "greedy", "--quiet", "--json", "{d}/kb/s.json"],
+    ["swarm", "--config", "ch5_synthetic", "--agents", "2", "--guidance", "", "--quiet", "--json", "{d}/kb/s.json"],
+    ["simulate", "--config", "fig3_3", "--guidance", "nan", "--quiet", "--json", "{d}/kb/x.json"],
 ]
 
 

@@ -108,6 +108,10 @@ def write_geojson(res: FlyResult, data: FlyData, path: str | Path) -> Path:
         props[name] = {"agent": k + 1, "kind": "true", "altitude_m": tr.altitude[:, k].round(1).tolist()}
     for n, team in tr.teams.items():
         for k in range(team.est_xy.shape[1]):
+            if team.true_xy is not None and n != max(cfg.agents):  # guided: each team size flew its own flights
+                name = f"agent {k + 1} true (teams of {n})"
+                tracks[name] = team.true_xy[:, k]
+                props[name] = {"agent": k + 1, "kind": "true", "team": n}
             name = f"agent {k + 1} estimate (teams of {n})"
             tracks[name] = team.est_xy[:, k]
             props[name] = {"agent": k + 1, "kind": "estimate", "team": n}
