@@ -65,6 +65,10 @@ def test_unknown_keys_name_the_key_and_the_allowed_ones():
     ({**BASE, "cooperation": {"sigma": 0}}, ["'cooperation.sigma'"]),
     ({**BASE, "filter": {"on_conflict": "pray"}}, ["'filter.on_conflict'", "reset"]),
     ({**BASE, "p": []}, ["'p'", "empty"]),
+    ({**BASE, "guidance": {"policy": "greedy"}}, ["'guidance.policy'", "information"]),  # simulate and swarm
+    ({**BASE, "guidance": {"policy": ["random", "Information"]}}, ["'guidance.policy'"]),
+    ({**BASE, "guidance": {"temperature": 0.0}}, ["'guidance.temperature'"]),
+    ({**BASE, "guidance": {"view_channel": "fuzzy"}}, ["'guidance.view_channel'"]),
 ])
 def test_bad_values_are_refused(raw, fragments):
     _bad(raw, *fragments)
