@@ -439,3 +439,29 @@ def test_guided_parafoils_fly_feasible_commands_each_team_its_own_flight(policy)
     np.testing.assert_allclose(tr.teams[1].true_xy[0], tr.teams[3].true_xy[0])
     unguided = fly_run(cfg.__class__(**{**cfg.__dict__, "guidance": "random"}), data, 0, sensor)
     assert not np.allclose(unguided.true_xy, tr.true_xy)
+
+
+def test_massol_fly_guidance_over_longmont_writes_its_files(tmp_path):
+    import json
+
+    pytest.importorskip("onnxruntime")
+    pytest.importorskip("rasterio")
+    from massol.cli.main import main
+    from massol.vision.datasets import DataError, longmont_paths
+
+    try:
+        longmont_paths()
+    except DataError as e:
+        pytest.skip(str(e))
+    out = tmp_path / "fly"
+    argv = ["fly", "--config", "fly_longmont", "--runs", "1", "--steps", "8", "--agents", "1,2", "--quiet",
+            "--guidance", "cooperative", "--json", str(out / "r.json"), "--gif", str(out / "f.gif"),
+            "--geojson", str(out / "t.geojson")]
+    assert main(argv) == 0
+    payload = json.loads((out / "r.json").read_text())
+    assert payload["config"]["guidance"] == "cooperative"
+    assert {r["agents"] for r in payload["results"]} == {1, 2}
+    names = [f["properties"].get("name", "") for f in json.loads((out / "t.geojson").read_text())["features"]]
+    assert (out / "f.gif").read_bytes()[:3] == b"GIF" and len(names) == 2 + 2 + 2 + 2  # own tracks of the 1-teams
+    assert main(["fly", "--config", "fly_longmont", "--guidance", "landing", "--json", str(out / "x.json")]) == 2
+    assert not (out / "x.json").exists()
