@@ -76,7 +76,7 @@ class FlyConfig:
     outlier: float = 1e-3
     # [guidance] (docs/guidance.md, fly_longmont): policy, how the planner reads a view, its temperature
     guidance: str = "random"
-    guidance_view_channel: str = "soft"
+    guidance_view_channel: str = "hard"  # chosen on seed 0 (docs/guidance.md, fly_longmont)
     guidance_temperature: float = 1.0
     guidance_autopilot: bool = False
 

@@ -21,10 +21,10 @@ turns the continuous flight into its terms and back (docs/guidance.md, ``fly_lon
   *reading channel* of a view is built from the map's own descriptors
   (:func:`reference_views`: each tile x heading's map descriptor read by the flight's live sensor,
   a :class:`~massol.sensors.descriptor_world.DescriptorWorld` of one variant) through
-  :func:`massol.agent.guidance.planning_channel`: ``view_channel = "soft"`` (default) credits a
-  view with the posterior the filter would hold after it at the power the filter gives a move's
-  frame (``evidence_weight``, times ``guidance.temperature``); ``"hard"`` with its best-matching
-  tile (the map's own descriptor matches itself: a perfect sensor, an upper bound).
+  :func:`massol.agent.guidance.planning_channel`: ``view_channel = "hard"`` (default, chosen on
+  seed 0) credits a view with its best-matching tile (the map's own descriptor matches itself: a
+  perfect sensor, an upper bound); ``"soft"`` with the posterior the filter would hold after it at
+  the power the filter gives a move's frame (``evidence_weight``, times ``guidance.temperature``).
   ``cooperative`` also reads the messages heard since its last decision (latest per sender).
 
 Nothing here reads the true pose: the truth only flies the commands.
