@@ -515,6 +515,12 @@ def fly_run_guided(cfg: FlyConfig, data: FlyData, run: int, sensor: LiveDescript
                                np.zeros((T, m), bool), np.zeros((T, m, 2)), moves=np.full((T, m), -1)),
         }
     hashes: list[bytes] = []
+
+    def blind(count, start, seen):  # a parafoil that does not observe this step
+        count.append(0)
+        start.append(0)
+        seen.append(np.zeros(n_all, bool))
+
     for t in range(T):
         crops, count, start, seen = [], [], [], []
         for n in teams:
@@ -543,14 +549,14 @@ def fly_run_guided(cfg: FlyConfig, data: FlyData, run: int, sensor: LiveDescript
             for k in range(len(moves)):  # 3. the cameras
                 look = moves[k] >= 0 or sd["since"][k] >= cfg.frame_every
                 if not (look or keep):
-                    count.append(0), start.append(0), seen.append(np.zeros(n_all, bool))
+                    blind(count, start, seen)
                     continue
                 frame = cam.render(pose.x[k], pose.y[k], pose.altitude[k], pose.roll[k], pose.pitch[k], pose.yaw[k])
                 if keep:
                     v.frames.setdefault(t, np.zeros((len(moves), frame_px, frame_px, 3), np.uint8))[k] = cv2.resize(
                         frame, (frame_px, frame_px), interpolation=cv2.INTER_AREA)
                 if not look:
-                    count.append(0), start.append(0), seen.append(np.zeros(n_all, bool))
+                    blind(count, start, seen)
                     continue
                 n_k, seen_k, weight, crops_k = look_at(cfg, cam, frame, pose, k, int(moves[k]), int(sd["since"][k]),
                                                        r0[k], c0[k])
@@ -560,7 +566,8 @@ def fly_run_guided(cfg: FlyConfig, data: FlyData, run: int, sensor: LiveDescript
                     sd["depth"][k] = (n_k - 1) // 3  # the footprint it last saw ahead (known to the agent)
                 hashes.extend(hashlib.blake2b(crops_k[j].tobytes(), digest_size=16).digest()
                               for j in np.flatnonzero(seen_k))
-                start.append(len(crops)), count.append(n_k)
+                start.append(len(crops))
+                count.append(n_k)
                 seen.append(np.pad(seen_k, (0, n_all - n_k)))
                 crops.extend(crops_k)
                 sd["since"][k] = 0
