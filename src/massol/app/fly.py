@@ -26,14 +26,16 @@ MAX_FLY_RUNS = 10_000
 
 
 def fly_config(config: str | Path, agents: list[int] | None = None, runs: int | None = None,
-               steps: int | None = None, seed: int | None = None) -> FlyConfig:
-    """The scenario ``config`` (file or built-in name) with the command line's overrides."""
+               steps: int | None = None, seed: int | None = None, guidance: str | None = None) -> FlyConfig:
+    """The scenario ``config`` (file or built-in name) with the command line's overrides
+    (``guidance`` overrides ``[guidance] policy``)."""
     for name, v in (("--runs", runs), ("--steps", steps)):
         if v is not None and v < 1:
             raise ConfigError(f"{name} must be >= 1, got {v}")
     if seed is not None and seed < 0:
         raise ConfigError(f"--seed must be >= 0, got {seed}")
-    cfg = load_fly(config, {"agents": agents, "runs": runs, "steps": steps, "seed": seed})
+    cfg = load_fly(config, {"agents": agents, "runs": runs, "steps": steps, "seed": seed},
+                   {"policy": guidance} if guidance is not None else None)
     # A descent of a few minutes is hundreds of steps; far beyond that is a typo, and its tracks alone
     # (steps x agents x runs poses) would not fit in memory.
     for name, v, most in (("steps", cfg.steps, MAX_FLY_STEPS), ("runs", cfg.runs, MAX_FLY_RUNS)):
@@ -106,6 +108,10 @@ def write_geojson(res: FlyResult, data: FlyData, path: str | Path) -> Path:
         props[name] = {"agent": k + 1, "kind": "true", "altitude_m": tr.altitude[:, k].round(1).tolist()}
     for n, team in tr.teams.items():
         for k in range(team.est_xy.shape[1]):
+            if team.true_xy is not None and n != max(cfg.agents):  # guided: each team size flew its own flights
+                name = f"agent {k + 1} true (teams of {n})"
+                tracks[name] = team.true_xy[:, k]
+                props[name] = {"agent": k + 1, "kind": "true", "team": n}
             name = f"agent {k + 1} estimate (teams of {n})"
             tracks[name] = team.est_xy[:, k]
             props[name] = {"agent": k + 1, "kind": "estimate", "team": n}
