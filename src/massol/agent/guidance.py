@@ -56,7 +56,7 @@ where their last message puts them.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cached_property, lru_cache
 from typing import NamedTuple, Protocol
 
 import numpy as np
@@ -64,7 +64,7 @@ import scipy.fft
 from scipy.special import logsumexp
 
 from massol.core import motion
-from massol.core.grid import HEADING_STEPS, add_shifted
+from massol.core.grid import HEADING_STEPS, N_HEADINGS, add_shifted
 from massol.core.motion import MotionModel, sample_moves
 from massol.sensors.adjacent import adjacent_offsets
 from massol.sensors.base import ReadingChannel
@@ -73,7 +73,7 @@ GUIDANCE_POLICIES = ("random", "information", "cooperative", "landing")
 VIEW_CHANNELS = ("hard", "soft")
 LANDING_WEIGHTS = (0.7, 0.0, 0.3)  # eq. 3.8: goodness, surroundings, reachability (landing.sites.choose_site)
 TIE_TOLERANCE = 1e-9  # nats: round-off (best_legal's default)
-NEAR_TIE = 0.05  # nats: the information policies' ties (chosen on seed 0, docs/guidance.md)
+NEAR_TIE = 0.05  # nats: the information policies' ties before the seen-slot conditioning (docs/guidance.md)
 MAX_DISTANCE_BINS = 32
 
 
@@ -95,13 +95,17 @@ class Guidance(Protocol):
     name: str
 
     def choose(self, legal: np.ndarray, u: np.ndarray, belief: np.ndarray | None = None, *, depth: int = 0,
-               heard: Heard | None = None, step: int = 0) -> np.ndarray:
+               heard: Heard | None = None, step: int = 0, seen: np.ndarray | None = None) -> np.ndarray:
         """Move indices ``(..., K)`` from the legal moves ``(..., K, n_moves)``
         bool at the true state, uniforms ``u`` ``(..., K)`` (tie-breaking) and,
         for policies that use them, the agents' beliefs ``(..., K, H, W, D)``
         before the step's prediction, the adjacent-sensing depth of the
-        coming observation, the messages heard at the previous step and
-        the step index ``step`` (of the scenario's flight)."""
+        coming observation, the messages heard at the previous step,
+        the step index ``step`` (of the scenario's flight) and ``seen``
+        ``(..., K, J)`` bool: which slots of each agent's last observation
+        gave a reading (own tile first, then the adjacent tiles in
+        :func:`~massol.sensors.adjacent.adjacent_offsets` order; False where
+        the seen tile lay off the map), None when not known."""
         ...
 
 
@@ -112,7 +116,7 @@ class RandomWalk:
     name: str = "random"
 
     def choose(self, legal: np.ndarray, u: np.ndarray, belief: np.ndarray | None = None, *, depth: int = 0,
-               heard: Heard | None = None, step: int = 0) -> np.ndarray:
+               heard: Heard | None = None, step: int = 0, seen: np.ndarray | None = None) -> np.ndarray:
         return sample_moves(legal, u)
 
 
@@ -193,6 +197,54 @@ def expected_entropy(belief: np.ndarray, model: MotionModel, channel: ReadingCha
     return entropy_nats(pred, axis=(-3, -2, -1)) - reading_information(pred, chan, depth), pred
 
 
+@lru_cache(maxsize=64)
+def slots_on_map(rows: int, cols: int, headings: int, depth: int) -> np.ndarray:
+    """``(J, H * W * D)`` bool: whether state ``(r, c, h)`` (flat, heading
+    last) sees slot ``j`` on the map (own tile ``j = 0``, then the adjacent
+    tiles of depth ``depth``, :func:`~massol.sensors.adjacent.adjacent_offsets`).
+    Read-only (cached)."""
+    J = 1 + 3 * depth
+    if depth > 0 and headings != N_HEADINGS:
+        raise ValueError("adjacent-tile sensing needs the 8-heading (nonholonomic) state")
+    r, c, h = np.meshgrid(np.arange(rows), np.arange(cols), np.arange(headings), indexing="ij")
+    on = np.ones((J, rows, cols, headings), dtype=bool)
+    if depth > 0:
+        off = adjacent_offsets(depth)[h]  # (H, W, D, 3 * depth, 2)
+        rr, cc = r[..., None] + off[..., 0], c[..., None] + off[..., 1]
+        on[1:] = np.moveaxis((rr >= 0) & (rr < rows) & (cc >= 0) & (cc < cols), -1, 0)
+    out = on.reshape(J, -1)
+    out.setflags(write=False)
+    return out
+
+
+def planning_belief(belief: np.ndarray, seen: np.ndarray | None) -> np.ndarray:
+    """The belief ``(..., H, W, D)`` conditioned on which slots of the last
+    observation gave a reading, ``seen`` ``(..., J)`` bool (``J = 1 + 3 * depth``).
+
+    An observation says which of its slots lay on the map (a seen tile off
+    the map gives no reading); the filter deliberately ignores that (the
+    sensor's neutral factor: the map's edge alone never localizes), but it
+    tells the planner which way the agent's views point: an agent whose
+    views fell off the map is near an edge, facing it.  Only the states
+    whose slots lie on the map exactly where ``seen`` says keep their mass
+    (a deterministic likelihood, used for planning only and never carried
+    forward, so no evidence is counted twice in the estimate).  Where no
+    state with mass agrees (which the filter's belief may allow after a
+    conflict), the belief is returned as it is; None: as it is.
+    """
+    if seen is None:
+        return belief
+    belief = np.asarray(belief, dtype=float)
+    *lead, H, W, D = belief.shape
+    seen = np.asarray(seen, bool)
+    on = slots_on_map(H, W, D, (seen.shape[-1] - 1) // 3)  # (J, N)
+    agree = (on == seen[..., :, None]).all(axis=-2).reshape(seen.shape[:-1] + (H, W, D))
+    kept = belief * agree
+    total = kept.sum(axis=(-3, -2, -1), keepdims=True)
+    ok = total > 1e-12 * belief.sum(axis=(-3, -2, -1), keepdims=True)
+    return np.where(ok, kept / np.where(ok, total, 1.0), belief)
+
+
 def best_legal(score: np.ndarray, legal: np.ndarray, u: np.ndarray, tolerance: float = TIE_TOLERANCE) -> np.ndarray:
     """The legal move with the lowest score ``(..., n_moves)``; scores within
     ``tolerance`` of the best are ties, chosen among by the uniforms ``u`` ``(...)``."""
@@ -246,7 +298,7 @@ class InformationGain:
 
     model: MotionModel
     channel: ReadingChannel = field(repr=False)
-    tolerance: float = NEAR_TIE
+    tolerance: float = TIE_TOLERANCE
     name: str = "information"
 
     def scores(self, belief: np.ndarray, depth: int = 0, heard: Heard | None = None, step: int = 0) -> np.ndarray:
@@ -254,11 +306,11 @@ class InformationGain:
         return expected_entropy(belief, self.model, self.channel, depth)[0]
 
     def choose(self, legal: np.ndarray, u: np.ndarray, belief: np.ndarray | None = None, *, depth: int = 0,
-               heard: Heard | None = None, step: int = 0) -> np.ndarray:
+               heard: Heard | None = None, step: int = 0, seen: np.ndarray | None = None) -> np.ndarray:
         if belief is None:
             raise ValueError(f"guidance policy {self.name!r} needs the agents' beliefs")
-        return choose_or_fall_back(self.scores(belief, depth, heard), legal, u, self.tolerance,
-                                   advancing_moves(self.model))
+        return choose_or_fall_back(self.scores(planning_belief(belief, seen), depth, heard), legal, u,
+                                   self.tolerance, advancing_moves(self.model))
 
 
 @dataclass(frozen=True)
@@ -429,12 +481,12 @@ class LandingAware:
         return np.where(legal, near + ahead, np.inf)
 
     def choose(self, legal: np.ndarray, u: np.ndarray, belief: np.ndarray | None = None, *, depth: int = 0,
-               heard: Heard | None = None, step: int = 0) -> np.ndarray:
-        return self.choose_committed(legal, u, belief, depth=depth, heard=heard, step=step)[0]
+               heard: Heard | None = None, step: int = 0, seen: np.ndarray | None = None) -> np.ndarray:
+        return self.choose_committed(legal, u, belief, depth=depth, heard=heard, step=step, seen=seen)[0]
 
     def choose_committed(self, legal: np.ndarray, u: np.ndarray, belief: np.ndarray | None, *, depth: int = 0,
-                         heard: Heard | None = None, step: int = 0,
-                         committed: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                         heard: Heard | None = None, step: int = 0, committed: np.ndarray | None = None,
+                         seen: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """``(moves, sites)`` ``(..., K)``: an agent keeps the site it committed
         to (``committed`` ``(..., K)``, -1: none yet) and commits to one the
         first step it is localized; it heads for its site from then on."""
@@ -442,7 +494,7 @@ class LandingAware:
             raise ValueError(f"guidance policy {self.name!r} needs the agents' beliefs")
         fresh, _ = self.sites(belief, step)
         site = fresh if committed is None else np.where(committed >= 0, committed, fresh)
-        score = self.seek.scores(belief, depth, heard)
+        score = self.seek.scores(planning_belief(belief, seen), depth, heard)
         going = site >= 0
         if going.any():
             score = np.where(going[..., None], self.approach(belief, site), score)

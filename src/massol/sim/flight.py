@@ -139,6 +139,7 @@ class Flight:
                                        threshold=sc.guidance_landing_threshold, steps=sc.steps)
         self.guidance = guidance
         self.site = None  # (R, K) flat tile of each agent's committed landing site, -1: none yet
+        self.last_seen = None  # (R, K, J) slots of the last observation that gave a reading
         self.ranging = truth_ranging(sc)
         liars = min(sc.misleading_agents, sc.agents - 1)
         self.misleading = np.arange(sc.agents) >= sc.agents - liars  # (K,) the liars; never all of them
@@ -172,9 +173,9 @@ class Flight:
         legal, u, depth = self.truth_legal[s.row, s.col, s.heading], self.draws(t).walk, int(self.schedule[t])
         if hasattr(self.guidance, "choose_committed"):  # the landing guidance: sites kept from step to step
             moves, self.site = self.guidance.choose_committed(legal, u, belief, depth=depth, heard=heard, step=t,
-                                                              committed=self.site)
+                                                              committed=self.site, seen=self.last_seen)
         else:
-            moves = self.guidance.choose(legal, u, belief, depth=depth, heard=heard, step=t)
+            moves = self.guidance.choose(legal, u, belief, depth=depth, heard=heard, step=t, seen=self.last_seen)
         row, col, heading = motion.apply_moves(self.model, s.row, s.col, s.heading, moves)
         self.state = TrueState(row, col, heading)
         return moves
@@ -191,6 +192,7 @@ class Flight:
         depth = int(self.schedule[t])
         s = self.state
         r, c, on_map = adjacent.seen_tiles(self.sc.rows, self.sc.cols, s.row, s.col, s.heading, depth)
+        self.last_seen = on_map  # what the observation tells: which slots gave a reading (for the guidance)
         return depth, r, c, on_map, self.draws(t).sensing[:, :, :r.shape[-1]]
 
     def true_ranges(self) -> np.ndarray:
