@@ -234,7 +234,8 @@ def bench_big_map_1000(repeats: int = 3, size: int = 1000, delta: float = 1e-9, 
 def bench_guidance(rows: int, cols: int, repeats: int = 5) -> float:
     """Milliseconds of one information-guidance decision (massol.agent.guidance,
     one-step lookahead over the 6 unicycle moves, depth-3 set sensing) for one
-    agent on a rows x cols x 8 map, with a belief concentrated on a few hundred states."""
+    agent on a rows x cols x 8 map, with a belief concentrated on a few hundred states, conditioned
+    on the slots of its last observation (docs/guidance.md)."""
     from massol.agent.guidance import guidance_policy
     from massol.core import motion
     from massol.core.grid import correlated_world
@@ -247,10 +248,11 @@ def bench_guidance(rows: int, cols: int, repeats: int = 5) -> float:
     belief = rng.random((1, 1, rows, cols, 8)) ** 16
     belief /= belief.sum()
     legal = np.ones((1, 1, model.n_moves), bool)
+    seen = np.ones((1, 1, 10), bool)  # every slot of the last (depth-3) observation on the map
     times = []
     for _ in range(repeats + 1):
         t0 = time.perf_counter()
-        policy.choose(legal, np.full((1, 1), 0.5), belief, depth=3)
+        policy.choose(legal, np.full((1, 1), 0.5), belief, depth=3, seen=seen)
         times.append(time.perf_counter() - t0)
     return 1e3 * float(np.median(times[1:]))
 
