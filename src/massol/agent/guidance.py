@@ -37,12 +37,19 @@ illegal there (off the map, or outside the inner region of the edge-free
 setup) the agent flies a uniform legal move instead, an advancing one when
 there is one (the map's edge as a geofence; a deterministic fallback, the
 best-scored legal move, kept agents that face the edge blocked for tens of
-steps).  Scores within ``tolerance`` (``NEAR_TIE`` = 0.05 nats, chosen on
-seed 0; below the lookahead's own approximation error) of the best score
-are ties, broken by the walk's uniform draw (``StepDraws.walk``), so the
-policy does not repeat one choice on differences it cannot resolve, and
-both simulator engines choose the same move although their arithmetic
+steps).  Scores within ``tolerance`` (``TIE_TOLERANCE``, round-off; the
+earlier ``NEAR_TIE`` = 0.05 nats is an option, docs/guidance.md) of the
+best score are ties, broken by the walk's uniform draw (``StepDraws.walk``),
+so both simulator engines choose the same move although their arithmetic
 differs by round-off.
+
+Seen-slot conditioning (:func:`planning_belief`): the information
+policies plan on the belief conditioned on which slots of the agent's last
+observation gave a reading (a seen tile off the map gives none).  The
+filter deliberately ignores that (the sensor's neutral factor), but it
+tells the planner where its views point: an agent whose views fell off
+the map is near an edge, facing it, and turns back.  The conditioned
+belief is used for the choice only, never carried forward.
 
 Approximations, stated: one step of lookahead; the move is assumed flown
 exactly (the filter itself still predicts with the scenario's odometry
