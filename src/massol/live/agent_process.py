@@ -89,6 +89,7 @@ class LiveAgent:
         self.schedule = adjacent.depth_schedule(sc.steps, sc.adjacent_depth, sc.adjacent_schedule)
         self.heard: Heard | None = None  # tile distributions of the messages fused at the previous step
         self.site = np.full((1, 1), -1)  # the landing guidance's committed site
+        self.last_seen: np.ndarray | None = None  # (1, 1, J) slots of the last observation that gave a reading
         self.rejected: dict[str, int] = defaultdict(int)
         self.floor = 0  # the lowest step whose messages are still wanted
         self.buffer: dict[int, list] = defaultdict(list)
@@ -126,6 +127,9 @@ class LiveAgent:
         if seen_before is not None and hasattr(observation, "view"):
             counts = seen_before[observation.view]
         self.agent.observe(observation)
+        # which slots gave a reading: what the guidance plans with at the next step, as Flight.last_seen
+        on_map = observation.seen if hasattr(observation, "seen") else np.asarray(observation.labels) >= 0
+        self.last_seen = np.asarray(on_map, dtype=bool).reshape(1, 1, -1)
         kind, body = self.world.broadcast_payload(self.agent, observation, counts)
         self.seq += 1
         return wire.encode_frame(self.key, kind, self.id, self.seq, t, body)
@@ -142,9 +146,10 @@ class LiveAgent:
         depth = int(self.schedule[min(t, len(self.schedule) - 1)])
         if hasattr(self.guidance, "choose_committed"):
             move, self.site = self.guidance.choose_committed(anything, u, belief, depth=depth, heard=self.heard,
-                                                             step=t, committed=self.site)
+                                                             step=t, committed=self.site, seen=self.last_seen)
         else:
-            move = self.guidance.choose(anything, u, belief, depth=depth, heard=self.heard, step=t)
+            move = self.guidance.choose(anything, u, belief, depth=depth, heard=self.heard, step=t,
+                                        seen=self.last_seen)
         self.seq += 1
         return wire.encode_frame(self.key, wire.COMMAND, self.id, self.seq, t, wire.encode_command(int(move[0, 0])))
 

@@ -59,7 +59,7 @@ class Commanded:
         self.model = model
         self.commands = np.full(agents, -1, dtype=np.int64)
 
-    def choose(self, legal, u, belief=None, *, depth=0, heard=None, step=0):
+    def choose(self, legal, u, belief=None, *, depth=0, heard=None, step=0, seen=None):
         legal = np.asarray(legal, bool)
         cmd = self.commands  # (K,), broadcasting against the batch of one run (1, K)
         score = np.where(np.arange(self.model.n_moves) == np.maximum(cmd, 0)[:, None], 0.0, np.inf)
