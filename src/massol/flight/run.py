@@ -59,7 +59,7 @@ from massol.flight.truth import GridOdometry, ParafoilFlight
 from massol.sensors.base import DescriptorObservation
 from massol.sensors.adjacent import combine_log_observations
 from massol.sensors.descriptor_world import LiveDescriptorSensor, log_likelihood_maps
-from massol.sim.metrics import calibration_summary
+from massol.sim.metrics import calibration_summary, reliability_diagram
 from massol.sim.scenario import ConfigError
 
 MOVES = MOVE_SETS["unicycle6"]
@@ -488,8 +488,9 @@ def fly(cfg: FlyConfig, data: FlyData | None = None, keep: int = 0, progress: Ca
             row[m] = float(v.mean())
             row[m + "_se"] = float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else 0.0
         # ECE pooled over every run's agent-steps, jackknife SE over runs (as massol simulate's rows)
-        row["calibration_error"], row["calibration_error_se"] = calibration_summary(
-            np.stack([x["calibration_bins"] for x in per_run[n]]))
+        bins = np.stack([x["calibration_bins"] for x in per_run[n]])
+        row["calibration_error"], row["calibration_error_se"] = calibration_summary(bins)
+        row["reliability"] = reliability_diagram(bins)
         rows.append(row)
     out_series = [{"agents": n, **{s: series[n][s].tolist() for s in SERIES}} for n in cfg.agents]
     return FlyResult(cfg, tuple(rows), tuple(out_series), time.perf_counter() - started, tuple(kept), sensor_fit)

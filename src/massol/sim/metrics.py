@@ -96,6 +96,15 @@ class LocalizationMetrics:
         }
 
 
+def reliability_diagram(bins: np.ndarray) -> dict[str, list]:
+    """The reliability diagram of per-run bins ``(R, 3, bins)`` pooled over runs: per bin the
+    count, the mean MAP probability and the fraction correct (None in an empty bin)."""
+    count, conf, correct = np.asarray(bins, dtype=float).sum(axis=0)
+    return {"count": count.tolist(),
+            "confidence": [None if n == 0 else float(c / n) for n, c in zip(count, conf)],
+            "accuracy": [None if n == 0 else float(a / n) for n, a in zip(count, correct)]}
+
+
 def calibration_summary(bins: np.ndarray) -> tuple[float | None, float | None]:
     """Pooled expected calibration error of per-run bins ``(R, 3, bins)`` and
     its jackknife standard error over runs (None when undefined)."""

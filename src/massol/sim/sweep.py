@@ -5,10 +5,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Callable
 
-import numpy as np
-
 from massol.sim.scenario import Sweep
 from massol.sim.harness import simulate_many
+from massol.sim.metrics import reliability_diagram
 
 
 @dataclass(frozen=True)
@@ -53,11 +52,7 @@ def run_sweep(sweep: Sweep, progress: Callable[[int], None] | None = None, worke
             row[name] = summary[name]
             row[name + "_se"] = summary[name + "_se"]
         if "calibration_bins" in res.pooled:
-            count, conf, correct = res.pooled["calibration_bins"].sum(axis=0)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                row["reliability"] = {"count": count.tolist(),
-                                      "confidence": [None if n == 0 else c / n for n, c in zip(count, conf)],
-                                      "accuracy": [None if n == 0 else a / n for n, a in zip(count, correct)]}
+            row["reliability"] = reliability_diagram(res.pooled["calibration_bins"])
         row.update(res.extras)
         row["runs"] = sc.runs
         row["conflicts"] = res.conflicts
