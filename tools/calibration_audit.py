@@ -103,7 +103,11 @@ def audit_fly(seed: int, scale: float) -> list[dict]:
                      steps=steps, seed=seed)
     res, _ = run_fly(cfg)
     states = cfg.rows * cfg.cols * 8
-    return [_row(name, "", r, states, res.elapsed_s, cfg.steps) for r in res.rows]
+    # a fly row's fraction correct is the tile's (fraction_within_tile); its calibration keys score
+    # the tile x heading state, as simulate's do
+    return [_row(name, "fraction correct: the tile's", dict(r, fraction_correct=r["fraction_within_tile"],
+                                                         fraction_correct_se=r["fraction_within_tile_se"]),
+                 states, res.elapsed_s, cfg.steps) for r in res.rows]
 
 
 def _row(name: str, point: str, r: dict, states: int, elapsed: float, steps: int) -> dict:
@@ -152,7 +156,17 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--json", default=None)
     ap.add_argument("--markdown", default=None)
+    ap.add_argument("--from-json", default=None, help="only write the table of an earlier audit's JSON")
     args = ap.parse_args()
+    if args.from_json:
+        import json
+
+        done = json.loads(Path(args.from_json).read_text())
+        text = markdown(done["rows"], done["seed"], done["elapsed_s"])
+        if args.markdown:
+            write_text(args.markdown, text)
+        print(text)
+        return
     names = localization_names() + [FLY[0]]
     if args.only:
         wanted = args.only.split(",")
@@ -172,9 +186,8 @@ def main() -> None:
                                    "elapsed_s": time.perf_counter() - started, "rows": rows})
         print(f"{name}: {time.perf_counter() - t0:.0f} s", flush=True)
         for r in got:
-            print(f"  {r['point']} agents {r['agents']}: correct {r['fraction_correct']:.3f} "
-                  f"log {r['log_score']:.2f} (uniform {r['uniform_log_score']:.2f}) cw {r['confident_wrong']:.4f} "
-                  f"ce {r['calibration_error']:.3f} {r['flag']}", flush=True)
+            print(f"  {r['point']} agents {r['agents']}: " + " ".join(f"{k} {r[k]}" for k in KEYS) + f" {r['flag']}",
+                  flush=True)
     total = time.perf_counter() - started
     if args.json:
         write_json(args.json, {"seed": args.seed, "scale": args.scale, "elapsed_s": total, "rows": rows})
