@@ -148,6 +148,27 @@ def markdown(rows: list[dict], seed: int, total_s: float) -> str:
     return "\n".join(out) + "\n"
 
 
+def plot_reliability(rows: list[dict], out_dir: str, seed: int) -> list[Path]:
+    """One reliability diagram per scenario (every row with a ``reliability`` entry) in ``out_dir``."""
+    import matplotlib.pyplot as plt
+
+    from massol.files import write_with
+    from massol.report.plots import draw_reliability
+
+    written = []
+    for name in dict.fromkeys(r["scenario"] for r in rows):
+        mine = [dict(r, point_=r["point"]) for r in rows if r["scenario"] == name and r.get("reliability")]
+        if mine:
+            fig = draw_reliability(mine, ["point_"] if any(r["point"] for r in mine) else [],
+                                   title=f"{name}, seed {seed}")
+            path = Path(out_dir) / f"reliability_{name}.png"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            written.append(write_with(path, lambda tmp, fig=fig: fig.savefig(tmp, dpi=110, format="png",
+                                                                             bbox_inches="tight"), "plot"))
+            plt.close(fig)
+    return written
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=1, help="the scored seed (designs are chosen on seed 0)")
@@ -156,7 +177,8 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--json", default=None)
     ap.add_argument("--markdown", default=None)
-    ap.add_argument("--from-json", default=None, help="only write the table of an earlier audit's JSON")
+    ap.add_argument("--plots", default=None, help="write reliability_<scenario>.png into this folder")
+    ap.add_argument("--from-json", default=None, help="only write the table (and plots) of an earlier audit's JSON")
     args = ap.parse_args()
     if args.from_json:
         import json
@@ -165,6 +187,8 @@ def main() -> None:
         text = markdown(done["rows"], done["seed"], done["elapsed_s"])
         if args.markdown:
             write_text(args.markdown, text)
+        if args.plots:
+            plot_reliability(done["rows"], args.plots, done["seed"])
         print(text)
         return
     names = localization_names() + [FLY[0]]
@@ -194,6 +218,8 @@ def main() -> None:
     text = markdown(rows, args.seed, total)
     if args.markdown:
         write_text(args.markdown, text)
+    if args.plots:
+        plot_reliability(rows, args.plots, args.seed)
     print(text)
 
 
