@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from massol.core.metrics import LOG_SCORE_CAP, expected_calibration_error
-from massol.sim.metrics import LocalizationMetrics, calibration_summary
+from massol.sim.metrics import LocalizationMetrics, calibration_summary, reliability_diagram
 
 
 def _loop_reference(beliefs, truths):
@@ -55,6 +55,24 @@ def test_calibration_metrics_equal_loop_references():
     assert pooled_ece == pytest.approx(ece, rel=1e-12)
     assert se >= 0
     assert got["log_score"][0, 0] >= LOG_SCORE_CAP / T  # probability zero is capped, not infinite
+
+
+def test_reliability_diagram_pools_runs_bin_by_bin():
+    rng = np.random.default_rng(3)
+    conf = np.concatenate([rng.uniform(0.0, 0.3, 50), rng.uniform(0.9, 1.0, 30)])  # bins 3-8 stay empty
+    ok = rng.random(80) < conf
+    from massol.core.metrics import calibration_bins
+
+    runs = np.stack([np.stack(calibration_bins(conf[i::2], ok[i::2])) for i in range(2)])  # (R, 3, bins)
+    got = reliability_diagram(runs)
+    for j in range(10):
+        inside = np.minimum((conf * 10).astype(int), 9) == j
+        assert got["count"][j] == inside.sum()
+        if inside.any():
+            assert got["confidence"][j] == pytest.approx(conf[inside].mean(), rel=1e-12)
+            assert got["accuracy"][j] == pytest.approx(ok[inside].mean(), rel=1e-12)
+        else:
+            assert got["confidence"][j] is None and got["accuracy"][j] is None
 
 
 def test_ece_of_a_calibrated_forecaster_is_small_and_of_an_overconfident_one_large():
