@@ -105,8 +105,8 @@ def audit_fly(seed: int, scale: float) -> list[dict]:
     states = cfg.rows * cfg.cols * 8
     # a fly row's fraction correct is the tile's (fraction_within_tile); its calibration keys score
     # the tile x heading state, as simulate's do
-    return [_row(name, "fraction correct: the tile's", dict(r, fraction_correct=r["fraction_within_tile"],
-                                                         fraction_correct_se=r["fraction_within_tile_se"]),
+    return [_row(name, "", dict(r, fraction_correct=r["fraction_within_tile"],
+                                 fraction_correct_se=r["fraction_within_tile_se"]),
                  states, res.elapsed_s, cfg.steps) for r in res.rows]
 
 
