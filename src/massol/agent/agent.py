@@ -149,16 +149,19 @@ class Agent:
             product = product * factor
         return steps.position_belief(self._belief, product)
 
-    def predict(self, odometry: int | None = None) -> None:
+    def predict(self, odometry: int | None = None, odometry_weights: np.ndarray | None = None) -> None:
         """Move the belief by the motion model (eq. 3.7); ``odometry`` is the
-        reported body-frame move index (section 5.6), or None for none.
+        reported body-frame move index (section 5.6), or None for none;
+        ``odometry_weights`` ``(n_moves,)``, when given, is ``P(m_obs | m)``
+        itself and replaces ``odometry`` (:func:`steps.predict`).
         The ranges heard before the move no longer constrain the position."""
         self.fuse()
         self._ranges = {}
         self.trust = {h: float(steps.forget_trust(np.float64(v), self.trust_prior, self.trust_forgetting))
                       for h, v in self.trust.items()}
         report = None if odometry is None else np.asarray(odometry)
-        self._belief = steps.predict(self._belief, self.motion, report, self.odometry_accuracy, self.odometry_model)
+        self._belief = steps.predict(self._belief, self.motion, report, self.odometry_accuracy, self.odometry_model,
+                                     odometry_weights)
 
     def observe(self, observation) -> None:
         """Update on one observation of this agent's sensor (eq. 3.6); an image

@@ -34,16 +34,22 @@ from massol.core.filter import update, update_linear
 
 
 def predict(belief: np.ndarray, model: motion_model.MotionModel, reported_move: np.ndarray | None = None,
-            odometry_accuracy: float | None = None, odometry_model: str = "reweight") -> np.ndarray:
+            odometry_accuracy: float | None = None, odometry_model: str = "reweight",
+            odometry_weights: np.ndarray | None = None) -> np.ndarray:
     """Prediction (eq. 3.7), with odometry when both ``reported_move`` and
     ``odometry_accuracy`` are given: section 5.6's reweighting
     (``odometry_model = "reweight"``) or full Bayes (``"exact"``).
 
     ``belief`` ``(..., H, W, D)``; ``reported_move`` ``(...)`` int body-frame
-    move indices.  Returns ``(..., H, W, D)``.
+    move indices.  ``odometry_weights`` ``(..., n_moves)``, when given, is
+    ``P(m_obs | m)`` itself (a report that names no single move, e.g. the
+    flight's per-step dwell, :func:`massol.flight.truth.dwell_odometry`) and
+    replaces ``reported_move``.  Returns ``(..., H, W, D)``.
     """
     odometry = None
-    if reported_move is not None and odometry_accuracy is not None:
+    if odometry_weights is not None:
+        odometry = np.asarray(odometry_weights, dtype=float)
+    elif reported_move is not None and odometry_accuracy is not None:
         odometry = motion_model.odometry_likelihood(reported_move, model.n_moves, odometry_accuracy)
     return motion_model.predict(belief, model, odometry, exact=odometry_model == "exact")
 

@@ -21,6 +21,7 @@ LIKELIHOODS = ("inverse", "exponential")
 CALIBRATIONS = ("map_frames", "map_tiles")
 FLY_GUIDANCE = ("random", "information", "cooperative")  # no landing guidance in flight (docs/guidance.md)
 VIEW_CHANNELS = ("hard", "soft")
+ODOMETRY_MOTIONS = ("report", "dwell")
 
 
 @dataclass(frozen=True)
@@ -59,6 +60,7 @@ class FlyConfig:
     heading_sd_deg: float = 1.0
     distance_sd: float = 0.05
     odometry_accuracy: float = 0.9
+    odometry_motion: str = "report"  # "report": predict on grid-move reports; "dwell": every step (truth.dwell_odometry)
     # [sensing]
     descriptor: str = "embedding"
     distance: str = "cosine"
@@ -98,14 +100,15 @@ _SECTIONS = {
     "flight": ("dt_s", "airspeed_m_s", "glide_ratio", "start_altitude_m", "min_altitude_m", "max_turn_rate_deg_s",
                "turn_noise_deg_s", "edge_margin_m", "wind_m_s", "roll_sd_deg", "pitch_sd_deg", "yaw_sd_deg"),
     "camera": ("fov_deg", "frame_px", "crop_px"),
-    "odometry": ("heading_sd_deg", "distance_sd", "odometry_accuracy"),
+    "odometry": ("heading_sd_deg", "distance_sd", "odometry_accuracy", "motion"),
     "sensing": ("descriptor", "distance", "likelihood", "heading_aware", "max_depth", "frame_weight", "frame_every",
                 "evidence_weight", "calibration", "calibration_frames"),
     "radio": ("ranging_sd_m", "drop_rate", "outlier"),
     "guidance": ("policy", "view_channel", "temperature", "autopilot"),
 }
 # (section, key) -> FlyConfig field where the two differ
-_FIELDS = {("guidance", "policy"): "guidance", ("guidance", "view_channel"): "guidance_view_channel",
+_FIELDS = {("odometry", "motion"): "odometry_motion", ("guidance", "policy"): "guidance",
+           ("guidance", "view_channel"): "guidance_view_channel",
            ("guidance", "temperature"): "guidance_temperature", ("guidance", "autopilot"): "guidance_autopilot"}
 _POSITIVE = {"runs", "steps", "rows", "cols", "dt_s", "airspeed_m_s", "glide_ratio", "start_altitude_m",
              "min_altitude_m", "fov_deg", "frame_px", "crop_px",
@@ -185,6 +188,9 @@ def parse_fly(raw: dict[str, Any]) -> FlyConfig:
 def _check_together(cfg: FlyConfig) -> None:
     if not 0 < cfg.odometry_accuracy <= 1:
         raise ConfigError(f"key 'odometry.odometry_accuracy' must lie in (0, 1], got {cfg.odometry_accuracy}")
+    if cfg.odometry_motion not in ODOMETRY_MOTIONS:
+        raise ConfigError(f"key 'odometry.motion' must be one of {', '.join(ODOMETRY_MOTIONS)}, "
+                          f"got {cfg.odometry_motion!r}")
     if not 0 <= cfg.drop_rate < 1:
         raise ConfigError(f"key 'radio.drop_rate' must lie in [0, 1), got {cfg.drop_rate}")
     if not 0 <= cfg.outlier < 1:

@@ -56,7 +56,7 @@ from massol.core.motion import MOVE_SETS, MotionModel
 from massol.flight.config import FlyConfig
 from massol.flight.guide import STREAM_GUIDANCE, TURN_STEP_DEG, Autopilot, choose_command, fly_policy, guided
 from massol.flight.render import FlightCamera
-from massol.flight.truth import GridOdometry, ParafoilFlight
+from massol.flight.truth import GridOdometry, ParafoilFlight, dwell_odometry
 from massol.sensors.base import DescriptorObservation
 from massol.sensors.adjacent import combine_log_observations
 from massol.sensors.descriptor_world import LiveDescriptorSensor, log_likelihood_maps
@@ -207,7 +207,8 @@ class FlightViews:
     nearest its heading; ``crops`` every classified crop of the run in order; per observed
     ``(t, k)`` (``observed`` ``(T, K)`` bool) its crops are ``crops[start : start + count]``, ``seen``
     ``(T, K, 1 + 3 max_depth)`` marks those of tiles on the map, ``weight`` ``(T, K)`` the power of its
-    likelihood; ``frames`` the kept frames per step ``(K, px, px, 3)``.
+    likelihood; ``frames`` the kept frames per step ``(K, px, px, 3)``; ``flown`` ``(T, K)`` the
+    measured ground distance of each step (m; ``odometry.motion = "dwell"``).
     """
 
     true_xy: np.ndarray
@@ -222,6 +223,7 @@ class FlightViews:
     weight: np.ndarray
     crops: list
     frames: dict[int, np.ndarray]
+    flown: np.ndarray | None = None  # (T, K) the dead-reckoned ground distance of each step (m), for the dwell
 
     @property
     def distinct_view_fraction(self) -> float:
@@ -254,10 +256,13 @@ def fly_views(cfg: FlyConfig, data: FlyData, run: int, keep_frames: int = 0, fra
     n_all = 1 + 3 * cfg.max_depth
     v = FlightViews(np.zeros((T, K, 2)), np.zeros((T, K)), np.full((T, K), -1), np.zeros((T, K, 2), np.int64),
                     np.zeros((T, K), np.int64), np.zeros((T, K), bool), np.zeros((T, K), np.int64),
-                    np.zeros((T, K), np.int64), np.zeros((T, K, n_all), bool), np.zeros((T, K)), [], {})
+                    np.zeros((T, K), np.int64), np.zeros((T, K, n_all), bool), np.zeros((T, K)), [], {},
+                    np.zeros((T, K)))
     since = np.zeros(K, np.int64)  # steps since each agent's last observed frame
     for t in range(T):
-        moves = odo.report(flight.step())
+        dead = flight.step()
+        moves = odo.report(dead)
+        v.flown[t] = dead.distance_m
         pose = flight.pose
         v.moves[t] = moves
         v.true_xy[t] = np.stack([pose.x, pose.y], axis=1)
@@ -416,8 +421,14 @@ def team_step(cfg: FlyConfig, t: int, team: list, groups: list, views: FlightVie
     x, y = views.true_xy[t, :, 0], views.true_xy[t, :, 1]
     altitude = views.altitude[t]
     left, top = origin
+    dwell = None
+    if cfg.odometry_motion == "dwell":  # every step: advance with the chance of having crossed a boundary
+        turn = np.array([MOVES[m][0] if m >= 0 else 0 for m in moves])
+        dwell = dwell_odometry(MOVES, turn, views.flown[t], tile_m * (1 + np.sqrt(2)) / 2, cfg.odometry_accuracy)
     for k, agent in enumerate(team):
-        if moves[k] >= 0:
+        if dwell is not None:
+            agent.predict(odometry_weights=dwell[k])
+        elif moves[k] >= 0:
             agent.predict(int(moves[k]))
         if views.observed[t, k]:
             agent.observe(FrameEvidence(log_lik_t[k], float(views.weight[t, k])))
@@ -510,7 +521,7 @@ def fly_run_guided(cfg: FlyConfig, data: FlyData, run: int, sensor: LiveDescript
             "views": FlightViews(np.zeros((T, m, 2)), np.zeros((T, m)), np.full((T, m), -1),
                                  np.zeros((T, m, 2), np.int64), np.zeros((T, m), np.int64), np.zeros((T, m), bool),
                                  np.zeros((T, m), np.int64), np.zeros((T, m), np.int64), np.zeros((T, m, n_all), bool),
-                                 np.zeros((T, m)), [], {}),
+                                 np.zeros((T, m)), [], {}, np.zeros((T, m))),
             "trace": TeamTrace(np.zeros((T, m)), np.zeros((T, m), bool), np.zeros((T, m)), np.zeros((T, m)),
                                np.zeros((T, m), bool), np.zeros((T, m, 2)), moves=np.full((T, m), -1)),
         }
@@ -536,6 +547,7 @@ def fly_run_guided(cfg: FlyConfig, data: FlyData, run: int, sensor: LiveDescript
             odo = sd["flight"].step(sd["pilot"].turn_rate())  # 2. fly the commands
             sd["pilot"].flown(odo.turn_deg)
             moves = sd["odo"].report(odo)
+            v.flown[t] = odo.distance_m
             sd["decide"] = np.array([mv >= 0 and MOVES[mv][1] == 1 for mv in moves])
             pose = sd["flight"].pose
             v.moves[t] = moves

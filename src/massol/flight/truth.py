@@ -155,3 +155,25 @@ class GridOdometry:
             if t or a:
                 out[k] = self.moves.get((int(t), int(a)), -1)
         return out
+
+
+def dwell_odometry(moves: tuple[tuple[int, int], ...], turn: np.ndarray, flown_m: np.ndarray, advance_m: float,
+                   accuracy: float) -> np.ndarray:
+    """Per-step odometry weights ``P(m_obs | m)`` ``(K, n_moves)`` of the sub-tile dwell model.
+
+    The grid state is a tile, the parafoil is anywhere in it (uniform, unknown to the agent), so
+    having flown ``d`` metres of a tile's ``advance_m`` it has crossed into the next tile with
+    probability ``d / advance_m`` whatever the time since the last crossing (a geometric dwell with
+    the true mean): each step advances with probability ``q = flown_m / advance_m`` (clipped to 1)
+    and stays with ``1 - q``, on the turn ``turn`` ``(K,)`` in {-1, 0, 1} that the dead reckoning
+    reports this step (:class:`GridOdometry`).  ``1 - accuracy`` is the chance of any other move per
+    tile flown (as a reported move's at ``odometry_accuracy``), spread uniformly: ``q (1 - accuracy)``
+    per step.  ``moves`` is the move set, ``(turn, advance)`` pairs.
+    """
+    turns = np.array([m[0] for m in moves])
+    advances = np.array([m[1] for m in moves])
+    q = np.clip(np.asarray(flown_m, float) / float(advance_m), 0.0, 1.0)[:, None]
+    on_turn = turns[None, :] == np.asarray(turn)[:, None]
+    dwell = on_turn * np.where(advances[None, :] == 1, q, 1.0 - q)
+    other = q * (1.0 - accuracy)
+    return (1.0 - other) * dwell + other / len(moves)
