@@ -12,7 +12,7 @@ import pytest
 
 from massol.flight.config import FlyConfig, load_fly, parse_fly
 from massol.flight.run import FlyData, calibration_keys, fly, fly_run
-from massol.flight.truth import GridOdometry, Odometry, ParafoilFlight
+from massol.flight.truth import GridOdometry, Odometry, ParafoilFlight, dwell_odometry
 from massol.sim.scenario import ConfigError
 
 cv2 = pytest.importorskip("cv2")
@@ -50,6 +50,7 @@ def test_builtin_fly_longmont_parses_with_its_documented_grid():
     ({"guidance": {"autopilot": 1}}, "guidance.autopilot"),
     ({"guidance": {"depth": 2}}, "guidance.depth"),
     ({"guidance": "information"}, "guidance"),
+    ({"odometry": {"motion": "teleport"}}, "odometry.motion"),
 ])
 def test_a_bad_fly_key_is_a_config_error_naming_it(raw, fragment):
     with pytest.raises(ConfigError, match=fragment.replace(".", r"\.")):
@@ -102,6 +103,34 @@ def test_grid_odometry_advances_once_per_tile_and_turns_once_per_heading_step():
     odo = GridOdometry(1, moves, 100.0)
     reports = [int(odo.report(Odometry(np.full(1, 5.0), np.zeros(1)))[0]) for _ in range(18)]  # 90 deg right
     assert reports.count(moves.index((1, 0))) == 2 and reports.count(-1) == 16
+
+
+def test_the_dwell_advances_with_the_chance_of_having_crossed_a_tile_boundary():
+    moves = ((0, 0), (-1, 0), (1, 0), (0, 1), (-1, 1), (1, 1))
+    w = dwell_odometry(moves, np.array([0, 1, 0]), np.array([10.0, 10.0, 0.0]), 100.0, 0.5)
+    # 10 m of a 100 m tile: advance 0.1, stay 0.9 on the reported turn; 0.1 * (1 - 0.5) spread over all moves
+    other = 0.1 * 0.5
+    np.testing.assert_allclose(w[0], (1 - other) * np.array([0.9, 0, 0, 0.1, 0, 0]) + other / 6)
+    np.testing.assert_allclose(w[1], (1 - other) * np.array([0, 0, 0.9, 0, 0, 0.1]) + other / 6)
+    np.testing.assert_allclose(w[2], [1, 0, 0, 0, 0, 0])  # nothing flown: nothing moves
+    # through the filter's own prediction: flying a tile's length straight east from the middle of a
+    # long row moves the mean column by one tile, spread over the neighbours (the boundary unknown)
+    from massol.agent import steps
+    from massol.core.motion import MotionModel
+
+    model = MotionModel(1, 40, "nonholonomic", moves)
+    b = np.zeros((1, 40, 8))
+    b[0, 20, 2] = 1.0  # heading state 2: east
+    for _ in range(10):
+        b = steps.predict(b, model, odometry_weights=dwell_odometry(moves, np.zeros(1, int), np.full(1, 10.0),
+                                                                     100.0, 1.0)[0])
+    col = b.sum(axis=(0, 2))
+    assert col @ np.arange(40) == pytest.approx(21.0) and 0.3 < col[21] < 0.5 and col[20] > 0.3
+    # the weights of a single reported move give section 5.6's reweighting exactly
+    from massol.core.motion import odometry_likelihood
+
+    np.testing.assert_allclose(steps.predict(b, model, odometry_weights=odometry_likelihood(np.array(3), 6, 0.7)),
+                               steps.predict(b, model, np.array(3), 0.7))
 
 
 # --- camera -----------------------------------------------------------------------------------------------------
@@ -212,6 +241,18 @@ def test_a_flight_localizes_in_metres_with_every_view_new():
             assert np.isfinite(r[key]) and key + "_se" in r
     series = {s["agents"]: s for s in res.series}
     assert len(series[3]["error_m"]) == 120
+
+
+def test_the_sub_tile_dwell_is_less_confidently_wrong_than_predicting_on_grid_move_reports():
+    # the same flights and frames; the grid-move reports put the tile change where 120.7 m have been
+    # flown, not where the boundary is, and the belief is sure of a tile the parafoil has left
+    data = _synthetic_data()
+    report = {r["agents"]: r for r in fly(_small_cfg(calibration_frames=40), data).rows}
+    dwell = {r["agents"]: r for r in fly(_small_cfg(calibration_frames=40, odometry_motion="dwell"), data).rows}
+    for n, r in dwell.items():
+        assert r["error_m_late_median"] < 120.0
+        assert r["log_score"] < report[n]["log_score"] and r["confident_wrong"] < report[n]["confident_wrong"]
+        assert r["fraction_within_tile"] >= report[n]["fraction_within_tile"] - 0.05
 
 
 def test_a_uniform_flight_image_repeats_views_and_the_fraction_says_so():
