@@ -155,3 +155,30 @@ def test_simulate_guidance_from_the_command_line(tmp_path, capsys):
     assert main(args + ["--guidance", "sideways"]) == 2
     err = capsys.readouterr().err
     assert "massol: error:" in err and "guidance.policy" in err
+
+
+def test_the_score_is_capped_at_zero_where_the_slots_credit_more_than_the_belief_holds():
+    """A perfect sensor seen at depth 2: the sum over slots exceeds the belief's entropy (approximation 2),
+    so uncapped the score ranks moves by how many uncertain tiles they show; capped, the moves that would
+    settle the belief tie at 0 and the draw chooses among them."""
+    H, W = 6, 6
+    labels = np.arange(H * W).reshape(H, W)  # every tile its own set
+    sensor = SetSensor(labels, H * W, 1.0 - 1e-9)
+    model = MotionModel(H, W, "nonholonomic")
+    b = _belief(np.random.default_rng(5), (H, W, 8), sharp=1.0)  # spread, not symmetric
+    capped = g.guidance_policy("information", model, sensor)
+    uncapped = g.guidance_policy("information", model, sensor, capped=False)
+    assert capped.capped and not uncapped.capped
+    raw, cut = uncapped.scores(b, depth=2), capped.scores(b, depth=2)
+    assert raw.min() < -1.0  # the slots' sum credits more than the belief's entropy
+    np.testing.assert_allclose(cut, np.maximum(raw, 0.0))
+    legal = np.ones(model.n_moves, bool)
+    tied = np.flatnonzero(cut <= 1e-9)
+    assert len(tied) >= 2
+    chosen = {int(capped.choose(legal, np.array(u), b, depth=2)) for u in np.linspace(0.01, 0.99, 25)}
+    assert chosen == set(tied.tolist())
+    assert len({int(uncapped.choose(legal, np.array(u), b, depth=2)) for u in np.linspace(0.01, 0.99, 25)}) == 1
+    # where the slots credit less than the belief holds the cap changes nothing (a weak sensor)
+    weak = SetSensor(labels % 3, 3, 0.6)
+    np.testing.assert_allclose(g.guidance_policy("information", model, weak).scores(b, depth=2),
+                               g.guidance_policy("information", model, weak, capped=False).scores(b, depth=2))

@@ -19,8 +19,13 @@ name guidance as future work; the other policies fly to localize.
   the sensing schedule, section 5.8), under the sensor's reading channel
   (:class:`massol.sensors.base.ReadingChannel`).  The observations of the
   seen tiles are independent given the state, so the sum is an upper bound
-  on their joint information (exact for the own tile alone).  It flies the
-  move with the lowest score.
+  on their joint information (exact for the own tile alone); the joint
+  information is also at most the belief's entropy, so the score is capped
+  below at 0 (``capped``, third round: a planner's channel that credits more
+  than the belief holds, the descriptor sensor's hard decision, otherwise
+  ranks moves by how many uncertain tiles they show, docs/guidance.md).
+  It flies the move with the lowest score; moves that would all settle the
+  belief (score 0) are ties.
 * ``cooperative`` (:class:`CooperativeInformation`): the same score minus
   the information the rings of the others' next messages would carry
   (eq. 3.13): for each agent heard at the previous step, the mutual
@@ -192,16 +197,20 @@ def reading_information(pred: np.ndarray, channel: ReadingChannel, depth: int) -
     return np.clip(entropy_nats(pz) - h_cond, 0.0, None).sum(axis=-1)
 
 
-def expected_entropy(belief: np.ndarray, model: MotionModel, channel: ReadingChannel, depth: int = 0):
+def expected_entropy(belief: np.ndarray, model: MotionModel, channel: ReadingChannel, depth: int = 0,
+                     capped: bool = False):
     """One-step lookahead: expected posterior entropy (nats) of every move and
     the predicted beliefs, ``((..., n_moves), (..., n_moves, H, W, D))``.
 
     ``E[H] ~= H(b_m) - sum_j I_j(b_m)`` (module docstring); ``channel``'s
-    leading axes broadcast against ``belief``'s leading axes.
+    leading axes broadcast against ``belief``'s leading axes.  ``capped``:
+    at least 0 (the joint information of the readings is at most the
+    belief's entropy, so the sum over slots is also capped at ``H(b_m)``).
     """
     pred = predict_moves(belief, model)
     chan = ReadingChannel(channel.prob[..., None, :, :, :], channel.entropy[..., None, :, :])  # a move axis
-    return entropy_nats(pred, axis=(-3, -2, -1)) - reading_information(pred, chan, depth), pred
+    score = entropy_nats(pred, axis=(-3, -2, -1)) - reading_information(pred, chan, depth)
+    return (np.maximum(score, 0.0) if capped else score), pred
 
 
 @lru_cache(maxsize=64)
@@ -300,17 +309,20 @@ class InformationGain:
 
     ``model``: the agent's motion model; ``channel``: its sensor's reading
     channel (:meth:`SetSensor.reading_channel`, :meth:`DescriptorSensor.reading_channel`),
-    with leading axes broadcasting against the beliefs' ``(..., K)``.
+    with leading axes broadcasting against the beliefs' ``(..., K)``;
+    ``capped``: the expected entropy is at least 0 (:func:`expected_entropy`;
+    False: the second round's uncapped sum, kept by ``massol fly``).
     """
 
     model: MotionModel
     channel: ReadingChannel = field(repr=False)
     tolerance: float = TIE_TOLERANCE
     name: str = "information"
+    capped: bool = True
 
     def scores(self, belief: np.ndarray, depth: int = 0, heard: Heard | None = None, step: int = 0) -> np.ndarray:
         """Expected posterior entropy (nats) of every move, ``(..., K, n_moves)``."""
-        return expected_entropy(belief, self.model, self.channel, depth)[0]
+        return expected_entropy(belief, self.model, self.channel, depth, self.capped)[0]
 
     def choose(self, legal: np.ndarray, u: np.ndarray, belief: np.ndarray | None = None, *, depth: int = 0,
                heard: Heard | None = None, step: int = 0, seen: np.ndarray | None = None) -> np.ndarray:
@@ -365,7 +377,7 @@ class CooperativeInformation(InformationGain):
         return (info * np.asarray(heard.received, bool)[..., None, :]).sum(axis=-1)
 
     def scores(self, belief: np.ndarray, depth: int = 0, heard: Heard | None = None, step: int = 0) -> np.ndarray:
-        own, pred = expected_entropy(belief, self.model, self.channel, depth)
+        own, pred = expected_entropy(belief, self.model, self.channel, depth, self.capped)
         if heard is None or not np.asarray(heard.received).any():
             return own
         return own - self.ring_information(pred, heard)
@@ -510,12 +522,13 @@ class LandingAware:
 
 def guidance_policy(name: str, model: MotionModel | None = None, sensor=None, *, temperature: float = 1.0,
                     view_channel: str = "hard", goodness: np.ndarray | None = None, threshold: float = 0.5,
-                    steps: int = 1) -> Guidance:
+                    steps: int = 1, capped: bool = True) -> Guidance:
     """The guidance policy called ``name``; ``information``, ``cooperative``
     and ``landing`` need the agents' motion model and sensor (one with
     ``reading_channel()``; :func:`planning_channel` with ``temperature`` and
     ``view_channel``); ``landing`` also the goodness ``(..., H, W)`` of the
-    agents' map, the localization ``threshold`` and the flight's ``steps``."""
+    agents' map, the localization ``threshold`` and the flight's ``steps``;
+    ``capped``: :attr:`InformationGain.capped`."""
     if name == "random":
         return RandomWalk()
     if name not in GUIDANCE_POLICIES:
@@ -529,6 +542,6 @@ def guidance_policy(name: str, model: MotionModel | None = None, sensor=None, *,
     if name == "landing":
         if goodness is None:
             raise ValueError("guidance policy 'landing' needs the goodness of the agents' map")
-        return LandingAware(InformationGain(model, channel), np.asarray(goodness, dtype=float), threshold, steps)
+        return LandingAware(InformationGain(model, channel, capped=capped), np.asarray(goodness, dtype=float), threshold, steps)
     cls = InformationGain if name == "information" else CooperativeInformation
-    return cls(model, channel)
+    return cls(model, channel, capped=capped)

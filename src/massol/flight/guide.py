@@ -76,7 +76,8 @@ def fly_policy(cfg: FlyConfig, sensor: LiveDescriptorSensor, motion: MotionModel
         return guidance_policy("random")
     return guidance_policy(cfg.guidance, motion, reference_views(sensor),
                            temperature=cfg.evidence_weight * cfg.guidance_temperature,
-                           view_channel=cfg.guidance_view_channel)
+                           view_channel=cfg.guidance_view_channel,
+                           capped=False)  # fly keeps the second round's uncapped score: not re-flown with the cap
 
 
 def choose_command(policy, motion: MotionModel, belief: np.ndarray, u: float, depth: int,
