@@ -79,3 +79,20 @@ def test_an_agent_whose_views_fell_off_the_map_turns_back():
     assert score[turns].max() < score[stay]
     for u in np.linspace(0.01, 0.99, 9):
         assert int(pol.choose(legal, np.array(u), b, depth=3, seen=seen)) in turns
+
+
+def test_without_seen_slots_the_policy_plans_on_the_belief_as_it_is():
+    """``seen_slots = False`` (the first round's planner): ``seen`` changes nothing."""
+    rng = np.random.default_rng(1)
+    model = MotionModel(8, 8, "nonholonomic")
+    sensor = SetSensor(grid.uniform_world(8, 8, 4, rng), 4, 0.7)
+    plain, conditioned = (g.guidance_policy(name, model, sensor, seen_slots=on)
+                          for name, on in (("information", False), ("information", True)))
+    b = np.full(model.shape, 1.0 / np.prod(model.shape))
+    seen = np.zeros(10, bool)
+    seen[0] = True  # on an edge, facing out (the test above): only the conditioned policy knows
+    legal = np.ones(model.n_moves, bool)
+    draws = np.linspace(0.01, 0.99, 25)
+    got = [int(plain.choose(legal, np.array(u), b, depth=3, seen=seen)) for u in draws]
+    assert got == [int(plain.choose(legal, np.array(u), b, depth=3)) for u in draws]
+    assert got != [int(conditioned.choose(legal, np.array(u), b, depth=3, seen=seen)) for u in draws]

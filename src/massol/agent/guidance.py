@@ -48,7 +48,8 @@ best score are ties, broken by the walk's uniform draw (``StepDraws.walk``),
 so both simulator engines choose the same move although their arithmetic
 differs by round-off.
 
-Seen-slot conditioning (:func:`planning_belief`): the information
+Seen-slot conditioning (:func:`planning_belief`; second round,
+``seen_slots``, on by default): the information
 policies plan on the belief conditioned on which slots of the agent's last
 observation gave a reading (a seen tile off the map gives none).  The
 filter deliberately ignores that (the sensor's neutral factor), but it
@@ -311,7 +312,9 @@ class InformationGain:
     channel (:meth:`SetSensor.reading_channel`, :meth:`DescriptorSensor.reading_channel`),
     with leading axes broadcasting against the beliefs' ``(..., K)``;
     ``capped``: the expected entropy is at least 0 (:func:`expected_entropy`;
-    False: the second round's uncapped sum, kept by ``massol fly``).
+    False: the second round's uncapped sum, kept by ``massol fly``);
+    ``seen_slots``: plan on the belief conditioned on the last observation's
+    slots (:func:`planning_belief`; False: the first round's plain belief).
     """
 
     model: MotionModel
@@ -319,6 +322,7 @@ class InformationGain:
     tolerance: float = TIE_TOLERANCE
     name: str = "information"
     capped: bool = True
+    seen_slots: bool = True
 
     def scores(self, belief: np.ndarray, depth: int = 0, heard: Heard | None = None, step: int = 0) -> np.ndarray:
         """Expected posterior entropy (nats) of every move, ``(..., K, n_moves)``."""
@@ -328,7 +332,8 @@ class InformationGain:
                heard: Heard | None = None, step: int = 0, seen: np.ndarray | None = None) -> np.ndarray:
         if belief is None:
             raise ValueError(f"guidance policy {self.name!r} needs the agents' beliefs")
-        return choose_or_fall_back(self.scores(planning_belief(belief, seen), depth, heard), legal, u,
+        plan = planning_belief(belief, seen) if self.seen_slots else belief
+        return choose_or_fall_back(self.scores(plan, depth, heard), legal, u,
                                    self.tolerance, advancing_moves(self.model))
 
 
@@ -513,7 +518,7 @@ class LandingAware:
             raise ValueError(f"guidance policy {self.name!r} needs the agents' beliefs")
         fresh, _ = self.sites(belief, step)
         site = fresh if committed is None else np.where(committed >= 0, committed, fresh)
-        score = self.seek.scores(planning_belief(belief, seen), depth, heard)
+        score = self.seek.scores(planning_belief(belief, seen) if self.seek.seen_slots else belief, depth, heard)
         going = site >= 0
         if going.any():
             score = np.where(going[..., None], self.approach(belief, site), score)
@@ -522,13 +527,13 @@ class LandingAware:
 
 def guidance_policy(name: str, model: MotionModel | None = None, sensor=None, *, temperature: float = 1.0,
                     view_channel: str = "hard", goodness: np.ndarray | None = None, threshold: float = 0.5,
-                    steps: int = 1, capped: bool = True) -> Guidance:
+                    steps: int = 1, capped: bool = True, seen_slots: bool = True) -> Guidance:
     """The guidance policy called ``name``; ``information``, ``cooperative``
     and ``landing`` need the agents' motion model and sensor (one with
     ``reading_channel()``; :func:`planning_channel` with ``temperature`` and
     ``view_channel``); ``landing`` also the goodness ``(..., H, W)`` of the
     agents' map, the localization ``threshold`` and the flight's ``steps``;
-    ``capped``: :attr:`InformationGain.capped`."""
+    ``capped``, ``seen_slots``: :class:`InformationGain`'s."""
     if name == "random":
         return RandomWalk()
     if name not in GUIDANCE_POLICIES:
@@ -542,6 +547,7 @@ def guidance_policy(name: str, model: MotionModel | None = None, sensor=None, *,
     if name == "landing":
         if goodness is None:
             raise ValueError("guidance policy 'landing' needs the goodness of the agents' map")
-        return LandingAware(InformationGain(model, channel, capped=capped), np.asarray(goodness, dtype=float), threshold, steps)
+        seek = InformationGain(model, channel, capped=capped, seen_slots=seen_slots)
+        return LandingAware(seek, np.asarray(goodness, dtype=float), threshold, steps)
     cls = InformationGain if name == "information" else CooperativeInformation
-    return cls(model, channel, capped=capped)
+    return cls(model, channel, capped=capped, seen_slots=seen_slots)
