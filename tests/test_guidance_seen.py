@@ -96,3 +96,25 @@ def test_without_seen_slots_the_policy_plans_on_the_belief_as_it_is():
     got = [int(plain.choose(legal, np.array(u), b, depth=3, seen=seen)) for u in draws]
     assert got == [int(plain.choose(legal, np.array(u), b, depth=3)) for u in draws]
     assert got != [int(conditioned.choose(legal, np.array(u), b, depth=3, seen=seen)) for u in draws]
+
+
+def test_flys_command_planner_takes_the_seen_slots():
+    """``flight.guide.choose_command`` with ``seen``: the feasible (advancing) command scored on the
+    conditioned belief (None: the belief as it is)."""
+    from massol.flight.guide import choose_command
+
+    rng = np.random.default_rng(0)
+    model = MotionModel(8, 8, "nonholonomic")
+    sensor = SetSensor(grid.uniform_world(8, 8, 4, rng), 4, 0.7)
+    pol = g.guidance_policy("information", model, sensor, capped=False)  # as massol fly builds it
+    b = np.full(model.shape, 1.0 / np.prod(model.shape))
+    seen = np.zeros(10, bool)
+    seen[0] = True
+    feasible = g.advancing_moves(model)
+    for u in (0.1, 0.5, 0.9):
+        got = choose_command(pol, model, b, u, 3, [], seen=seen)
+        ref = g.best_legal(pol.scores(g.planning_belief(b, seen)[None], 3), feasible[None], np.array([u]))[0]
+        assert got == int(ref)
+        plain = g.best_legal(pol.scores(b[None], 3), feasible[None], np.array([u]))[0]
+        assert choose_command(pol, model, b, u, 3, []) == int(plain)
+    assert not np.allclose(pol.scores(g.planning_belief(b, seen)[None], 3)[0, feasible], pol.scores(b[None], 3)[0, feasible])

@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from massol.agent.guidance import Heard, advancing_moves, best_legal, guidance_policy
+from massol.agent.guidance import Heard, advancing_moves, best_legal, guidance_policy, planning_belief
 from massol.core.motion import MotionModel, sample_moves
 from massol.flight.config import FlyConfig
 from massol.sensors.descriptor_world import (DescriptorSensor, DescriptorWorld, LiveDescriptorSensor,
@@ -81,16 +81,22 @@ def fly_policy(cfg: FlyConfig, sensor: LiveDescriptorSensor, motion: MotionModel
 
 
 def choose_command(policy, motion: MotionModel, belief: np.ndarray, u: float, depth: int,
-                   heard_q: list[np.ndarray]) -> int:
+                   heard_q: list[np.ndarray], seen: np.ndarray | None = None) -> int:
     """The move index one agent flies next: the feasible (advancing) move with the lowest score of
     ``policy`` for its belief ``(H, W, D)``; ``heard_q`` the tile distributions ``(H, W)`` of the
-    messages it heard since its last decision; ``u`` its tie-break uniform."""
+    messages it heard since its last decision; ``u`` its tie-break uniform; ``seen`` ``(1 + 3 d,)``
+    bool: which slots of its last grid-move observation (depth ``d``) lay on the map, for a policy
+    with ``seen_slots`` (:func:`massol.agent.guidance.planning_belief`); None: the belief as it is
+    (what ``massol fly`` passes today, docs/guidance.md)."""
     feasible = advancing_moves(motion)[None]
     uu = np.array([u])
     if not hasattr(policy, "scores"):  # the random policy: uniform over the feasible commands
         return int(sample_moves(feasible, uu)[0])
     heard = Heard(np.stack(heard_q), np.ones((1, len(heard_q)), bool)) if heard_q else None  # (Kh, H, W), (K = 1, Kh)
-    score = policy.scores(np.asarray(belief)[None], depth, heard)  # (1, n_moves)
+    plan = np.asarray(belief)[None]
+    if seen is not None and getattr(policy, "seen_slots", False):
+        plan = planning_belief(plan, np.asarray(seen, bool)[None])
+    score = policy.scores(plan, depth, heard)  # (1, n_moves)
     return int(best_legal(score, feasible, uu, policy.tolerance)[0])
 
 
