@@ -19,8 +19,13 @@ name guidance as future work; the other policies fly to localize.
   the sensing schedule, section 5.8), under the sensor's reading channel
   (:class:`massol.sensors.base.ReadingChannel`).  The observations of the
   seen tiles are independent given the state, so the sum is an upper bound
-  on their joint information (exact for the own tile alone).  It flies the
-  move with the lowest score.
+  on their joint information (exact for the own tile alone); the joint
+  information is also at most the belief's entropy, so the score is capped
+  below at 0 (``capped``, third round: a planner's channel that credits more
+  than the belief holds, the descriptor sensor's hard decision, otherwise
+  ranks moves by how many uncertain tiles they show, docs/guidance.md).
+  It flies the move with the lowest score; moves that would all settle the
+  belief (score 0) are ties.
 * ``cooperative`` (:class:`CooperativeInformation`): the same score minus
   the information the rings of the others' next messages would carry
   (eq. 3.13): for each agent heard at the previous step, the mutual
@@ -43,7 +48,8 @@ best score are ties, broken by the walk's uniform draw (``StepDraws.walk``),
 so both simulator engines choose the same move although their arithmetic
 differs by round-off.
 
-Seen-slot conditioning (:func:`planning_belief`): the information
+Seen-slot conditioning (:func:`planning_belief`; second round,
+``seen_slots``, on by default): the information
 policies plan on the belief conditioned on which slots of the agent's last
 observation gave a reading (a seen tile off the map gives none).  The
 filter deliberately ignores that (the sensor's neutral factor), but it
@@ -192,16 +198,20 @@ def reading_information(pred: np.ndarray, channel: ReadingChannel, depth: int) -
     return np.clip(entropy_nats(pz) - h_cond, 0.0, None).sum(axis=-1)
 
 
-def expected_entropy(belief: np.ndarray, model: MotionModel, channel: ReadingChannel, depth: int = 0):
+def expected_entropy(belief: np.ndarray, model: MotionModel, channel: ReadingChannel, depth: int = 0,
+                     capped: bool = False):
     """One-step lookahead: expected posterior entropy (nats) of every move and
     the predicted beliefs, ``((..., n_moves), (..., n_moves, H, W, D))``.
 
     ``E[H] ~= H(b_m) - sum_j I_j(b_m)`` (module docstring); ``channel``'s
-    leading axes broadcast against ``belief``'s leading axes.
+    leading axes broadcast against ``belief``'s leading axes.  ``capped``:
+    at least 0 (the joint information of the readings is at most the
+    belief's entropy, so the sum over slots is also capped at ``H(b_m)``).
     """
     pred = predict_moves(belief, model)
     chan = ReadingChannel(channel.prob[..., None, :, :, :], channel.entropy[..., None, :, :])  # a move axis
-    return entropy_nats(pred, axis=(-3, -2, -1)) - reading_information(pred, chan, depth), pred
+    score = entropy_nats(pred, axis=(-3, -2, -1)) - reading_information(pred, chan, depth)
+    return (np.maximum(score, 0.0) if capped else score), pred
 
 
 @lru_cache(maxsize=64)
@@ -300,23 +310,30 @@ class InformationGain:
 
     ``model``: the agent's motion model; ``channel``: its sensor's reading
     channel (:meth:`SetSensor.reading_channel`, :meth:`DescriptorSensor.reading_channel`),
-    with leading axes broadcasting against the beliefs' ``(..., K)``.
+    with leading axes broadcasting against the beliefs' ``(..., K)``;
+    ``capped``: the expected entropy is at least 0 (:func:`expected_entropy`;
+    False: the second round's uncapped sum, kept by ``massol fly``);
+    ``seen_slots``: plan on the belief conditioned on the last observation's
+    slots (:func:`planning_belief`; False: the first round's plain belief).
     """
 
     model: MotionModel
     channel: ReadingChannel = field(repr=False)
     tolerance: float = TIE_TOLERANCE
     name: str = "information"
+    capped: bool = True
+    seen_slots: bool = True
 
     def scores(self, belief: np.ndarray, depth: int = 0, heard: Heard | None = None, step: int = 0) -> np.ndarray:
         """Expected posterior entropy (nats) of every move, ``(..., K, n_moves)``."""
-        return expected_entropy(belief, self.model, self.channel, depth)[0]
+        return expected_entropy(belief, self.model, self.channel, depth, self.capped)[0]
 
     def choose(self, legal: np.ndarray, u: np.ndarray, belief: np.ndarray | None = None, *, depth: int = 0,
                heard: Heard | None = None, step: int = 0, seen: np.ndarray | None = None) -> np.ndarray:
         if belief is None:
             raise ValueError(f"guidance policy {self.name!r} needs the agents' beliefs")
-        return choose_or_fall_back(self.scores(planning_belief(belief, seen), depth, heard), legal, u,
+        plan = planning_belief(belief, seen) if self.seen_slots else belief
+        return choose_or_fall_back(self.scores(plan, depth, heard), legal, u,
                                    self.tolerance, advancing_moves(self.model))
 
 
@@ -365,7 +382,7 @@ class CooperativeInformation(InformationGain):
         return (info * np.asarray(heard.received, bool)[..., None, :]).sum(axis=-1)
 
     def scores(self, belief: np.ndarray, depth: int = 0, heard: Heard | None = None, step: int = 0) -> np.ndarray:
-        own, pred = expected_entropy(belief, self.model, self.channel, depth)
+        own, pred = expected_entropy(belief, self.model, self.channel, depth, self.capped)
         if heard is None or not np.asarray(heard.received).any():
             return own
         return own - self.ring_information(pred, heard)
@@ -501,7 +518,7 @@ class LandingAware:
             raise ValueError(f"guidance policy {self.name!r} needs the agents' beliefs")
         fresh, _ = self.sites(belief, step)
         site = fresh if committed is None else np.where(committed >= 0, committed, fresh)
-        score = self.seek.scores(planning_belief(belief, seen), depth, heard)
+        score = self.seek.scores(planning_belief(belief, seen) if self.seek.seen_slots else belief, depth, heard)
         going = site >= 0
         if going.any():
             score = np.where(going[..., None], self.approach(belief, site), score)
@@ -510,12 +527,13 @@ class LandingAware:
 
 def guidance_policy(name: str, model: MotionModel | None = None, sensor=None, *, temperature: float = 1.0,
                     view_channel: str = "hard", goodness: np.ndarray | None = None, threshold: float = 0.5,
-                    steps: int = 1) -> Guidance:
+                    steps: int = 1, capped: bool = True, seen_slots: bool = True) -> Guidance:
     """The guidance policy called ``name``; ``information``, ``cooperative``
     and ``landing`` need the agents' motion model and sensor (one with
     ``reading_channel()``; :func:`planning_channel` with ``temperature`` and
     ``view_channel``); ``landing`` also the goodness ``(..., H, W)`` of the
-    agents' map, the localization ``threshold`` and the flight's ``steps``."""
+    agents' map, the localization ``threshold`` and the flight's ``steps``;
+    ``capped``, ``seen_slots``: :class:`InformationGain`'s."""
     if name == "random":
         return RandomWalk()
     if name not in GUIDANCE_POLICIES:
@@ -529,6 +547,7 @@ def guidance_policy(name: str, model: MotionModel | None = None, sensor=None, *,
     if name == "landing":
         if goodness is None:
             raise ValueError("guidance policy 'landing' needs the goodness of the agents' map")
-        return LandingAware(InformationGain(model, channel), np.asarray(goodness, dtype=float), threshold, steps)
+        seek = InformationGain(model, channel, capped=capped, seen_slots=seen_slots)
+        return LandingAware(seek, np.asarray(goodness, dtype=float), threshold, steps)
     cls = InformationGain if name == "information" else CooperativeInformation
-    return cls(model, channel)
+    return cls(model, channel, capped=capped, seen_slots=seen_slots)
