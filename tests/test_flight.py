@@ -277,18 +277,24 @@ def test_massol_fly_refuses_a_bad_key_with_exit_2(tmp_path, capsys):
     assert not (tmp_path / "r.json").exists()
 
 
-def test_massol_fly_over_longmont_writes_json_gif_geojson_and_plot(tmp_path):
-    import json
-
+def _longmont_or_skip() -> None:
+    """Skip unless the classifier runtime, rasterio and the Longmont imagery are here."""
     pytest.importorskip("onnxruntime")
     pytest.importorskip("rasterio")
-    from massol.cli.main import main
     from massol.vision.datasets import DataError, longmont_paths
 
     try:
         longmont_paths()
     except DataError as e:
         pytest.skip(str(e))
+
+
+def test_massol_fly_over_longmont_writes_json_gif_geojson_and_plot(tmp_path):
+    import json
+
+    _longmont_or_skip()
+    from massol.cli.main import main
+
     out = tmp_path / "fly"
     argv = ["fly", "--config", "fly_longmont", "--runs", "1", "--steps", "6", "--agents", "1,2", "--quiet",
             "--json", str(out / "r.json"), "--gif", str(out / "f.gif"), "--geojson", str(out / "t.geojson"),
@@ -485,15 +491,9 @@ def test_guided_parafoils_fly_feasible_commands_each_team_its_own_flight(policy)
 def test_massol_fly_guidance_over_longmont_writes_its_files(tmp_path):
     import json
 
-    pytest.importorskip("onnxruntime")
-    pytest.importorskip("rasterio")
+    _longmont_or_skip()
     from massol.cli.main import main
-    from massol.vision.datasets import DataError, longmont_paths
 
-    try:
-        longmont_paths()
-    except DataError as e:
-        pytest.skip(str(e))
     out = tmp_path / "fly"
     argv = ["fly", "--config", "fly_longmont", "--runs", "1", "--steps", "8", "--agents", "1,2", "--quiet",
             "--guidance", "cooperative", "--json", str(out / "r.json"), "--gif", str(out / "f.gif"),
