@@ -335,3 +335,14 @@ def test_plot_helpers_draw_into_given_axes():
     assert plots.draw_landing_map(np.random.default_rng(0).random((4, 4)), ax=a2) is fig
     assert len(a1.patches) == 2 and a2.images
     plt.close(fig)
+
+
+def test_a_one_run_row_shows_no_standard_error():
+    # one run has no spread: "±0.0000" would claim a certainty the run cannot show
+    from massol.report.plots import format_table
+
+    one = {"agents": 1, "runs": 1, "fraction_correct": 0.5, "fraction_correct_se": 0.0}
+    many = {"agents": 4, "runs": 8, "fraction_correct": 0.7, "fraction_correct_se": 0.01}
+    lines = format_table([one, many], (), metrics=("fraction_correct",)).splitlines()
+    assert "±" not in lines[2] and "0.5000" in lines[2]
+    assert "0.7000 ±0.0100" in lines[3]

@@ -41,9 +41,11 @@ def _fmt(v: Any, se: Any = None) -> str:
 
 def format_table(rows: Sequence[dict[str, Any]], swept: Sequence[str], metrics: Sequence[str] = TABLE_METRICS,
                  markdown: bool = False, keys: Sequence[str] = ("agents",)) -> str:
-    """A readable table: one line per result row, metric ± standard error."""
+    """A readable table: one line per result row, metric ± standard error
+    (no ± for a row of one run, whose standard error is undefined)."""
     head = list(swept) + list(keys) + list(metrics)
-    body = [[_fmt(r[k]) for k in list(swept) + list(keys)] + [_fmt(r[m], r.get(m + "_se")) for m in metrics] for r in rows]
+    body = [[_fmt(r[k]) for k in list(swept) + list(keys)]
+            + [_fmt(r[m], r.get(m + "_se") if r.get("runs", 2) > 1 else None) for m in metrics] for r in rows]
     widths = [max(len(h), *(len(b[i]) for b in body)) for i, h in enumerate(head)]
     if markdown:
         lines = ["| " + " | ".join(h.ljust(w) for h, w in zip(head, widths)) + " |",
