@@ -223,6 +223,84 @@ def test_s2_labels_name_textbook_pixels():
     assert [GROUPS[i] for i in lab[[0, 2, 3, 4]]] == [("water",), ("trees", "grass"), ("grass",), OTHER_LAND]
 
 
+def test_rotterdam_labels_tell_a_basin_from_shadows_and_keep_no_data_unlabelled():
+    """Uncalibrated 11-bit digital numbers: a 12 x 12 px basin (high NDWI, one region >= 100 px) is
+    water, a 3 x 10 px strip with the same colours (a building's shadow) is shadow, a leafy block
+    is "trees or grass", a roof is other land, zeros are no data."""
+    from massol.app.landcover import GROUPS, OTHER_LAND, VEGETATION, rotterdam_labels
+
+    shape = (20, 40)
+    b, g, r, n = (np.full(shape, v, float) for v in (300.0, 320.0, 330.0, 350.0))  # roof: NDVI 0.03
+    for sl in ((slice(2, 14), slice(2, 14)), (slice(2, 5), slice(20, 30))):  # basin, shadow strip
+        b[sl], g[sl], r[sl], n[sl] = 60.0, 95.0, 58.0, 14.0  # NDWI 0.74
+    veg = (slice(15, 20), slice(2, 12))
+    b[veg], g[veg], r[veg], n[veg] = 80.0, 120.0, 90.0, 600.0  # NDVI 0.74
+    b[:, 36:] = 0.0
+    lab = rotterdam_labels(b, g, r, n)
+    assert GROUPS[lab[8, 8]] == ("water",) and GROUPS[lab[3, 25]] == ("shadow",)
+    assert GROUPS[lab[17, 5]] == VEGETATION and GROUPS[lab[10, 25]] == OTHER_LAND
+    assert (lab[:, 36:] == -1).all() and (lab[:, :36] >= 0).all()
+    assert GROUPS[rotterdam_labels(b, g, r, n, min_water_px=200)[8, 8]] == ("shadow",)  # 144 px < 200
+
+
+@pytest.mark.filterwarnings("ignore::scipy.stats.ConstantInputWarning")
+def test_merged_scenes_keep_labels_split_and_a_gap_no_tile_straddles():
+    from massol.app.landcover import PATCH, TEST, TRAIN, Scene, merged, tile_scores
+
+    rng = np.random.default_rng(2)
+    a = Scene("a", rng.integers(0, 256, (16, 24, 3)).astype(np.uint8), np.zeros((16, 24), np.int8),
+              rng.random((16, 24)), np.full((16, 24), TRAIN, np.int8), 2.0)
+    b = Scene("b", rng.integers(0, 256, (24, 16, 3)).astype(np.uint8), np.ones((24, 16), np.int8),
+              rng.random((24, 16)), np.full((24, 16), TEST, np.int8), 2.0)
+    m = merged([a, b], "ab")
+    assert m.labels.shape == (24, 24 + PATCH + 16 + PATCH)
+    np.testing.assert_array_equal(m.labels[:16, :24], a.labels)
+    np.testing.assert_array_equal(m.rgb[:, 24 + PATCH:24 + PATCH + 16], b.rgb)
+    assert (m.labels[16:, :24] == -1).all() and (m.split[:, 24:24 + PATCH] == -1).all()
+    assert (m.split[:, 24 + PATCH:24 + PATCH + 16] == TEST).all()
+
+    class Const:
+        def classify(self, tiles):
+            from types import SimpleNamespace
+            return SimpleNamespace(probs=np.full((len(tiles), 7), 1 / 7))
+
+    assert tile_scores(m, 8, Const(), region=TEST)["tiles"] == 6  # b's 3 x 2 tiles only
+
+
+def test_archive_members_read_from_a_wheel(tmp_path):
+    import zipfile
+
+    from massol.vision.datasets import DataError, _read_members
+
+    whl = tmp_path / "pkg-1.0-py3-none-any.whl"
+    with zipfile.ZipFile(whl, "w") as zf:
+        zf.writestr("pkg/data/a.tif", b"abc")
+    assert _read_members(whl, ["pkg/data/a.tif"]) == {"pkg/data/a.tif": b"abc"}
+    with pytest.raises(DataError, match="has no"):
+        _read_members(whl, ["pkg/data/b.tif"])
+
+
+def test_rotterdam_chips_are_labelled_and_split_as_docs_say():
+    """solaris's three WorldView-2 Rotterdam chips at 2 m: the basin is water on every split of chip 2,
+    no-data ground is in no split, and only chip 2 holds water (docs/terrain.md)."""
+    from massol.vision.datasets import DataError, rotterdam_paths
+
+    try:
+        rotterdam_paths()
+    except DataError as e:
+        pytest.skip(str(e))
+    from massol.app.landcover import TEST, TRAIN, VAL, rotterdam_scenes
+
+    scenes = rotterdam_scenes()
+    assert [sc.labels.shape for sc in scenes] == [(150, 150)] * 3 and abs(scenes[0].pixel_m - 2.0) < 0.01
+    water = [sc.water.mean() for sc in scenes]
+    assert water[0] == 0 and water[2] == 0 and water[1] > 0.3, water
+    for r in (TRAIN, VAL, TEST):
+        assert (scenes[1].water & (scenes[1].split == r)).sum() > 1000
+    for sc in scenes:
+        assert (sc.split[sc.labels < 0] == -1).all()
+
+
 def test_restretched_windows_keep_labels_and_split_and_stretch_each_window():
     from massol.app.landcover import Scene, restretched_windows
 
