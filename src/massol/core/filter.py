@@ -32,11 +32,12 @@ the policy.
 
 from __future__ import annotations
 
-from massol.errors import MassolError
-
 from typing import NamedTuple
 
 import numpy as np
+
+from massol.core import _kernels
+from massol.errors import MassolError
 
 CONFLICT_POLICIES = ("reset", "keep", "raise")
 STATE_AXES = (-3, -2, -1)
@@ -112,7 +113,12 @@ def update(belief: np.ndarray, log_likelihood: np.ndarray, on_conflict: str = "r
     finite_shift = np.where(np.isfinite(shift), shift, 0.0)
     likelihood = np.subtract(log_likelihood, finite_shift)
     np.exp(likelihood, out=likelihood)  # max one per batch element
-    return _bayes(belief, likelihood, finite_shift, lambda: log_likelihood, on_conflict)
+    b, lik, lead, _ = _batched(belief, likelihood)
+    posterior = np.empty(b.shape)
+    total = np.empty(len(b))
+    _kernels.bayes_linear(b, lik, _LINEAR_FLOOR, posterior, total)  # the product, its total, divided
+    return _bayes(belief, posterior, total, np.broadcast_to(finite_shift, lead + (1, 1, 1)).reshape(-1), likelihood,
+                  lambda: log_likelihood, on_conflict, lead)
 
 
 def update_linear(belief: np.ndarray, likelihood: np.ndarray, on_conflict: str = "reset") -> UpdateResult:
@@ -136,37 +142,56 @@ def update_linear(belief: np.ndarray, likelihood: np.ndarray, on_conflict: str =
         with np.errstate(divide="ignore"):
             return np.log(likelihood)
 
-    return _bayes(belief, likelihood, np.zeros(likelihood.shape[:-3] + (1, 1, 1)), log_likelihood, on_conflict)
+    b, lik, lead, _ = _batched(belief, likelihood)
+    posterior = np.empty(b.shape)
+    total = np.empty(len(b))
+    _kernels.bayes_linear(b, lik, _LINEAR_FLOOR, posterior, total)
+    return _bayes(belief, posterior, total, np.zeros(len(b)), likelihood, log_likelihood, on_conflict, lead)
 
 
-def _bayes(belief: np.ndarray, likelihood: np.ndarray, shift: np.ndarray, log_likelihood, on_conflict: str) -> UpdateResult:
+def _batched(belief: np.ndarray, likelihood: np.ndarray):
+    """``belief`` as ``(B, H * W, D)`` and ``likelihood`` as ``(B, H * W, Dl)``
+    (``Dl`` 1 for a likelihood over tiles, else ``D``), contiguous, over the
+    broadcast batch axes ``lead``; also ``lead`` and the likelihood's shape
+    (its own batch axes broadcast to ``lead``)."""
+    if belief.ndim < 3:
+        raise ValueError(f"belief must have shape (..., H, W, D), got {belief.shape}")
+    H, W, D = belief.shape[-3:]
+    lead = np.broadcast_shapes(belief.shape[:-3], likelihood.shape[:-3])
+    if likelihood.ndim >= 3 and likelihood.shape[-3:-1] == (H, W) and likelihood.shape[-1] in (1, D):
+        state = likelihood.shape[-3:]
+    else:
+        state = (H, W, D)  # any other broadcastable shape: spelled out
+    ll_shape = lead + state
+    B = int(np.prod(lead))
+    b = np.ascontiguousarray(np.broadcast_to(belief, lead + (H, W, D))).reshape(B, H * W, D)
+    lik = np.ascontiguousarray(np.broadcast_to(likelihood, ll_shape)).reshape(B, H * W, state[-1])
+    return b, lik, lead, ll_shape
+
+
+def _bayes(belief: np.ndarray, posterior: np.ndarray, total: np.ndarray, shift: np.ndarray, likelihood: np.ndarray,
+           log_likelihood, on_conflict: str, lead: tuple[int, ...]) -> UpdateResult:
     """The one Bayes step (eq. 3.6) behind :func:`update` and :func:`update_linear`.
 
-    ``likelihood`` is ``exp(log L - shift)``, at most one per batch element
-    (``shift`` ``(..., 1, 1, 1)`` finite); ``log_likelihood()`` returns
-    ``log L`` broadcastable to the belief (computed only when some batch
-    element needs the log domain).
+    ``posterior`` ``(B, H * W, D)`` is the kernel's product ``b(x) L(x)``,
+    already divided by its ``total`` ``(B,)`` where that is at least
+    ``_LINEAR_FLOOR``; ``L`` is ``likelihood = exp(log L - shift)``, at most one
+    per batch element (``shift`` ``(B,)`` finite); ``log_likelihood()``
+    returns ``log L`` broadcastable to the belief (computed only when some
+    batch element needs the log domain); ``lead`` the batch axes.
     """
-    if likelihood.shape[-1] == 1 < belief.shape[-1] and likelihood.shape[:-1] == belief.shape[:-1]:
-        # a likelihood over tiles: repeated over headings first (the same products;
-        # one contiguous product is faster than a broadcast over a short last axis)
-        product = belief * np.repeat(likelihood, belief.shape[-1], axis=-1)
-    else:
-        product = belief * likelihood
-    total = product.sum(axis=STATE_AXES, keepdims=True)
+    shape = lead + belief.shape[-3:]
     if not np.isfinite(total).all():
         raise ValueError("belief or likelihood contains NaN or infinite values")
     with np.errstate(divide="ignore"):
         log_evidence = np.log(total) + shift
     small = total < _LINEAR_FLOOR
+    posterior = posterior.reshape(shape)
     if not small.any():
-        product /= total
-        return UpdateResult(product, log_evidence[..., 0, 0, 0], np.zeros(total.shape[:-3], dtype=bool), likelihood)
+        return UpdateResult(posterior, log_evidence.reshape(lead), np.zeros(lead, dtype=bool), likelihood)
     # The product underflows for some batch elements: redo those in the log
     # domain, shifting by the maximum of log prior + log likelihood (eq. 3.6).
-    shape = np.broadcast_shapes(belief.shape, likelihood.shape)
-    lead = shape[:-3]
-    small = np.broadcast_to(small[..., 0, 0, 0], lead)
+    small = small.reshape(lead)
     log_lik = np.broadcast_to(log_likelihood(), shape)
     with np.errstate(divide="ignore"):
         log_joint = np.log(np.broadcast_to(belief, shape)[small]) + log_lik[small]
@@ -175,10 +200,8 @@ def _bayes(belief: np.ndarray, likelihood: np.ndarray, shift: np.ndarray, log_li
     m = np.where(conflict_small, 0.0, m)
     joint = np.exp(log_joint - m)
     joint_total = joint.sum(axis=STATE_AXES, keepdims=True)
-    posterior = np.array(np.broadcast_to(product, shape))
-    posterior[~small] /= np.broadcast_to(total, lead + (1, 1, 1))[~small]
     posterior[small] = joint / np.where(conflict_small, 1.0, joint_total)
-    log_ev = np.array(np.broadcast_to(log_evidence[..., 0, 0, 0], lead))
+    log_ev = log_evidence.reshape(lead)
     with np.errstate(divide="ignore"):
         log_ev[small] = np.where(conflict_small, -np.inf, m + np.log(joint_total))[..., 0, 0, 0]
     conflict = np.zeros(lead, dtype=bool)

@@ -34,8 +34,8 @@ from functools import cached_property
 
 import numpy as np
 
-from massol.core import confusion
-from massol.core.grid import FREE_STEPS, HEADING_STEPS, N_HEADINGS, add_shifted
+from massol.core import _kernels, confusion
+from massol.core.grid import FREE_STEPS, HEADING_STEPS, N_HEADINGS
 
 MOVE_SETS: dict[str, tuple[tuple[int, int], ...]] = {
     "unicycle6": ((0, 0), (-1, 0), (1, 0), (0, 1), (-1, 1), (1, 1)),
@@ -135,23 +135,23 @@ class MotionModel:
         return legal / legal.sum(axis=-1, keepdims=True)
 
     @cached_property
-    def _moved_index(self) -> tuple[np.ndarray, np.ndarray]:
-        """Where each state ``(r, c, h)`` (flat) reads its staying and its
-        advancing mass in the ``(H * W + 1) x 2D`` flat layout of the
-        nonholonomic prediction: ``(r, c)``'s column ``h``, and column ``D + h``
-        of the tile ``(r, c) - HEADING_STEPS[h]`` (the zero row past the map
-        when that tile is off it)."""
-        H, W, D = self.shape
-        r, c, h = np.meshgrid(np.arange(H), np.arange(W), np.arange(D), indexing="ij")
-        stay = (r * W + c) * 2 * D + h
-        r0, c0 = r - HEADING_STEPS[h % N_HEADINGS, 0], c - HEADING_STEPS[h % N_HEADINGS, 1]
-        inside = (r0 >= 0) & (r0 < H) & (c0 >= 0) & (c0 < W)
-        advance = np.where(inside, (r0 * W + c0) * 2 * D + D + h, H * W * 2 * D)
-        return stay.ravel(), advance.ravel()
-
-    @cached_property
-    def _legal_flat(self) -> np.ndarray:
-        return self.legal_table.reshape(-1, self.n_moves).astype(float)
+    def _gather_tables(self) -> tuple[np.ndarray, ...]:
+        """The tables of :func:`massol.core._kernels.predict_moves`: the legal
+        moves ``(n_moves, H * W * D)`` and their count ``(H * W * D,)`` as floats, and
+        per move and arriving heading ``h'`` ``(n_moves, D)`` the tile offset
+        (rows, columns) and the heading it leaves from."""
+        D = self.headings
+        dr = np.zeros((self.n_moves, D), dtype=np.int64)
+        dc = np.zeros((self.n_moves, D), dtype=np.int64)
+        source = np.zeros((self.n_moves, D), dtype=np.int64)
+        for m in range(self.n_moves):
+            for h in range(D):
+                turn = self.move_turn(m)
+                h0 = (h - turn) % D
+                dr[m, h], dc[m, h] = self.move_offset(m, h0)
+                source[m, h] = h0
+        legal = np.ascontiguousarray(self.legal_table.reshape(-1, self.n_moves).T, dtype=float)
+        return legal, np.ascontiguousarray(self.legal_count.reshape(-1)), dr, dc, source
 
 
 def odometry_likelihood(reported: np.ndarray, n_moves: int, accuracy: float) -> np.ndarray:
@@ -202,99 +202,54 @@ def predict(belief: np.ndarray, model: MotionModel, odometry: np.ndarray | None 
     ``T(x + m | x) = P(m_obs | m) [m legal at x] / s(x)`` with
     ``s(x) = sum_m P(m_obs | m) [m legal at x]``.  Only the normaliser needs
     the legal-move table: an illegal move is one whose advance leaves the
-    map, and the shifted slice that applies the advance drops exactly that
-    mass.  Moves are grouped by turn, so a step costs one division, one roll
-    per distinct turn and one shifted add per heading.
+    map, and reading the source from a zero border drops exactly that mass.
+    One compiled pass per batch element (:func:`massol.core._kernels.predict_moves`):
+    each destination state gathers its ``n_moves`` sources.
     """
     H, W, D = model.shape
     belief = np.asarray(belief, dtype=float)
     if belief.shape[-3:] != (H, W, D):
         raise ValueError(f"belief has state shape {belief.shape[-3:]}, the motion model needs {(H, W, D)}")
     if odometry is None:
-        return _apply_moves(belief / model.legal_count, model, None)
+        return _apply_moves(belief, model, None, _kernels.UNIFORM)
     odometry = np.asarray(odometry, dtype=float)
     if odometry.shape[-1] != model.n_moves:
         raise ValueError(f"odometry has {odometry.shape[-1]} moves, the model has {model.n_moves}")
-    if exact:
-        out = _apply_moves(belief / model.legal_count, model, odometry)
-        total = out.sum(axis=(-3, -2, -1), keepdims=True)
-        if (total > 0).all():
-            return out / total
-        # a report impossible everywhere the belief has mass (exact odometry): the random-walk prior
-        fallback = _apply_moves(belief / model.legal_count, model, None)
-        return np.where(total > 0, out / np.where(total > 0, total, 1.0), fallback)
-    # Normaliser s(x) = sum_m P(m_obs | m) [m legal at x]   (section 5.6)
-    s = (odometry @ model._legal_flat.T).reshape(odometry.shape[:-1] + (H, W, D))
-    stuck = s <= 0.0
-    if not stuck.any():
-        return _apply_moves(belief / s, model, odometry)
-    out = _apply_moves(belief / np.where(stuck, 1.0, s) * ~stuck, model, odometry)
-    # exact odometry naming a move illegal here: uniform legal moves (module docstring)
-    return out + _apply_moves(belief * stuck / model.legal_count, model, None)
+    if not exact:
+        # s(x) = sum_m P(m_obs | m) [m legal at x] per state (section 5.6); a state where
+        # it is zero (exact odometry naming a move illegal there) takes the uniform legal moves
+        return _apply_moves(belief, model, odometry, _kernels.REWEIGHT)
+    out = _apply_moves(belief, model, odometry, _kernels.EXACT)
+    total = out.sum(axis=(-3, -2, -1), keepdims=True)
+    if (total > 0).all():
+        return out / total
+    # a report impossible everywhere the belief has mass (exact odometry): the random-walk prior
+    fallback = _apply_moves(belief, model, None, _kernels.UNIFORM)
+    return np.where(total > 0, out / np.where(total > 0, total, 1.0), fallback)
 
 
-def _apply_moves(scaled: np.ndarray, model: MotionModel, odometry: np.ndarray | None) -> np.ndarray:
-    """``sum_m odometry[m] * shift_m(scaled)``; odometry None means weight 1."""
-    H, W, D = model.shape
-    if model.kind == "free" and odometry is not None:
-        # Weighted moves (a known move, for guidance lookahead): one shifted add per move.
-        src = np.moveaxis(scaled, -1, -3)  # (..., D, H, W)
-        lead = np.broadcast_shapes(src.shape[:-3], odometry.shape[:-1])
-        out = np.zeros(lead + src.shape[-3:])
-        for m, (dr, dc) in enumerate(FREE_STEPS):
-            add_shifted(out, src * odometry[..., m, None, None, None], int(dr), int(dc))
-        return np.moveaxis(out, -3, -1)
-    if model.kind == "free":
-        # The 9 moves (stay + 8 neighbours) form a 3x3 box: two separable
-        # passes, each shift one slice-add over the whole batch's grids laid
-        # end to end (D = 1): a row shift is a flat shift by W, a column shift
-        # a flat shift by 1, and the row or column that read across a grid's
-        # edge (another grid's or row's values) is put back as it was.  The
-        # same additions as shifting each (H, W) grid, so the same numbers.
-        flat = scaled.reshape(-1)
-        rows = flat.copy()
-        grids = rows.reshape(-1, H * W)
-        _add_flat_shifted(rows, flat, W, grids[:, :W])  # out[r] += a[r - 1]
-        _add_flat_shifted(rows, flat, -W, grids[:, -W:])  # out[r] += a[r + 1]
-        out = rows.copy()
-        lines = out.reshape(-1, W)
-        _add_flat_shifted(out, rows, 1, lines[:, :1])  # out[c] += a[c - 1]
-        _add_flat_shifted(out, rows, -1, lines[:, -1:])  # out[c] += a[c + 1]
-        return out.reshape(scaled.shape)
-    # Turning is a circular convolution along the heading axis; with per-batch
-    # odometry weights it is one batched product with a (D, 2D) matrix whose
-    # first D columns collect the staying moves and the last D the advancing.
-    mix = np.zeros((() if odometry is None else odometry.shape[:-1]) + (D, 2 * D))
-    h = np.arange(D)
-    for m, (turn, adv) in enumerate(model.moves):
-        weight = 1.0 if odometry is None else odometry[..., m, None]
-        mix[..., h, adv * D + (h + turn) % D] += weight
-    lead = np.broadcast_shapes(scaled.shape[:-3], mix.shape[:-2])
-    # (..., H * W + 1, 2 D): the moved mass per tile, and a row of zeros that
-    # the advances from off the map read
-    moved = np.empty(lead + (H * W + 1, 2 * D))
-    moved[..., H * W, :] = 0.0
-    np.matmul(np.broadcast_to(scaled, lead + (H, W, D)).reshape(lead + (H * W, D)), mix, out=moved[..., :H * W, :])
-    # each state's staying mass plus the mass advancing into it along its
-    # heading: two gathers and one addition per state (the advance of heading
-    # h from tile (r, c) - HEADING_STEPS[h]), instead of a slice-add per heading
-    flat = moved.reshape(lead + (-1,))
-    stay_index, advance_index = model._moved_index
-    out = np.take(flat, stay_index, axis=-1)
-    out += np.take(flat, advance_index, axis=-1)
-    return out.reshape(lead + (H, W, D))
-
-
-def _add_flat_shifted(out: np.ndarray, a: np.ndarray, shift: int, edge: np.ndarray) -> None:
-    """In place: ``out[i] += a[i - shift]`` over flat arrays, except that
-    ``edge`` (a view into ``out``: the values that would read across a grid's
-    or a row's edge) keeps its values."""
-    kept = edge.copy()
-    if shift > 0:
-        out[shift:] += a[:-shift]
+def _apply_moves(belief: np.ndarray, model: MotionModel, odometry: np.ndarray | None, mode: int) -> np.ndarray:
+    """The moves of ``model`` applied to ``belief`` ``(..., H, W, D)`` with the
+    weights of ``mode`` (see :func:`massol.core._kernels.predict_moves`);
+    ``odometry`` ``(..., n_moves)`` broadcasts against the belief's batch axes."""
+    state = belief.shape[-3:]
+    lead = belief.shape[:-3]
+    if odometry is None:
+        weights = np.ones((1, model.n_moves))
     else:
-        out[:shift] += a[-shift:]
-    edge[...] = kept
+        lead = np.broadcast_shapes(lead, odometry.shape[:-1])
+        weights = odometry.reshape(-1, model.n_moves) if odometry.shape[:-1] == lead else \
+            np.broadcast_to(odometry, lead + (model.n_moves,)).reshape(-1, model.n_moves)
+        weights = np.ascontiguousarray(weights)
+    src = np.ascontiguousarray(np.broadcast_to(belief, lead + state)).reshape((-1,) + state)
+    out = np.empty(src.shape)
+    if model.kind == "free" and mode == _kernels.UNIFORM:
+        H, W = model.rows, model.cols
+        _kernels.predict_box(src.reshape(-1, H, W), model._gather_tables[1].reshape(H, W), out.reshape(-1, H, W))
+    else:
+        legal, count, dr, dc, source = model._gather_tables
+        _kernels.predict_moves(src, weights, legal, count, dr, dc, source, mode, out)
+    return out.reshape(lead + state)
 
 
 def dense_transition(model: MotionModel, odometry: np.ndarray | None = None) -> np.ndarray:

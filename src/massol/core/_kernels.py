@@ -1,0 +1,234 @@
+"""Compiled kernels of the filter's own per-step work (eqs. 3.6, 3.7; section 5.6).
+
+Private to :mod:`massol.core`: :mod:`massol.core.motion` and
+:mod:`massol.core.filter` call them with contiguous float64 arrays whose
+leading axes are flattened to one batch axis ``B``.  Each kernel is one pass
+per batch element over its states (a few hundred to a few thousand values,
+held in the first-level cache), where the numpy code it replaces made several
+full passes over the whole batch.  Sums run in state order (numpy's sums are
+pairwise), so results equal the numpy formulas to round-off, not bitwise.
+Imports only numpy and numba; no ``parallel`` (a sweep already runs one
+worker per core).
+
+Every kernel is declared with its signature (C-contiguous arrays), so it is
+compiled, or loaded from numba's cache, once when this module is imported,
+never in the middle of a step; callers pass contiguous float64 arrays.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+_f8, _i8 = numba.float64, numba.int64
+
+
+def _in(dtype, ndim):
+    """A C-contiguous input array type (read-only views, e.g. from ``np.broadcast_to``, accepted)."""
+    return numba.types.Array(dtype, ndim, "C", readonly=True)
+
+
+def _out(dtype, ndim):
+    return numba.types.Array(dtype, ndim, "C")
+
+
+# The modes of :func:`predict_moves`: how a state's mass is split over its moves.
+REWEIGHT, EXACT, UNIFORM = 0, 1, 2
+
+
+@numba.njit(numba.void(_in(_f8, 1), _out(_f8, 2), _i8, _i8, _i8), cache=True, nogil=True)
+def _to_heading_major(x, padded, H, W, D):
+    """``x`` ``(H * W * D,)`` state-major into the interior of ``padded`` ``(D, (H + 2) * (W + 2))``."""
+    Wp = W + 2
+    for r in range(H):
+        for c in range(W):
+            for h in range(D):
+                padded[h, (r + 1) * Wp + c + 1] = x[(r * W + c) * D + h]
+
+
+@numba.njit(numba.void(_in(_f8, 4), _in(_f8, 2), _in(_f8, 2), _in(_f8, 1), _in(_i8, 2), _in(_i8, 2), _in(_i8, 2), _i8,
+                      _out(_f8, 4)), cache=True, nogil=True)
+def predict_moves(belief, odometry, legal, legal_count, dr, dc, source_heading, mode, out):
+    """Prediction (eq. 3.7) through the move set, as a gather per destination state.
+
+    Parameters
+    ----------
+    belief : (B, H, W, D) float64, contiguous.
+    odometry : (Bo, M) float64, ``P(m_obs | m)`` per batch element (``Bo`` is
+        ``B``, or 1 for one row shared by the batch; ignored with ``UNIFORM``).
+    legal : (M, H * W * D) float64, 1 where move ``m`` stays on the map.
+    legal_count : (H * W * D,) float64, the number of legal moves.
+    dr, dc : (M, D) int64, tile offset of move ``m`` arriving at heading ``h'``
+        (at most one tile each way).
+    source_heading : (M, D) int64, the heading move ``m`` leaves from to arrive at ``h'``.
+    mode : REWEIGHT (section 5.6: ``T(x + m | x) = P(m_obs | m) [m legal at x]
+        / s(x)``, a state whose ``s(x)`` is zero falls back to the uniform legal
+        moves), EXACT (the odometry as evidence: weights ``P(m_obs | m) / n(x)``,
+        not normalised) or UNIFORM (weights ``1 / n(x)``).
+    out : (B, H, W, D) float64, written.
+
+    The work is heading-major on grids padded by a zero border one tile
+    wide: a move leaving the map reads the border, so the legal table is
+    needed only for the normaliser, and each move adds one contiguous run
+    of the padded grid per heading.
+    """
+    B, H, W, D = belief.shape
+    M = dr.shape[0]
+    S = H * W * D
+    Wp = W + 2
+    lo, hi = Wp + 1, (H + 1) * Wp - 1  # the padded grid from the first tile of the map to the last
+    n = hi - lo
+    scaled = np.zeros((D, (H + 2) * Wp))  # sources divided by their normaliser
+    uniform = np.zeros((D, (H + 2) * Wp))  # stuck sources (s(x) = 0), spread uniformly over their legal moves
+    acc = np.zeros((D, n))
+    s = np.empty(S)
+    x = np.empty(S)
+    flat = belief.reshape(B, S)
+    flat_out = out.reshape(B, S)
+    for b in range(B):
+        ob = b if odometry.shape[0] > 1 else 0
+        any_stuck = False
+        if mode == REWEIGHT:
+            s[:] = 0.0
+            for m in range(M):
+                w = odometry[ob, m]
+                for i in range(S):
+                    s[i] += w * legal[m, i]
+            for i in range(S):
+                if s[i] > 0.0:
+                    x[i] = flat[b, i] / s[i]
+                else:
+                    x[i] = 0.0
+                    any_stuck = True
+        else:
+            for i in range(S):
+                x[i] = flat[b, i] / legal_count[i]
+        _to_heading_major(x, scaled, H, W, D)
+        if any_stuck:
+            for i in range(S):
+                x[i] = flat[b, i] / legal_count[i] if s[i] <= 0.0 else 0.0
+            _to_heading_major(x, uniform, H, W, D)
+        acc[:, :] = 0.0
+        for m in range(M):
+            w = 1.0 if mode == UNIFORM else odometry[ob, m]
+            for h2 in range(D):
+                # a run of the padded grid (indices from a range, so no wrap-around checks)
+                shift = dr[m, h2] * Wp + dc[m, h2]
+                src = scaled[source_heading[m, h2], lo - shift:hi - shift]
+                dst = acc[h2]
+                for k in range(n):
+                    dst[k] += src[k] * w
+                if any_stuck:
+                    src = uniform[source_heading[m, h2], lo - shift:hi - shift]
+                    for k in range(n):
+                        dst[k] += src[k]
+        for r in range(H):
+            for c in range(W):
+                for h in range(D):
+                    flat_out[b, (r * W + c) * D + h] = acc[h, r * Wp + c]
+
+
+@numba.njit(numba.void(_in(_f8, 3), _in(_f8, 2), _out(_f8, 3)), cache=True, nogil=True)
+def predict_box(belief, legal_count, out):
+    """The free model's uniform prediction (eq. 3.7, section 3.6.1): each tile's
+    mass divided by its number of legal moves, summed over the 3 x 3 box.
+
+    ``belief`` ``(B, H, W)`` float64, ``legal_count`` ``(H, W)``, ``out``
+    ``(B, H, W)`` written.  Rows first (a tile plus the one above plus the one
+    below), then columns, the additions in the order of the separable
+    slice-adds this replaces.
+    """
+    B, H, W = belief.shape
+    a = np.zeros((H + 2, W))
+    rows = np.zeros((H, W + 2))
+    for b in range(B):
+        for r in range(H):
+            for c in range(W):
+                a[r + 1, c] = belief[b, r, c] / legal_count[r, c]
+        for r in range(H):
+            for c in range(W):
+                rows[r, c + 1] = (a[r + 1, c] + a[r, c]) + a[r + 2, c]
+        for r in range(H):
+            for c in range(W):
+                out[b, r, c] = (rows[r, c + 1] + rows[r, c]) + rows[r, c + 2]
+
+
+@numba.njit(numba.void(_in(_f8, 3), _in(_f8, 3), _f8, _out(_f8, 3), _out(_f8, 1)), cache=True, nogil=True)
+def bayes_linear(belief, likelihood, floor, posterior, total):
+    """The linear-scale Bayes product of eq. 3.6, in one pass per batch element.
+
+    Parameters
+    ----------
+    belief : (B, S, D) float64.
+    likelihood : (B, S, Dl) float64, ``Dl`` is ``D`` or 1 (a likelihood over
+        tiles, the same for every heading); on a scale with maximum one
+        (``exp(log L - shift)``, or ring weights divided by their peak).
+    floor : float, below this total the product is left undivided (the
+        caller redoes that element in the log domain).
+    posterior : (B, S, D) written: ``b * L / total`` (undivided where
+        ``total < floor`` or not finite).
+    total : (B,) written: ``sum_x b(x) L(x)``.
+    """
+    B, S, D = belief.shape
+    n = S * D
+    x = belief.reshape(B, n)
+    p = posterior.reshape(B, n)
+    tiles = likelihood.shape[2] == 1 and D > 1
+    y = likelihood.reshape(B, S * likelihood.shape[2])
+    for b in range(B):
+        t = 0.0
+        if tiles:
+            for i in range(S):
+                w = y[b, i]
+                for h in range(D):
+                    v = x[b, i * D + h] * w
+                    p[b, i * D + h] = v
+                    t += v
+        else:
+            for k in range(n):
+                v = x[b, k] * y[b, k]
+                p[b, k] = v
+                t += v
+        total[b] = t
+        if t >= floor and t < np.inf:
+            for k in range(n):
+                p[b, k] /= t
+
+
+@numba.njit(numba.void(_in(_f8, 2), _f8, _out(_i8, 1), _out(_i8, 1), _out(_f8, 1)), cache=True, nogil=True)
+def top_two(flat, rtol, top, first_near, second):
+    """The MAP state and the runner-up of each belief ``flat`` ``(B, S)``, S >= 2.
+
+    Writes ``top`` (B,) int64, the first index of the maximum (``np.argmax``;
+    a NaN counts as the maximum, as there); ``first_near`` (B,) int64, the
+    first index whose value is at least ``max * (1 - rtol)`` (the lowest of
+    the MAP ties); ``second`` (B,) float64, the largest value at any index
+    other than ``top`` (equal to the maximum when it is tied).
+    """
+    B, S = flat.shape
+    for b in range(B):
+        best = flat[b, 0]
+        k = 0
+        if not np.isnan(best):
+            for i in range(1, S):
+                v = flat[b, i]
+                if v > best or np.isnan(v):
+                    best = v
+                    k = i
+                    if np.isnan(v):
+                        break
+        top[b] = k
+        run = -np.inf
+        for i in range(S):
+            if i != k:
+                v = flat[b, i]
+                if v > run or np.isnan(v):
+                    run = v
+        second[b] = run
+        near = best * (1.0 - rtol)
+        j = 0 if np.isnan(best) else k  # no value compares with NaN: np.argmax of all-False
+        for i in range(k):
+            if flat[b, i] >= near:
+                j = i
+                break
+        first_near[b] = j
