@@ -151,6 +151,29 @@ def ref_apply_moves(scaled, model, odometry):
     return stay
 
 
+def ref_predict(belief, model, odometry=None, exact=False):
+    """motion.predict of main at 1336722 (before the compiled kernel), on ref_apply_moves."""
+    H, W, D = model.shape
+    belief = np.asarray(belief, dtype=float)
+    if odometry is None:
+        return ref_apply_moves(belief / model.legal_count, model, None)
+    odometry = np.asarray(odometry, dtype=float)
+    if exact:
+        out = ref_apply_moves(belief / model.legal_count, model, odometry)
+        total = out.sum(axis=(-3, -2, -1), keepdims=True)
+        if (total > 0).all():
+            return out / total
+        fallback = ref_apply_moves(belief / model.legal_count, model, None)
+        return np.where(total > 0, out / np.where(total > 0, total, 1.0), fallback)
+    legal_flat = model.legal_table.reshape(-1, model.n_moves).astype(float)
+    s = (odometry @ legal_flat.T).reshape(odometry.shape[:-1] + (H, W, D))
+    stuck = s <= 0.0
+    if not stuck.any():
+        return ref_apply_moves(belief / s, model, odometry)
+    out = ref_apply_moves(belief / np.where(stuck, 1.0, s) * ~stuck, model, odometry)
+    return out + ref_apply_moves(belief * stuck / model.legal_count, model, None)
+
+
 @pytest.fixture
 def reference(monkeypatch):
     """Swap every fast path for its frozen reference."""
@@ -158,7 +181,7 @@ def reference(monkeypatch):
     monkeypatch.setattr(steps, "trusted_ring", ref_trusted_ring)
     monkeypatch.setattr(localization, "_product_per_listener", ref_product_per_listener)
     monkeypatch.setattr(metrics, "map_state_and_margin", lambda b, u=None: (ref_map_state(b, u), ref_map_margin(b)))
-    monkeypatch.setattr(motion, "_apply_moves", ref_apply_moves)
+    monkeypatch.setattr(motion, "predict", ref_predict)
     monkeypatch.setattr(RingGeometry, "ring_bounds", ref_ring_bounds)
     monkeypatch.setattr(RingGeometry, "class_rank", lambda self, x, side: pytest.fail("fast path used"))
 
@@ -199,20 +222,48 @@ def test_ring_groups_are_the_distinct_intervals():
                                             ("free", 5, 1, "unicycle6"), ("nonholonomic", 10, 10, "unicycle6"),
                                             ("nonholonomic", 3, 4, "dissertation8"),
                                             ("nonholonomic", 1, 1, "unicycle6")])
-def test_prediction_is_bitwise_the_slice_add_prediction(kind, H, W, moves):
+def test_prediction_equals_the_slice_add_prediction(kind, H, W, moves):
+    """The compiled prediction against main's numpy code: the free random walk
+    bitwise (the same additions in the same order), with odometry to 1e-12
+    relative (the gather sums a state's moves in another order)."""
     rng = np.random.default_rng(3)
     model = motion.MotionModel(H, W, kind, motion.MOVE_SETS[moves])
     b = rng.random((6, 3) + model.shape)
     b /= b.sum(axis=(-3, -2, -1), keepdims=True)
-    for accuracy, exact in ((None, False), (0.8, False), (0.8, True), (1.0, False)):
-        odometry = None if accuracy is None else motion.odometry_likelihood(
-            rng.integers(0, model.n_moves, (6, 3)), model.n_moves, accuracy)
+    b[0, 0] = 0.0
+    b[0, 0, 0, 0, 0] = 1.0  # all the mass in a corner
+    reports = rng.integers(0, model.n_moves, (6, 3))
+    for accuracy, exact in ((None, False), (0.8, False), (0.8, True), (1.0, False), (1.0, True)):
+        odometry = None if accuracy is None else motion.odometry_likelihood(reports, model.n_moves, accuracy)
         fast = motion.predict(b, model, odometry, exact=exact)
-        with pytest.MonkeyPatch.context() as mp:
-            mp.setattr(motion, "_apply_moves", ref_apply_moves)
-            slow = motion.predict(b, model, odometry, exact=exact)
-        assert np.array_equal(fast, slow)
-    assert np.array_equal(motion._apply_moves(b[0, 0], model, None), ref_apply_moves(b[0, 0], model, None))
+        slow = ref_predict(b, model, odometry, exact=exact)
+        assert fast.shape == slow.shape
+        if odometry is None and kind == "free":
+            assert np.array_equal(fast, slow)
+        np.testing.assert_allclose(fast, slow, rtol=1e-12, atol=1e-300)
+        np.testing.assert_allclose(fast.sum(axis=(-3, -2, -1)), 1.0, rtol=1e-12)
+        # one agent without batch axes, and one odometry row for a batch
+        one = motion.predict(b[1, 2], model, None if odometry is None else odometry[1, 2], exact=exact)
+        np.testing.assert_allclose(one, slow[1, 2], rtol=1e-12, atol=1e-300)
+        if odometry is not None:
+            shared = motion.predict(b, model, odometry[1, 2], exact=exact)
+            np.testing.assert_allclose(shared, ref_predict(b, model, odometry[1, 2], exact=exact), rtol=1e-12, atol=1e-300)
+
+
+def test_prediction_of_stuck_states_takes_the_uniform_legal_moves():
+    """Exact odometry naming a move that is illegal where the mass is: those
+    states fall back to the uniform legal moves, the others are reweighted."""
+    model = motion.MotionModel(4, 5, "nonholonomic")
+    rng = np.random.default_rng(8)
+    b = rng.random((3,) + model.shape)
+    b /= b.sum(axis=(-3, -2, -1), keepdims=True)
+    advance = [m for m, (turn, adv) in enumerate(model.moves) if adv == 1 and turn == 0][0]
+    odometry = motion.odometry_likelihood(np.full(3, advance), model.n_moves, 1.0)
+    fast = motion.predict(b, model, odometry)
+    np.testing.assert_allclose(fast, ref_predict(b, model, odometry), rtol=1e-12, atol=1e-300)
+    for i in range(3):
+        dense = motion.dense_transition(model, odometry[i]) @ b[i].reshape(-1)
+        np.testing.assert_allclose(fast[i].reshape(-1), dense, rtol=1e-12, atol=1e-300)
 
 
 @pytest.mark.parametrize("ranging", [BoundedRanging(0.02), BoundedRanging(0.3, outlier=0.0), GaussianRanging(0.7)])

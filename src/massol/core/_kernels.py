@@ -175,20 +175,45 @@ def bayes_linear(belief, likelihood, floor, posterior, total):
     p = posterior.reshape(B, n)
     tiles = likelihood.shape[2] == 1 and D > 1
     y = likelihood.reshape(B, S * likelihood.shape[2])
+    if tiles and D != 8:  # a tile likelihood over another number of headings: repeated first
+        y = np.repeat(y, D).reshape(B, n)
+        tiles = False
     for b in range(B):
-        t = 0.0
-        if tiles:
-            for i in range(S):
-                w = y[b, i]
-                for h in range(D):
-                    v = x[b, i * D + h] * w
-                    p[b, i * D + h] = v
-                    t += v
-        else:
-            for k in range(n):
-                v = x[b, k] * y[b, k]
-                p[b, k] = v
-                t += v
+        # eight running sums (eight independent chains of additions, as numpy's
+        # pairwise sum keeps), added pairwise at the end, then the remainder
+        t0 = t1 = t2 = t3 = t4 = t5 = t6 = t7 = 0.0
+        k = 0
+        while k + 8 <= n:
+            if tiles:  # D = 8 here: one tile's headings
+                w0 = w1 = w2 = w3 = w4 = w5 = w6 = w7 = y[b, k // 8]
+            else:
+                w0, w1, w2, w3 = y[b, k], y[b, k + 1], y[b, k + 2], y[b, k + 3]
+                w4, w5, w6, w7 = y[b, k + 4], y[b, k + 5], y[b, k + 6], y[b, k + 7]
+            v0 = x[b, k] * w0
+            v1 = x[b, k + 1] * w1
+            v2 = x[b, k + 2] * w2
+            v3 = x[b, k + 3] * w3
+            v4 = x[b, k + 4] * w4
+            v5 = x[b, k + 5] * w5
+            v6 = x[b, k + 6] * w6
+            v7 = x[b, k + 7] * w7
+            p[b, k], p[b, k + 1], p[b, k + 2], p[b, k + 3] = v0, v1, v2, v3
+            p[b, k + 4], p[b, k + 5], p[b, k + 6], p[b, k + 7] = v4, v5, v6, v7
+            t0 += v0
+            t1 += v1
+            t2 += v2
+            t3 += v3
+            t4 += v4
+            t5 += v5
+            t6 += v6
+            t7 += v7
+            k += 8
+        t = ((t0 + t1) + (t2 + t3)) + ((t4 + t5) + (t6 + t7))
+        while k < n:
+            v = x[b, k] * y[b, k // 8 if tiles else k]
+            p[b, k] = v
+            t += v
+            k += 1
         total[b] = t
         if t >= floor and t < np.inf:
             for k in range(n):

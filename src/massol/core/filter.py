@@ -244,15 +244,14 @@ def map_state_and_margin(belief: np.ndarray, u: np.ndarray | None = None,
     where the second best lies within ``rtol`` of the best, so the tied
     states are ranked only there."""
     flat = belief.reshape(belief.shape[:-3] + (-1,))
-    top = np.argmax(flat, axis=-1)
-    peak = np.take_along_axis(flat, top[..., None], axis=-1)
+    lead = flat.shape[:-1]
     if flat.shape[-1] < 2:
-        return top, np.ones(flat.shape[:-1])
-    second = _second_best(flat, top)
+        return np.zeros(lead, dtype=np.int64), np.ones(lead)
+    top, first_near, second = _top_two(flat, rtol)
+    peak = np.take_along_axis(flat, top[..., None], axis=-1)
     margin = peak[..., 0] - second
     if u is None:
-        ties = flat >= peak * (1.0 - rtol)
-        return np.argmax(ties, axis=-1), margin
+        return first_near, margin
     tied = second >= peak[..., 0] * (1.0 - rtol)
     if not tied.any():  # the usual case: one state at the peak, nothing to break
         return top, margin
@@ -266,11 +265,17 @@ def map_state_and_margin(belief: np.ndarray, u: np.ndarray | None = None,
     return out, margin
 
 
-def _second_best(flat: np.ndarray, top: np.ndarray) -> np.ndarray:
-    """The largest value of ``flat`` ``(..., S)`` other than at ``top`` ``(...)`` (the best)."""
-    others = flat.copy()
-    np.put_along_axis(others, top[..., None], -np.inf, axis=-1)
-    return others.max(axis=-1)
+def _top_two(flat: np.ndarray, rtol: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per row of ``flat`` ``(..., S)``, S >= 2: the index of the best value
+    (``np.argmax``), the lowest index within ``rtol`` of it, and the best
+    value at any other index (:func:`massol.core._kernels.top_two`)."""
+    lead = flat.shape[:-1]
+    rows = np.ascontiguousarray(flat, dtype=float).reshape(-1, flat.shape[-1])
+    top = np.empty(len(rows), dtype=np.int64)
+    first_near = np.empty(len(rows), dtype=np.int64)
+    second = np.empty(len(rows))
+    _kernels.top_two(rows, rtol, top, first_near, second)
+    return top.reshape(lead), first_near.reshape(lead), second.reshape(lead)
 
 
 def credible_tiles(belief: np.ndarray, mass: float = 0.9) -> np.ndarray:
@@ -297,6 +302,6 @@ def map_margin(belief: np.ndarray) -> np.ndarray:
     flat = belief.reshape(belief.shape[:-3] + (-1,))
     if flat.shape[-1] < 2:
         return np.ones(flat.shape[:-1])
-    # the best, then the best of the others: the same two entries a partition finds, in fewer passes
-    top = np.argmax(flat, axis=-1)
-    return np.take_along_axis(flat, top[..., None], axis=-1)[..., 0] - _second_best(flat, top)
+    # the best, then the best of the others: the same two entries a partition finds, in one pass
+    top, _, second = _top_two(flat, MAP_TIE_RTOL)
+    return np.take_along_axis(flat, top[..., None], axis=-1)[..., 0] - second

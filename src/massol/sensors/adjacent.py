@@ -23,6 +23,7 @@ from functools import lru_cache
 import numpy as np
 
 from massol.core.grid import HEADING_STEPS, N_HEADINGS
+from massol.sensors import _kernels
 
 MAX_ADJACENT_DEPTH = 3
 SCHEDULES = ("descending", "constant")
@@ -107,63 +108,22 @@ def combine_log_observations(log_maps: np.ndarray, seen: np.ndarray, log_neutral
         log_neutral = log_neutral * weight
     if depth > 0 and headings != N_HEADINGS:
         raise ValueError("adjacent-tile sensing needs the 8-heading (nonholonomic) state")
-    if depth > 0 and Dm == 1 and lead:
-        return _combine_batch_last(log_maps[..., 0], seen, log_neutral, depth, headings)
-    own = np.moveaxis(log_maps[..., 0, :, :, :], -1, -3)  # (..., Dm, H, W)
-    out = np.array(np.broadcast_to(own, lead + (headings, H, W)))  # heading-major
-    if depth == 0:
-        return np.moveaxis(out, -3, -1)
-    # Heading-major, so each adjacent tile is one slice-add per heading, read
-    # from the observation maps padded with their neutral value (all
-    # observations padded in one go); an unseen tile adds nothing.
-    pad = depth
-    offsets = adjacent_offsets(depth)
-    padded = np.empty(lead + (n - 1, H + 2 * pad, W + 2 * pad, Dm))
-    padded[:] = log_neutral[..., 1:, None, None, None]
-    padded[..., pad:pad + H, pad:pad + W, :] = log_maps[..., 1:, :, :, :]
-    padded[~seen[..., 1:]] = 0.0
-    if Dm == 1:
-        padded = padded[..., 0]
-    for j in range(n - 1):
-        if not seen[..., 1 + j].any():
-            continue
-        pj = padded[..., j, :, :] if Dm == 1 else padded[..., j, :, :, :]
-        for h in range(headings):
-            dr, dc = offsets[h, j]
-            # value at the tile (r + dr, c + dc) predicted by hypothesis (r, c, h)
-            if Dm == 1:
-                out[..., h, :, :] += pj[..., pad + dr:pad + dr + H, pad + dc:pad + dc + W]
-            else:
-                out[..., h, :, :] += pj[..., pad + dr:pad + dr + H, pad + dc:pad + dc + W, h]
-    return np.moveaxis(out, -3, -1)
-
-
-def _combine_batch_last(log_maps: np.ndarray, seen: np.ndarray, log_neutral: np.ndarray, depth: int,
-                        headings: int) -> np.ndarray:
-    """:func:`combine_log_observations` for heading-free maps ``(..., n, H, W)``
-    with batch axes, computed with the batch as the last (contiguous) axis:
-    each slice-add then runs over ``W x batch`` contiguous values instead of
-    ``W``.  The same additions in the same order, so the same numbers."""
-    *lead, n, H, W = log_maps.shape
-    lead = tuple(lead)
+    if not 1 <= n <= 1 + 3 * depth or Dm not in (1, headings):
+        raise ValueError(f"{n} observation maps over {Dm} headings do not fit depth {depth} and {headings} headings")
+    lead = np.broadcast_shapes(lead, np.shape(seen)[:-1], np.shape(log_neutral)[:-1])
     B = int(np.prod(lead))
-    pad = depth
-    maps = log_maps.reshape((B, n, H, W))
-    seen_t = np.ascontiguousarray(np.broadcast_to(seen, lead + (n,)).reshape(B, n)[:, 1:].T)  # (n - 1, B)
-    neutral_t = np.broadcast_to(log_neutral, lead + (n,)).reshape(B, n)[:, 1:].T
-    # the neutral value around the map, the observation maps inside; an unseen tile adds nothing
-    padded = np.empty((n - 1, H + 2 * pad, W + 2 * pad, B))
-    padded[:] = np.where(seen_t, neutral_t, 0.0)[:, None, None, :]
-    np.copyto(padded[:, pad:pad + H, pad:pad + W, :], np.moveaxis(maps[:, 1:], 0, -1), where=seen_t[:, None, None, :])
-    out = np.empty((headings, H, W, B))
-    out[:] = np.moveaxis(maps[:, 0], 0, -1)
-    offsets = adjacent_offsets(depth)
-    for j in range(n - 1):
-        if not seen_t[j].any():
-            continue
-        pj = padded[j]
-        for h in range(headings):
-            dr, dc = offsets[h, j]
-            # value at the tile (r + dr, c + dc) predicted by hypothesis (r, c, h)
-            out[h] += pj[pad + dr:pad + dr + H, pad + dc:pad + dc + W]
-    return np.ascontiguousarray(np.transpose(out, (3, 1, 2, 0))).reshape(lead + (H, W, headings))
+    out = np.empty((B, H, W, headings))
+    # one compiled pass per batch element: each seen adjacent tile one shifted add per heading
+    # (heading-major, on the maps padded with their neutral value; an unseen tile adds nothing)
+    _kernels.combine_adjacent(
+        np.ascontiguousarray(np.broadcast_to(log_maps, lead + (n, H, W, Dm)), dtype=float).reshape(B, n, H, W, Dm),
+        np.ascontiguousarray(np.broadcast_to(seen, lead + (n,)), dtype=bool).reshape(B, n),
+        np.ascontiguousarray(np.broadcast_to(log_neutral, lead + (n,)), dtype=float).reshape(B, n),
+        _offset_table(depth, headings), out)
+    return out.reshape(lead + (H, W, headings))
+
+
+@lru_cache(maxsize=None)
+def _offset_table(depth: int, headings: int) -> np.ndarray:
+    """``(headings, 3 * depth, 2)`` offsets of :func:`adjacent_offsets` (none for depth 0)."""
+    return np.ascontiguousarray(adjacent_offsets(depth)[:headings]) if depth else np.zeros((headings, 0, 2), np.int64)
