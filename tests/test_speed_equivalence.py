@@ -27,6 +27,7 @@ from massol.cooperation import rings
 from massol.core import filter as belief_filter
 from massol.core import motion
 from massol.core.grid import HEADING_STEPS, add_shifted
+from massol.sensors import adjacent, sets
 from massol.sim import localization, metrics
 from massol.sim.scenario import Scenario, Sweep, load_sweep
 from massol.sim.sweep import run_sweep
@@ -174,6 +175,154 @@ def ref_predict(belief, model, odometry=None, exact=False):
     return out + ref_apply_moves(belief * stuck / model.legal_count, model, None)
 
 
+# main at 1336722: adjacent sensing and the Bayes update before the compiled kernels
+
+def ref_combine_log_observations(log_maps: np.ndarray, seen: np.ndarray, log_neutral: np.ndarray, depth: int,
+                              headings: int, weight: np.ndarray | None = None) -> np.ndarray:
+    *lead, n, H, W, Dm = log_maps.shape
+    lead = tuple(lead)
+    if weight is not None:
+        weight = np.asarray(weight, dtype=float)
+        log_maps = log_maps * weight[..., None, None, None]
+        log_neutral = log_neutral * weight
+    if depth > 0 and headings != adjacent.N_HEADINGS:
+        raise ValueError("adjacent-tile sensing needs the 8-heading (nonholonomic) state")
+    if depth > 0 and Dm == 1 and lead:
+        return ref_combine_batch_last(log_maps[..., 0], seen, log_neutral, depth, headings)
+    own = np.moveaxis(log_maps[..., 0, :, :, :], -1, -3)  # (..., Dm, H, W)
+    out = np.array(np.broadcast_to(own, lead + (headings, H, W)))  # heading-major
+    if depth == 0:
+        return np.moveaxis(out, -3, -1)
+    # Heading-major, so each adjacent tile is one slice-add per heading, read
+    # from the observation maps padded with their neutral value (all
+    # observations padded in one go); an unseen tile adds nothing.
+    pad = depth
+    offsets = adjacent.adjacent_offsets(depth)
+    padded = np.empty(lead + (n - 1, H + 2 * pad, W + 2 * pad, Dm))
+    padded[:] = log_neutral[..., 1:, None, None, None]
+    padded[..., pad:pad + H, pad:pad + W, :] = log_maps[..., 1:, :, :, :]
+    padded[~seen[..., 1:]] = 0.0
+    if Dm == 1:
+        padded = padded[..., 0]
+    for j in range(n - 1):
+        if not seen[..., 1 + j].any():
+            continue
+        pj = padded[..., j, :, :] if Dm == 1 else padded[..., j, :, :, :]
+        for h in range(headings):
+            dr, dc = offsets[h, j]
+            # value at the tile (r + dr, c + dc) predicted by hypothesis (r, c, h)
+            if Dm == 1:
+                out[..., h, :, :] += pj[..., pad + dr:pad + dr + H, pad + dc:pad + dc + W]
+            else:
+                out[..., h, :, :] += pj[..., pad + dr:pad + dr + H, pad + dc:pad + dc + W, h]
+    return np.moveaxis(out, -3, -1)
+
+
+def ref_combine_batch_last(log_maps: np.ndarray, seen: np.ndarray, log_neutral: np.ndarray, depth: int,
+                        headings: int) -> np.ndarray:
+    *lead, n, H, W = log_maps.shape
+    lead = tuple(lead)
+    B = int(np.prod(lead))
+    pad = depth
+    maps = log_maps.reshape((B, n, H, W))
+    seen_t = np.ascontiguousarray(np.broadcast_to(seen, lead + (n,)).reshape(B, n)[:, 1:].T)  # (n - 1, B)
+    neutral_t = np.broadcast_to(log_neutral, lead + (n,)).reshape(B, n)[:, 1:].T
+    # the neutral value around the map, the observation maps inside; an unseen tile adds nothing
+    padded = np.empty((n - 1, H + 2 * pad, W + 2 * pad, B))
+    padded[:] = np.where(seen_t, neutral_t, 0.0)[:, None, None, :]
+    np.copyto(padded[:, pad:pad + H, pad:pad + W, :], np.moveaxis(maps[:, 1:], 0, -1), where=seen_t[:, None, None, :])
+    out = np.empty((headings, H, W, B))
+    out[:] = np.moveaxis(maps[:, 0], 0, -1)
+    offsets = adjacent.adjacent_offsets(depth)
+    for j in range(n - 1):
+        if not seen_t[j].any():
+            continue
+        pj = padded[j]
+        for h in range(headings):
+            dr, dc = offsets[h, j]
+            # value at the tile (r + dr, c + dc) predicted by hypothesis (r, c, h)
+            out[h] += pj[pad + dr:pad + dr + H, pad + dc:pad + dc + W]
+    return np.ascontiguousarray(np.transpose(out, (3, 1, 2, 0))).reshape(lead + (H, W, headings))
+
+
+def ref_update(belief: np.ndarray, log_likelihood: np.ndarray, on_conflict: str = "reset") -> UpdateResult:
+    if on_conflict not in belief_filter.CONFLICT_POLICIES:
+        raise ValueError(f"on_conflict must be one of {belief_filter.CONFLICT_POLICIES}, got {on_conflict!r}")
+    belief = np.asarray(belief, dtype=float)
+    log_likelihood = np.asarray(log_likelihood, dtype=float)
+    shift = np.max(log_likelihood, axis=belief_filter.STATE_AXES, keepdims=True)
+    if np.isnan(shift).any() or np.isposinf(shift).any():  # max propagates NaN and +inf
+        raise ValueError("log-likelihood contains NaN or +inf")
+    finite_shift = np.where(np.isfinite(shift), shift, 0.0)
+    likelihood = np.subtract(log_likelihood, finite_shift)
+    np.exp(likelihood, out=likelihood)  # max one per batch element
+    return ref_bayes(belief, likelihood, finite_shift, lambda: log_likelihood, on_conflict)
+
+
+def ref_update_linear(belief: np.ndarray, likelihood: np.ndarray, on_conflict: str = "reset") -> UpdateResult:
+    if on_conflict not in belief_filter.CONFLICT_POLICIES:
+        raise ValueError(f"on_conflict must be one of {belief_filter.CONFLICT_POLICIES}, got {on_conflict!r}")
+    belief = np.asarray(belief, dtype=float)
+    likelihood = np.asarray(likelihood, dtype=float)
+
+    def log_likelihood():
+        if (likelihood < 0).any():
+            raise ValueError("likelihood has negative entries")
+        with np.errstate(divide="ignore"):
+            return np.log(likelihood)
+
+    return ref_bayes(belief, likelihood, np.zeros(likelihood.shape[:-3] + (1, 1, 1)), log_likelihood, on_conflict)
+
+
+def ref_bayes(belief: np.ndarray, likelihood: np.ndarray, shift: np.ndarray, log_likelihood, on_conflict: str) -> UpdateResult:
+    if likelihood.shape[-1] == 1 < belief.shape[-1] and likelihood.shape[:-1] == belief.shape[:-1]:
+        # a likelihood over tiles: repeated over headings first (the same products;
+        # one contiguous product is faster than a broadcast over a short last axis)
+        product = belief * np.repeat(likelihood, belief.shape[-1], axis=-1)
+    else:
+        product = belief * likelihood
+    total = product.sum(axis=belief_filter.STATE_AXES, keepdims=True)
+    if not np.isfinite(total).all():
+        raise ValueError("belief or likelihood contains NaN or infinite values")
+    with np.errstate(divide="ignore"):
+        log_evidence = np.log(total) + shift
+    small = total < belief_filter._LINEAR_FLOOR
+    if not small.any():
+        product /= total
+        return belief_filter.UpdateResult(product, log_evidence[..., 0, 0, 0], np.zeros(total.shape[:-3], dtype=bool), likelihood)
+    # The product underflows for some batch elements: redo those in the log
+    # domain, shifting by the maximum of log prior + log likelihood (eq. 3.6).
+    shape = np.broadcast_shapes(belief.shape, likelihood.shape)
+    lead = shape[:-3]
+    small = np.broadcast_to(small[..., 0, 0, 0], lead)
+    log_lik = np.broadcast_to(log_likelihood(), shape)
+    with np.errstate(divide="ignore"):
+        log_joint = np.log(np.broadcast_to(belief, shape)[small]) + log_lik[small]
+    m = np.max(log_joint, axis=belief_filter.STATE_AXES, keepdims=True)
+    conflict_small = ~np.isfinite(m)  # -inf: zero evidence on the whole support of the prior
+    m = np.where(conflict_small, 0.0, m)
+    joint = np.exp(log_joint - m)
+    joint_total = joint.sum(axis=belief_filter.STATE_AXES, keepdims=True)
+    posterior = np.array(np.broadcast_to(product, shape))
+    posterior[~small] /= np.broadcast_to(total, lead + (1, 1, 1))[~small]
+    posterior[small] = joint / np.where(conflict_small, 1.0, joint_total)
+    log_ev = np.array(np.broadcast_to(log_evidence[..., 0, 0, 0], lead))
+    with np.errstate(divide="ignore"):
+        log_ev[small] = np.where(conflict_small, -np.inf, m + np.log(joint_total))[..., 0, 0, 0]
+    conflict = np.zeros(lead, dtype=bool)
+    conflict[small] = conflict_small[..., 0, 0, 0]
+    if not conflict.any():
+        return belief_filter.UpdateResult(posterior, log_ev, conflict, likelihood)
+    if on_conflict == "raise":
+        raise belief_filter.BeliefConflictError(f"evidence contradicts the belief in {int(conflict.sum())} batch element(s)")
+    lik = np.broadcast_to(likelihood, shape)[conflict]
+    lik_total = lik.sum(axis=belief_filter.STATE_AXES, keepdims=True)
+    keep = (on_conflict == "keep") | (lik_total <= 0.0)
+    posterior[conflict] = np.where(keep, np.broadcast_to(belief, shape)[conflict],
+                                   lik / np.where(lik_total > 0, lik_total, 1.0))
+    return belief_filter.UpdateResult(posterior, log_ev, conflict, likelihood)
+
+
 @pytest.fixture
 def reference(monkeypatch):
     """Swap every fast path for its frozen reference."""
@@ -182,6 +331,9 @@ def reference(monkeypatch):
     monkeypatch.setattr(localization, "_product_per_listener", ref_product_per_listener)
     monkeypatch.setattr(metrics, "map_state_and_margin", lambda b, u=None: (ref_map_state(b, u), ref_map_margin(b)))
     monkeypatch.setattr(motion, "predict", ref_predict)
+    monkeypatch.setattr(steps, "update", ref_update)
+    monkeypatch.setattr(steps, "update_linear", ref_update_linear)
+    monkeypatch.setattr(sets, "combine_log_observations", ref_combine_log_observations)
     monkeypatch.setattr(RingGeometry, "ring_bounds", ref_ring_bounds)
     monkeypatch.setattr(RingGeometry, "class_rank", lambda self, x, side: pytest.fail("fast path used"))
 
@@ -265,6 +417,74 @@ def test_prediction_of_stuck_states_takes_the_uniform_legal_moves():
         dense = motion.dense_transition(model, odometry[i]) @ b[i].reshape(-1)
         np.testing.assert_allclose(fast[i].reshape(-1), dense, rtol=1e-12, atol=1e-300)
 
+
+
+def _assert_update_equal(fast, slow):
+    np.testing.assert_allclose(fast.posterior, slow.posterior, rtol=1e-12, atol=1e-300)
+    np.testing.assert_allclose(fast.log_evidence, slow.log_evidence, rtol=1e-12, atol=1e-12)
+    assert np.array_equal(fast.conflict, slow.conflict)
+    assert fast.posterior.shape == slow.posterior.shape and fast.log_evidence.shape == slow.log_evidence.shape
+    np.testing.assert_array_equal(np.broadcast_to(fast.likelihood, fast.posterior.shape),
+                                  np.broadcast_to(slow.likelihood, slow.posterior.shape))
+
+
+@pytest.mark.parametrize("shape", [(6, 3, 4, 5, 8), (40, 10, 10, 1), (4, 5, 1), (2, 1, 1, 1), (3, 1, 1, 13)])
+def test_the_compiled_bayes_product_equals_the_numpy_update(shape):
+    """update and update_linear against main's numpy code (1e-12 relative: the
+    total is summed in eight running sums, not pairwise), with tile
+    likelihoods, broadcast batch axes, underflowing products, -inf, and every
+    conflict policy."""
+    rng = np.random.default_rng(9)
+    b = rng.dirichlet(np.full(int(np.prod(shape[-3:])), 0.5), size=shape[:-3] or None).reshape(shape)
+    lead, (H, W, D) = shape[:-3], shape[-3:]
+    cases = [rng.normal(0, 3, shape), rng.normal(0, 3, lead + (H, W, 1)), rng.normal(0, 3, (H, W, D)),
+             np.zeros(shape), np.full(shape, -800.0) + rng.normal(0, 1, shape)]
+    ll = rng.normal(0, 3, shape)
+    ll.reshape(-1)[:: 3] = -np.inf
+    cases.append(ll)
+    if lead:
+        small = rng.normal(0, 1, shape)
+        small[0] -= 700.0 + 40.0 * rng.random(shape[1:])  # an underflowing product in one batch element
+        cases.append(small)
+        clash = np.where(b > np.median(b), -np.inf, 0.0)
+        clash[(0,) * len(lead)] = np.where(b[(0,) * len(lead)] > 0, -np.inf, 0.0)  # a conflict
+        clash[(-1,) * len(lead)] = -np.inf  # evidence ruling out everything
+        cases.append(clash)
+    for case in cases:
+        for policy in ("reset", "keep"):
+            _assert_update_equal(belief_filter.update(b, case, policy), ref_update(b, case, policy))
+            with np.errstate(invalid="ignore"):  # -inf - (-inf) where all is ruled out: likelihood 0
+                lik = np.nan_to_num(np.exp(case - np.max(case, axis=(-3, -2, -1), keepdims=True)), nan=0.0)
+            _assert_update_equal(belief_filter.update_linear(b, lik, policy), ref_update_linear(b, lik, policy))
+    for bad in (np.nan, np.inf):
+        case = np.zeros(shape)
+        case.reshape(-1)[-1] = bad
+        with pytest.raises(ValueError, match="NaN or \\+inf"):
+            belief_filter.update(b, case)
+
+
+@pytest.mark.parametrize("lead", [(), (5,), (4, 3)])
+@pytest.mark.parametrize("depth,Dm,D", [(0, 1, 1), (0, 1, 8), (0, 8, 8), (1, 1, 8), (2, 8, 8), (3, 1, 8), (3, 8, 8)])
+def test_compiled_adjacent_sensing_is_the_slice_add_sensing(lead, depth, Dm, D):
+    """Bitwise (the same additions in the same order), on square, thin and
+    one-tile maps, unseen tiles, and tempered observations."""
+    rng = np.random.default_rng(10)
+    n = 1 + 3 * depth
+    for H, W in ((10, 10), (1, 1), (2, 5), (7, 3)):
+        maps = np.log(rng.random(lead + (n, H, W, Dm)))
+        seen = rng.random(lead + (n,)) > 0.3
+        neutral = np.log(rng.random(lead + (n,)))
+        for weight in (None, rng.random(lead + (n,))):
+            fast = adjacent.combine_log_observations(maps, seen, neutral, depth, D, weight)
+            slow = ref_combine_log_observations(maps, seen, neutral, depth, D, weight)
+            assert fast.shape == slow.shape and np.array_equal(fast, slow)
+        none_seen = np.zeros(lead + (n,), bool)
+        assert np.array_equal(adjacent.combine_log_observations(maps, none_seen, neutral, depth, D),
+                              ref_combine_log_observations(maps, none_seen, neutral, depth, D))
+        if lead and Dm == 1:  # one observation pattern for the whole batch
+            one = (0,) * len(lead)
+            assert np.array_equal(adjacent.combine_log_observations(maps, seen[one], neutral[one], depth, D),
+                                  ref_combine_log_observations(maps, seen[one], neutral[one], depth, D))
 
 @pytest.mark.parametrize("ranging", [BoundedRanging(0.02), BoundedRanging(0.3, outlier=0.0), GaussianRanging(0.7)])
 def test_ring_factors_and_scaled_trust_equal_the_reference(ranging):

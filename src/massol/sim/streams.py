@@ -30,6 +30,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from massol.sim import _kernels
+
 STREAMS = {"flight": 1, "radio": 2}
 START_DRAWS = 3
 DEFAULT_BLOCK = 128
@@ -51,15 +53,31 @@ class BlockStream:
     """Per-step uniforms ``(R, K, width)`` of one stream for a batch of runs and agents.
 
     ``head`` draws per generator are taken first (:attr:`head`, ``(R, K,
-    head)``); after them, one generator call per run, agent and block of
-    ``block`` steps.  Steps must be read in order (:meth:`at` with t = 0, 1, 2, ...).
+    head)``); after them, one block of ``block`` steps at a time for all
+    generators together.  Steps must be read in order (:meth:`at` with t = 0, 1, 2, ...).
+
+    The generators are the ones :func:`agent_rng` makes, bit for bit, kept as
+    an ``(R * K, 4)`` array of PCG64 states and advanced by compiled code
+    (:mod:`massol.sim._kernels`), not as ``R x K`` generator objects.
     """
 
     def __init__(self, seed: int, run_ids: np.ndarray, agents: int, stream: str, width: int, head: int = 0,
                  block: int = DEFAULT_BLOCK):
         if block < 1:
             raise ValueError(f"block must be >= 1 step, got {block}")
-        self._rngs = [[agent_rng(seed, r, k, stream) for k in range(agents)] for r in run_ids]
+        if stream not in STREAMS:
+            raise ValueError(f"unknown stream {stream!r}; known: {tuple(STREAMS)}")
+        run_ids = np.asarray(run_ids, dtype=np.int64).reshape(-1)
+        if agents < 0 or (run_ids.size and (run_ids.min() < 0 or run_ids.max() >= 2**32 or agents >= 2**32 - 1)):
+            raise ValueError(f"run ids and agents must lie in 0 .. 2**32 - 2, got runs {run_ids.min()}..{run_ids.max()}, "
+                             f"{agents} agents")
+        self._shape = (len(run_ids), int(agents))
+        keys = np.empty(self._shape + (3,), dtype=np.uint64)  # spawn_key (run, 1 + agent, stream)
+        keys[..., 0] = run_ids[:, None]
+        keys[..., 1] = 1 + np.arange(agents)
+        keys[..., 2] = STREAMS[stream]
+        self._states = np.empty((len(run_ids) * int(agents), 4), dtype=np.uint64)
+        _kernels.seed_states(_seed_words(seed), keys.reshape(-1, 3), self._states)
         self.head = self._draw((head,)) if head else None
         self._width = int(width)
         self._block = int(block)
@@ -67,11 +85,10 @@ class BlockStream:
         self._values: np.ndarray | None = None
 
     def _draw(self, shape: tuple[int, ...]) -> np.ndarray:
-        out = np.empty((len(self._rngs), len(self._rngs[0]) if self._rngs else 0) + shape)
-        for i, row in enumerate(self._rngs):  # once per run and block, not per step
-            for k, g in enumerate(row):
-                g.random(out=out[i, k])
-        return out
+        """The next ``shape`` uniforms of every generator, ``(R, K) + shape``."""
+        out = np.empty((len(self._states), int(np.prod(shape))))
+        _kernels.draw_uniforms(self._states, out)
+        return out.reshape(self._shape + shape)
 
     def at(self, t: int) -> np.ndarray:
         """The draws of step ``t``, ``(R, K, width)``."""
@@ -87,6 +104,20 @@ class BlockStream:
         elif t < self._start:
             raise ValueError(f"streams are read step by step: step {t} was already passed")
         return self._values[:, :, t - self._start]
+
+
+def _seed_words(seed: int) -> np.ndarray:
+    """The 32-bit words of a non-negative seed, least significant first, as
+    ``SeedSequence`` reads an integer entropy (``[0]`` for 0)."""
+    seed = int(seed)
+    if seed < 0:
+        raise ValueError(f"seed must be non-negative, got {seed}")
+    words = []
+    while True:
+        words.append(seed & 0xFFFFFFFF)
+        seed >>= 32
+        if not seed:
+            return np.array(words, dtype=np.uint64)
 
 
 class StepDraws(NamedTuple):

@@ -1,0 +1,155 @@
+"""Compiled random streams: numpy's ``SeedSequence`` and ``PCG64`` for many generators at once.
+
+Private to :mod:`massol.sim`; :class:`massol.sim.streams.BlockStream` keeps
+one PCG64 state per run and agent in an array and draws every generator's
+block in one call, instead of building a ``numpy.random.Generator`` per run
+and agent (about 25 us each) and calling it per block.  The numbers are
+numpy's, bit for bit: :func:`seed_states` is ``SeedSequence(entropy,
+spawn_key=key).generate_state(4, uint64)`` followed by PCG64's seeding
+(``pcg64_set_seed``), and :func:`draw_uniforms` is ``Generator.random``
+(``(next64 >> 11) * 2**-53``); ``tests/test_streams.py`` compares them with
+numpy's generators.  128-bit arithmetic is done on pairs of uint64.
+Imports only numpy and numba; no ``parallel``.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+_u8 = numba.uint64
+M32 = np.uint64(0xFFFFFFFF)
+_S16, _S32, _S58, _S11 = np.uint64(16), np.uint64(32), np.uint64(58), np.uint64(11)
+_ONE, _63, _64 = np.uint64(1), np.uint64(63), np.uint64(64)
+# SeedSequence's hash constants (numpy/random/bit_generator.pyx)
+INIT_A, MULT_A = np.uint64(0x43B0D7E5), np.uint64(0x931E8875)
+INIT_B, MULT_B = np.uint64(0x8B51F9DD), np.uint64(0x58F38DED)
+MIX_MULT_L, MIX_MULT_R = np.uint64(0xCA01F9DD), np.uint64(0x4973F715)
+POOL_SIZE = 4
+# PCG64's 128-bit multiplier, high and low words
+PCG_MULT_HI, PCG_MULT_LO = np.uint64(0x2360ED051FC65DA4), np.uint64(0x4385DF649FCCF645)
+_MULT_LO_LO, _MULT_LO_HI = PCG_MULT_LO & M32, PCG_MULT_LO >> _S32
+
+
+@numba.njit(numba.types.UniTuple(_u8, 2)(_u8, _u8), cache=True, nogil=True)
+def _mul_64x64(a, b):
+    """The 128-bit product of two uint64 as (high, low)."""
+    a_lo, a_hi = a & M32, a >> _S32
+    b_lo, b_hi = b & M32, b >> _S32
+    lo_lo = a_lo * b_lo
+    hi_lo = a_hi * b_lo
+    lo_hi = a_lo * b_hi
+    cross = (lo_lo >> _S32) + (hi_lo & M32) + lo_hi
+    return (hi_lo >> _S32) + (cross >> _S32) + a_hi * b_hi, (cross << _S32) | (lo_lo & M32)
+
+
+@numba.njit(numba.types.UniTuple(_u8, 2)(_u8, _u8, _u8, _u8), cache=True, nogil=True)
+def _pcg_step(hi, lo, inc_hi, inc_lo):
+    """One LCG step of PCG64: ``state * MULT + inc`` mod 2**128, as (high, low)."""
+    carry_hi, new_lo = _mul_64x64(lo, PCG_MULT_LO)
+    new_hi = carry_hi + hi * PCG_MULT_LO + lo * PCG_MULT_HI
+    out_lo = new_lo + inc_lo
+    if out_lo < new_lo:
+        new_hi += _ONE
+    return new_hi + inc_hi, out_lo
+
+
+@numba.njit(numba.void(numba.types.Array(_u8, 1, "C", readonly=True), numba.types.Array(_u8, 2, "C", readonly=True),
+                       numba.types.Array(_u8, 2, "C")), cache=True, nogil=True)
+def seed_states(entropy, keys, states):
+    """PCG64 states of ``SeedSequence(entropy, spawn_key=key)`` for every row of ``keys``.
+
+    Parameters
+    ----------
+    entropy : (E,) uint64, the 32-bit words of the seed, least significant first
+        (``[0]`` for seed 0).
+    keys : (N, L) uint64, the spawn keys, each entry below 2**32 (one word).
+    states : (N, 4) uint64, written: PCG64 state high, low, increment high, low.
+    """
+    N, L = keys.shape
+    E = entropy.shape[0]
+    run = max(E, POOL_SIZE) if L > 0 else E  # the seed's words padded to the pool size before a spawn key
+    n = run + L
+    words = np.zeros(n, dtype=np.uint64)
+    pool = np.zeros(POOL_SIZE, dtype=np.uint64)
+    for i in range(E):
+        words[i] = entropy[i]
+    for row in range(N):
+        for i in range(L):
+            words[run + i] = keys[row, i]
+        hash_const = INIT_A
+        for i in range(POOL_SIZE):
+            v = words[i] if i < n else np.uint64(0)
+            # hashmix
+            v ^= hash_const
+            hash_const = (hash_const * MULT_A) & M32
+            v = (v * hash_const) & M32
+            v ^= v >> _S16
+            pool[i] = v
+        for i_src in range(POOL_SIZE):
+            for i_dst in range(POOL_SIZE):
+                if i_src != i_dst:
+                    v = pool[i_src] ^ hash_const
+                    hash_const = (hash_const * MULT_A) & M32
+                    v = (v * hash_const) & M32
+                    v ^= v >> _S16
+                    r = (MIX_MULT_L * pool[i_dst] - MIX_MULT_R * v) & M32
+                    pool[i_dst] = r ^ (r >> _S16)
+        for i_src in range(POOL_SIZE, n):
+            for i_dst in range(POOL_SIZE):
+                v = words[i_src] ^ hash_const
+                hash_const = (hash_const * MULT_A) & M32
+                v = (v * hash_const) & M32
+                v ^= v >> _S16
+                r = (MIX_MULT_L * pool[i_dst] - MIX_MULT_R * v) & M32
+                pool[i_dst] = r ^ (r >> _S16)
+        # generate_state(4, uint64): eight 32-bit words, paired low word first
+        hash_b = INIT_B
+        seed = np.zeros(4, dtype=np.uint64)
+        for i in range(8):
+            v = pool[i % POOL_SIZE] ^ hash_b
+            hash_b = (hash_b * MULT_B) & M32
+            v = (v * hash_b) & M32
+            v ^= v >> _S16
+            if i % 2 == 0:
+                seed[i // 2] = v
+            else:
+                seed[i // 2] |= v << _S32
+        # pcg64_set_seed: initstate = (seed[0], seed[1]), inc = ((seed[2], seed[3]) << 1) | 1
+        inc_hi = (seed[2] << _ONE) | (seed[3] >> _63)
+        inc_lo = (seed[3] << _ONE) | _ONE
+        hi, lo = _pcg_step(np.uint64(0), np.uint64(0), inc_hi, inc_lo)
+        lo2 = lo + seed[1]
+        hi = hi + seed[0] + (_ONE if lo2 < lo else np.uint64(0))
+        hi, lo = _pcg_step(hi, lo2, inc_hi, inc_lo)
+        states[row, 0], states[row, 1], states[row, 2], states[row, 3] = hi, lo, inc_hi, inc_lo
+
+
+@numba.njit(numba.void(numba.types.Array(_u8, 2, "C"), numba.types.Array(numba.float64, 2, "C")),
+            cache=True, nogil=True)
+def draw_uniforms(states, out):
+    """``Generator.random`` of each PCG64 state: row ``i`` of ``out`` ``(N, m)``
+    gets the next ``m`` uniforms on [0, 1) of ``states[i]`` ``(N, 4)``, which advances."""
+    N, m = out.shape
+    scale = 1.0 / 9007199254740992.0
+    for i in range(N):
+        hi, lo, inc_hi, inc_lo = states[i, 0], states[i, 1], states[i, 2], states[i, 3]
+        for j in range(m):
+            # the LCG step (_pcg_step, written out: a call per draw is not inlined)
+            a_lo, a_hi = lo & M32, lo >> _S32
+            lo_lo = a_lo * _MULT_LO_LO
+            hi_lo = a_hi * _MULT_LO_LO
+            lo_hi = a_lo * _MULT_LO_HI
+            cross = (lo_lo >> _S32) + (hi_lo & M32) + lo_hi
+            carry = (hi_lo >> _S32) + (cross >> _S32) + a_hi * _MULT_LO_HI
+            new_lo = (cross << _S32) | (lo_lo & M32)
+            hi = carry + hi * PCG_MULT_LO + lo * PCG_MULT_HI + inc_hi
+            lo = new_lo + inc_lo
+            if lo < new_lo:
+                hi += _ONE
+            # XSL-RR output: (high ^ low) rotated right by the top six bits
+            x = hi ^ lo
+            rot = hi >> _S58
+            x = (x >> rot) | (x << ((_64 - rot) & _63))
+            out[i, j] = np.float64(x >> _S11) * scale
+        states[i, 0], states[i, 1] = hi, lo
