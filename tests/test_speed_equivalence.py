@@ -533,6 +533,21 @@ def test_map_state_and_margin_are_the_partition_and_tie_ranking_decoding():
             assert np.array_equal(belief_filter.map_state(b, uu), ref_map_state(b, uu))
 
 
+
+def test_compiled_top_two_treats_nan_as_numpy_does():
+    """A NaN is the maximum for np.argmax (its first occurrence) and makes the
+    margin NaN, as in the numpy decoding; many exact ties decode as there."""
+    rng = np.random.default_rng(11)
+    b = np.round(rng.random((30, 2, 3, 4, 8)) * 3) / 3  # many exact ties
+    for uu in (None, rng.random((30, 2))):
+        state, margin = belief_filter.map_state_and_margin(b, uu)
+        assert np.array_equal(state, ref_map_state(b, uu)) and np.array_equal(margin, ref_map_margin(b))
+    b[0].reshape(-1)[0] = np.nan
+    b[1, 1].reshape(-1)[7] = np.nan
+    flat = b.reshape(30, 2, -1)
+    assert np.array_equal(belief_filter._top_two(flat, 1e-9)[0], np.argmax(flat, axis=-1))
+    assert np.array_equal(np.isnan(belief_filter.map_margin(b)), np.isnan(ref_map_margin(b)))
+
 # ---- whole sweep points ---------------------------------------------------------------------------
 
 def _point(config, agents, runs, steps_, **changes):

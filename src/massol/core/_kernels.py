@@ -153,6 +153,50 @@ def predict_box(belief, legal_count, out):
                 out[b, r, c] = (rows[r, c + 1] + rows[r, c]) + rows[r, c + 2]
 
 
+@numba.njit(_i8(numba.types.Array(_f8, 4, "A", readonly=True), _out(_f8, 4), _out(_f8, 1)), cache=True, nogil=True)
+def log_shift(log_likelihood, shifted, shift):
+    """The shift of eq. 3.6's linear-scale product, in one pass per batch element.
+
+    ``log_likelihood`` ``(B, H, W, Dl)`` float64 of any layout (a view of a
+    larger array is read where it lies); writes ``shift`` ``(B,)``, the
+    maximum of each element (0 where every value is ``-inf``), and
+    ``shifted`` ``(B, H, W, Dl)`` contiguous, ``log L - shift``.  Returns 1
+    when a value is NaN or ``+inf`` (the outputs are then incomplete), else 0.
+    """
+    B, H, W, Dl = log_likelihood.shape
+    for b in range(B):
+        m0 = m1 = -np.inf  # two running maxima (two chains of comparisons)
+        bad = False
+        for r in range(H):
+            for c in range(W):
+                if Dl == 1:
+                    v = log_likelihood[b, r, c, 0]
+                    bad |= v != v
+                    if c % 2 == 0:
+                        m0 = v if v > m0 else m0
+                    else:
+                        m1 = v if v > m1 else m1
+                else:
+                    for k in range(Dl):
+                        v = log_likelihood[b, r, c, k]
+                        bad |= v != v
+                        m0 = v if v > m0 else m0
+        m = m0 if m0 > m1 else m1
+        if bad or m == np.inf:
+            return 1
+        if m == -np.inf:
+            m = 0.0
+        shift[b] = m
+        for r in range(H):
+            for c in range(W):
+                if Dl == 1:
+                    shifted[b, r, c, 0] = log_likelihood[b, r, c, 0] - m
+                else:
+                    for k in range(Dl):
+                        shifted[b, r, c, k] = log_likelihood[b, r, c, k] - m
+    return 0
+
+
 @numba.njit(numba.void(_in(_f8, 3), _in(_f8, 3), _f8, _out(_f8, 3), _out(_f8, 1)), cache=True, nogil=True)
 def bayes_linear(belief, likelihood, floor, posterior, total):
     """The linear-scale Bayes product of eq. 3.6, in one pass per batch element.
@@ -232,28 +276,35 @@ def top_two(flat, rtol, top, first_near, second):
     """
     B, S = flat.shape
     for b in range(B):
+        # one pass: the best and the runner-up (a value equal to the best is the runner-up: a tie)
         best = flat[b, 0]
+        run = -np.inf
         k = 0
-        if not np.isnan(best):
-            for i in range(1, S):
-                v = flat[b, i]
-                if v > best or np.isnan(v):
-                    best = v
-                    k = i
-                    if np.isnan(v):
+        nan = best != best
+        for i in range(1, S):
+            v = flat[b, i]
+            if v > best:
+                run = best
+                best = v
+                k = i
+            elif v > run:
+                run = v
+            nan |= v != v
+        if nan:  # NaN is the maximum for np.argmax (its first occurrence) and propagates through max
+            k = 0
+            while flat[b, k] == flat[b, k]:
+                k += 1
+            best = flat[b, k]
+            run = np.nan
+            j = 0
+        else:
+            j = k
+            near = best * (1.0 - rtol)
+            if run >= near:  # a tie: the lowest index within rtol of the best
+                for i in range(k):
+                    if flat[b, i] >= near:
+                        j = i
                         break
         top[b] = k
-        run = -np.inf
-        for i in range(S):
-            if i != k:
-                v = flat[b, i]
-                if v > run or np.isnan(v):
-                    run = v
         second[b] = run
-        near = best * (1.0 - rtol)
-        j = 0 if np.isnan(best) else k  # no value compares with NaN: np.argmax of all-False
-        for i in range(k):
-            if flat[b, i] >= near:
-                j = i
-                break
         first_near[b] = j

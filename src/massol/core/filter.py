@@ -107,18 +107,22 @@ def update(belief: np.ndarray, log_likelihood: np.ndarray, on_conflict: str = "r
         raise ValueError(f"on_conflict must be one of {CONFLICT_POLICIES}, got {on_conflict!r}")
     belief = np.asarray(belief, dtype=float)
     log_likelihood = np.asarray(log_likelihood, dtype=float)
-    shift = np.max(log_likelihood, axis=STATE_AXES, keepdims=True)
-    if np.isnan(shift).any() or np.isposinf(shift).any():  # max propagates NaN and +inf
+    if log_likelihood.ndim < 3:
+        log_likelihood = log_likelihood.reshape((1,) * (3 - log_likelihood.ndim) + log_likelihood.shape)
+    lead = log_likelihood.shape[:-3]
+    state = log_likelihood.shape[-3:]
+    shift = np.empty(int(np.prod(lead)))
+    likelihood = np.empty(lead + state)
+    # one pass per batch element: the maximum of log L, and log L minus it
+    if _kernels.log_shift(log_likelihood.reshape((-1,) + state), likelihood.reshape((-1,) + state), shift):
         raise ValueError("log-likelihood contains NaN or +inf")
-    finite_shift = np.where(np.isfinite(shift), shift, 0.0)
-    likelihood = np.subtract(log_likelihood, finite_shift)
     np.exp(likelihood, out=likelihood)  # max one per batch element
     b, lik, lead, _ = _batched(belief, likelihood)
     posterior = np.empty(b.shape)
     total = np.empty(len(b))
     _kernels.bayes_linear(b, lik, _LINEAR_FLOOR, posterior, total)  # the product, its total, divided
-    return _bayes(belief, posterior, total, np.broadcast_to(finite_shift, lead + (1, 1, 1)).reshape(-1), likelihood,
-                  lambda: log_likelihood, on_conflict, lead)
+    shift = np.broadcast_to(shift.reshape(likelihood.shape[:-3] + (1, 1, 1)), lead + (1, 1, 1)).reshape(-1)
+    return _bayes(belief, posterior, total, shift, likelihood, lambda: log_likelihood, on_conflict, lead)
 
 
 def update_linear(belief: np.ndarray, likelihood: np.ndarray, on_conflict: str = "reset") -> UpdateResult:
