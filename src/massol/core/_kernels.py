@@ -164,6 +164,7 @@ def log_shift(log_likelihood, shifted, shift):
     when a value is NaN or ``+inf`` (the outputs are then incomplete), else 0.
     """
     B, H, W, Dl = log_likelihood.shape
+    lanes = np.full(Dl, -np.inf)
     for b in range(B):
         m0 = m1 = -np.inf  # two running maxima (two chains of comparisons)
         bad = False
@@ -177,11 +178,14 @@ def log_shift(log_likelihood, shifted, shift):
                     else:
                         m1 = v if v > m1 else m1
                 else:
-                    for k in range(Dl):
+                    for k in range(Dl):  # a running maximum per heading (independent chains)
                         v = log_likelihood[b, r, c, k]
                         bad |= v != v
-                        m0 = v if v > m0 else m0
+                        lanes[k] = v if v > lanes[k] else lanes[k]
         m = m0 if m0 > m1 else m1
+        for k in range(Dl):
+            m = lanes[k] if lanes[k] > m else m
+            lanes[k] = -np.inf
         if bad or m == np.inf:
             return 1
         if m == -np.inf:
