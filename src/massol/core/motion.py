@@ -1,7 +1,8 @@
 """Motion models: the Markov transition ``x(t+1) = T x(t)`` (eqs. 3.11, 5.3).
 
-Two models, both left-stochastic and applied in O(states x moves) with shifted
-slices, never as a dense ``states x states`` matrix:
+Two models, both left-stochastic and applied in O(states x moves) by a
+compiled gather (each state reads the states its moves come from,
+:mod:`massol.core._kernels`), never as a dense ``states x states`` matrix:
 
 * **free** (section 3.6.1): stay, or move to one of the 8 neighbouring tiles,
   uniformly over the legal moves (moves that stay on the map).  ``D = 1``.
