@@ -112,7 +112,7 @@ def test_ring_offsets_and_weights_at_match_the_class_table(d, eps):
     q /= q.sum()
     rr, cc = np.divmod(np.arange(13 * 17), 17)
     w = ring_weights(q[None], np.array([d]), g, epsilon=eps, method="table")[0]
-    np.testing.assert_allclose(ring_weights_at(q, rr, cc, d, eps, max_block=40), w.ravel(), rtol=1e-12, atol=1e-16)
+    np.testing.assert_allclose(ring_weights_at(q, rr, cc, d, eps), w.ravel(), rtol=1e-12, atol=1e-16)
 
 
 def _flight(delta, steps_n=10, H=22, W=26, K=3, seed=8):

@@ -28,15 +28,12 @@ import numpy as np
 
 from massol.agent import steps
 from massol.cooperation.ranging import BoundedRanging
-from massol.cooperation.rings import RingGeometry, ring_offsets, ring_weights, ring_weights_at
+from massol.cooperation.rings import RingGeometry, ring_sums_at
 from massol.core import motion as motion_model
 from massol.core import sparse
 from massol.core.sparse import SparseBelief, sorted_unique
 
 DEFAULT_DELTA = 1e-9
-# The FFT ring is taken once gathering at the kept tiles would read more than this many values per
-# L1 L2 log2(L1 L2) of the FFT grid (a gathered value costs about 5 times an FFT operation here).
-FFT_GATHER_RATIO = 0.2
 
 
 def predict(sb: SparseBelief, model: motion_model.MotionModel, reported_move: int | None = None,
@@ -74,20 +71,6 @@ def sense(sb: SparseBelief, sensor, observation, on_conflict: str = "reset", del
     return SparseSense(sparse.truncate(res.belief, delta), likelihood, res.conflict)
 
 
-def _ring_at_tiles(q: np.ndarray, tiles: np.ndarray, distance: float, epsilon: float, shape, geometry) -> np.ndarray:
-    """Eq. 3.13's ring ``w_q`` at the flat tiles ``tiles``: gathered at the tiles
-    (:func:`massol.cooperation.rings.ring_weights_at`, tiles x ring offsets)
-    unless the map-wide FFT ring (:func:`massol.cooperation.rings.ring_weights`)
-    costs less, as on a first step that still covers the map."""
-    H, W, _ = shape
-    n_offsets = len(ring_offsets(distance, epsilon, H, W))
-    L1, L2 = geometry.fft_shape
-    if len(tiles) * n_offsets > FFT_GATHER_RATIO * L1 * L2 * np.log2(L1 * L2):
-        return ring_weights(np.asarray(q, dtype=float)[None], np.array([distance]), geometry, epsilon=epsilon,
-                            method="fft")[0].ravel()[tiles]
-    return ring_weights_at(q, tiles // W, tiles % W, distance, epsilon)
-
-
 class TileEvidence(NamedTuple):
     """A message's evidence at the kept tiles: ``evidence`` ``(n_tiles,)``,
     ``upper`` a bound on it over *every* tile of the map, ``inverse`` ``(n,)``
@@ -113,19 +96,21 @@ def ring_evidence(sb: SparseBelief, q: np.ndarray, distance: float, ranging: Bou
     ``upper = (1 - o) H W max(q) + o`` bounds ``l`` on every tile (``w_q(i) <=
     max(q) n_i`` and ``w_u(i) = n_i / (H W)`` for the ``n_i`` tiles on the ring),
     as the bound of :mod:`massol.core.sparse` needs.  Bounded ranging only;
-    ``geometry`` (of the map; made when None) serves the FFT route.
+    ``geometry``, when given, must be the map's (checked; the ring is
+    gathered at the kept tiles by :func:`massol.cooperation.rings.ring_sums_at`,
+    which needs no geometry tables).
     """
     if not isinstance(ranging, BoundedRanging):
         raise ValueError(f"the sparse step supports bounded ranging noise only, got {type(ranging).__name__}")
     H, W, D = sb.shape
     q = np.asarray(q, dtype=float)
-    geometry = geometry or RingGeometry(H, W)
+    if geometry is not None and (geometry.rows, geometry.cols) != (H, W):
+        raise ValueError(f"ring geometry is for a {geometry.rows} x {geometry.cols} map, the belief's is {H} x {W}")
     tiles, inverse = sorted_unique(sb.index // D)
     d, eps, o = float(distance), ranging.epsilon, ranging.outlier
-    w = _ring_at_tiles(q, tiles, d, eps, sb.shape, geometry)
-    # the empty message's ring: the share of the map's tiles on the ring, exact counts (no second gather)
-    lo, hi = geometry.ring_bounds(np.array([d]), eps)
-    w_u = geometry.ring_counts(lo, hi)[0].ravel()[tiles] / (H * W)
+    # the ring of q and, from the same pass, the empty message's ring: the share of the map's tiles on it
+    w, on_ring = ring_sums_at(q, tiles // W, tiles % W, d, eps)
+    w_u = on_ring / (H * W)
     ratio = np.divide(w, w_u, out=np.ones_like(w), where=w_u > 1e-300)  # no ring: the range alone says so
     evidence = (1.0 - o) * ratio + o
     tile_belief = np.bincount(inverse, weights=sb.mass, minlength=len(tiles))

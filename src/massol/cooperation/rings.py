@@ -53,6 +53,7 @@ from functools import cached_property, lru_cache
 import numpy as np
 import scipy.fft
 
+from massol.cooperation._sparse_kernels import ring_sums_at as _ring_sums_at
 from massol.core.grid import DIST_TOL, add_shifted, max_tile_distance
 
 NOISE_MODELS = ("bounded", "gaussian")
@@ -570,30 +571,37 @@ def ring_offsets(distance: float, epsilon: float, rows: int, cols: int) -> np.nd
     return np.stack([rows_rep[keep], dc[keep]], axis=1).astype(np.int64)
 
 
-def ring_weights_at(q: np.ndarray, tile_rows: np.ndarray, tile_cols: np.ndarray, distance: float, epsilon: float,
-                    max_block: int = 2**22) -> np.ndarray:
+def ring_weights_at(q: np.ndarray, tile_rows: np.ndarray, tile_cols: np.ndarray, distance: float,
+                    epsilon: float) -> np.ndarray:
     """Eq. 3.13 with bounded noise at some listener tiles only: ``w(i) = sum_{j on the ring around i} q(j)``.
 
     ``q`` ``(H, W)`` the broadcaster's tile distribution; ``tile_rows``,
     ``tile_cols`` ``(n,)`` the listener tiles wanted.  Returns ``(n,)``, the
     values :func:`ring_weights` gives at those tiles (up to the order of
-    summation), in O(n x ring) work and at most ``max_block`` gathered
-    values in memory at once: no map-sized kernel, no FFT.
+    summation), in O(n x ring) work: no map-sized kernel, no FFT.
     """
-    q = np.asarray(q, dtype=float)
+    return ring_sums_at(q, tile_rows, tile_cols, distance, epsilon)[0]
+
+
+def ring_sums_at(q: np.ndarray, tile_rows: np.ndarray, tile_cols: np.ndarray, distance: float,
+                 epsilon: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`ring_weights_at` and, from the same pass, how many tiles of the map lie on each tile's ring.
+
+    Returns ``(weights, counts)``, both ``(n,)`` float: ``counts`` are the
+    exact integers :meth:`RingGeometry.ring_counts` gives at those tiles (the
+    empty message's ring is ``counts / (H W)``).  Work: the tiles are cut into
+    runs of consecutive columns on one row (sorted flat tiles make long
+    runs), and each run adds one contiguous slice of ``q`` per ring offset
+    (:func:`massol.cooperation._sparse_kernels.ring_sums_at`, a deterministic
+    ``prange`` over the runs).
+    """
+    q = np.ascontiguousarray(q, dtype=float)
     H, W = q.shape
     off = ring_offsets(distance, epsilon, H, W)
-    tile_rows, tile_cols = np.asarray(tile_rows, np.int64), np.asarray(tile_cols, np.int64)
-    n = len(tile_rows)
-    out = np.zeros(n)
-    if len(off) == 0 or n == 0:
-        return out
-    flat = q.ravel()
-    step = max(1, max_block // len(off))
-    for a in range(0, n, step):
-        r = tile_rows[a:a + step, None] + off[None, :, 0]
-        c = tile_cols[a:a + step, None] + off[None, :, 1]
-        inside = (r >= 0) & (r < H) & (c >= 0) & (c < W)
-        idx = np.where(inside, r * W + c, 0)
-        out[a:a + step] = np.where(inside, flat[idx], 0.0).sum(axis=1)
-    return out
+    off = np.ascontiguousarray(off[np.lexsort((off[:, 1], off[:, 0]))], dtype=np.int64)  # by row offset: q is reused
+    rows = np.ascontiguousarray(tile_rows, dtype=np.int64)
+    cols = np.ascontiguousarray(tile_cols, dtype=np.int64)
+    weights, counts = np.zeros(len(rows)), np.zeros(len(rows))
+    if len(rows) and len(off):
+        _ring_sums_at(q, rows, cols, off, weights, counts)
+    return weights, counts

@@ -8,9 +8,9 @@ them: prediction is a scatter of each state's mass along its legal moves
 (the transition of :func:`massol.core.motion.predict`, O(kept states x
 moves)), an update multiplies by the likelihood at the kept states only
 (through :func:`massol.core.filter.update`, the one Bayes step), and
-:func:`truncate` drops the smallest states.  Nothing here is ``N x N`` or
-map-sized except :func:`to_dense` and a prediction of a belief that still
-covers more than ``DENSE_FRACTION`` of the map (done densely, exactly).
+:func:`truncate` drops the smallest states.  Nothing here is ``N x N``;
+only :func:`to_dense` and the prediction's running total are map-sized
+(linear in the map).
 
 What truncation drops, and the bound (``SparseBelief.bound``)
     :func:`truncate` drops the smallest states whose total mass is at most
@@ -53,10 +53,8 @@ import numpy as np
 
 from massol.core.filter import update, update_linear
 from massol.core.grid import FREE_STEPS, HEADING_STEPS, N_HEADINGS
-from massol.core.motion import MotionModel, predict as dense_predict
-
-# A prediction of a belief holding more than this fraction of the states runs densely (exact, linear in states).
-DENSE_FRACTION = 0.125
+from massol.core._sparse_kernels import scatter_predict
+from massol.core.motion import MotionModel
 
 
 class SparseBelief(NamedTuple):
@@ -171,7 +169,7 @@ def _move_tables(model: MotionModel) -> tuple[np.ndarray, np.ndarray]:
     D = model.headings
     if model.kind == "free":
         off = np.broadcast_to(FREE_STEPS[:, None, :], (len(FREE_STEPS), D, 2))
-        return np.ascontiguousarray(off), np.zeros((len(FREE_STEPS), D), dtype=np.int64)
+        return np.ascontiguousarray(off, dtype=np.int64), np.zeros((len(FREE_STEPS), D), dtype=np.int64)
     mv = np.asarray(model.moves)
     new_h = (np.arange(D)[None, :] + mv[:, 0, None]) % N_HEADINGS
     off = mv[:, 1, None, None] * HEADING_STEPS[new_h]
@@ -184,44 +182,27 @@ def predict(sb: SparseBelief, model: MotionModel, odometry: np.ndarray | None = 
     ``odometry`` ``(n_moves,)`` is ``P(m_obs | m)`` or None.  The transition
     is :func:`massol.core.motion.predict`'s: ``T(x + m | x) = P(m_obs | m)
     [m legal at x] / s(x)``, falling back to uniform legal moves where
-    ``s(x) = 0``.  O(n x moves) for ``n`` kept states; a belief covering more
-    than ``DENSE_FRACTION`` of the states is predicted densely (the same
-    numbers).  Mass is conserved; ``bound`` is unchanged.
+    ``s(x) = 0``.  O(n x moves) for ``n`` kept states
+    (:func:`massol.core._sparse_kernels.scatter_predict`) plus one pass over a
+    map-sized total (linear in the map, never ``N x N``).  Mass is conserved;
+    ``bound`` is unchanged.
     """
     H, W, D = model.shape
     if tuple(sb.shape) != (H, W, D):
         raise ValueError(f"belief has state shape {tuple(sb.shape)}, the motion model needs {(H, W, D)}")
-    if len(sb.index) > DENSE_FRACTION * H * W * D:
-        out = dense_predict(to_dense(sb), model, odometry)
-        dense = from_dense(out)
-        return dense._replace(bound=sb.bound)
     off, new_h = _move_tables(model)  # (M, D, 2), (M, D)
-    r, c = sb.tiles
-    h = sb.headings
-    r2 = r[:, None] + off[:, h, 0].T  # (n, M)
-    c2 = c[:, None] + off[:, h, 1].T
-    legal = (r2 >= 0) & (r2 < H) & (c2 >= 0) & (c2 < W)
-    counts = legal.sum(axis=1, keepdims=True)
-    if odometry is None:
-        weight = legal / counts
-    else:
+    if odometry is not None:
         odometry = np.asarray(odometry, dtype=float)
         if odometry.shape != (model.n_moves,):
             raise ValueError(f"odometry must be ({model.n_moves},), got {odometry.shape}")
-        w = legal * odometry[None, :]
-        s = w.sum(axis=1, keepdims=True)  # s(x) = sum_m P(m_obs | m) [m legal at x]  (section 5.6)
-        stuck = s <= 0.0
-        weight = np.where(stuck, legal / counts, w / np.where(stuck, 1.0, s))
-    dest = ((r2 * W + c2) * D + new_h[:, h].T)[legal]
-    moved = (sb.mass[:, None] * weight)[legal]
-    if len(dest) * np.log2(max(len(dest), 2)) > H * W * D:
-        # many moved states: one pass over a map-sized array beats sorting them (the same sums, in the same order)
-        total = np.bincount(dest, weights=moved, minlength=H * W * D)
-        index = np.flatnonzero(np.bincount(dest, minlength=H * W * D))
-        mass = total[index]
-    else:
-        index, inverse = np.unique(dest, return_inverse=True)
-        mass = np.bincount(inverse, weights=moved, minlength=len(index))
+    # one scatter into a map-sized total (linear in the map; the same sums, in the order states then moves)
+    total = np.zeros(H * W * D)
+    reached = np.zeros(H * W * D, dtype=np.uint8)
+    scatter_predict(np.ascontiguousarray(sb.index, dtype=np.int64), np.ascontiguousarray(sb.mass, dtype=float),
+                    H, W, D, off, new_h, np.ones(model.n_moves) if odometry is None else odometry,
+                    odometry is not None, total, reached)
+    index = np.flatnonzero(reached)
+    mass = total[index]
     return SparseBelief(index, mass / mass.sum(), sb.shape, sb.bound)
 
 

@@ -18,7 +18,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from massol.core import confusion
-from massol.sensors.adjacent import combine_log_observations
+from massol.core.grid import N_HEADINGS
+from massol.sensors._set_kernels import set_log_likelihood
+from massol.sensors.adjacent import adjacent_offsets
 from massol.sensors.base import ReadingChannel, SetObservation
 
 
@@ -62,7 +64,8 @@ class SetSensor:
     p: float
 
     def __post_init__(self):
-        object.__setattr__(self, "log_table", set_loglik_table(self.labels, self.sets, self.p))
+        # C-contiguous once, so the compiled likelihood reads it in place
+        object.__setattr__(self, "log_table", np.ascontiguousarray(set_loglik_table(self.labels, self.sets, self.p)))
 
     @property
     def rows(self) -> int:
@@ -73,20 +76,36 @@ class SetSensor:
         return self.labels.shape[-1]
 
     def log_likelihood(self, observation: SetObservation, headings: int) -> np.ndarray:
-        """``log P(z | x)`` of an own-tile plus adjacent-tile observation, ``(..., H, W, headings)``."""
+        """``log P(z | x)`` of an own-tile plus adjacent-tile observation, ``(..., H, W, headings)``.
+
+        The observations' table maps combined as
+        :func:`massol.sensors.adjacent.combine_log_observations` does (the
+        same additions in the same order), in one compiled pass over the
+        states (:func:`massol.sensors._set_kernels.set_log_likelihood`).
+        """
         labels = np.asarray(observation.labels)
-        seen = labels >= 0
-        table = self.log_table  # (..., M, H, W)
-        lead = np.broadcast_shapes(table.shape[:-3], labels.shape[:-1])
+        depth = int(observation.depth)
         n = labels.shape[-1]
-        # Fancy indexing over the broadcast batch axes: (..., n, H, W)
-        table = np.broadcast_to(table, lead + table.shape[-3:])
-        batch = tuple(np.arange(s).reshape((s,) + (1,) * (len(lead) - i)) for i, s in enumerate(lead))
-        log_maps = table[batch + (np.broadcast_to(np.maximum(labels, 0), lead + (n,)),)]
+        if n != 1 + 3 * depth:
+            raise ValueError(f"a depth-{depth} set observation has {1 + 3 * depth} slots, got {n}")
+        if depth > 0 and headings != N_HEADINGS:
+            raise ValueError("adjacent-tile sensing needs the 8-heading (nonholonomic) state")
+        offsets = adjacent_offsets(depth)  # validates the depth
+        table = self.log_table  # (..., M, H, W)
+        H, W = table.shape[-2:]
+        lead = np.broadcast_shapes(table.shape[:-3], labels.shape[:-1])
+        B = int(np.prod(lead, dtype=np.int64))
+        worlds = table.reshape((-1,) + table.shape[-3:])
+        # the world of each batch entry: an index into the distinct tables, broadcast like the observations
+        table_of = np.broadcast_to(np.arange(len(worlds)).reshape(table.shape[:-3]), lead).reshape(B)
+        labels_b = np.broadcast_to(labels, lead + (n,)).reshape(B, n).astype(np.int64)
         # A hypothesis predicting an off-map tile: the chance 1/M of any particular label.
-        log_neutral = np.full(lead + (n,), -np.log(self.sets))
-        return combine_log_observations(log_maps[..., None], np.broadcast_to(seen, lead + (n,)), log_neutral,
-                                        observation.depth, headings)
+        neutral = np.full((B, n), -np.log(self.sets))
+        out = np.empty((B, H, W, headings))
+        set_log_likelihood(np.ascontiguousarray(worlds, dtype=float),  # no copy: log_table is contiguous
+                           np.ascontiguousarray(table_of, dtype=np.int64),
+                           labels_b, labels_b >= 0, neutral, offsets, out)
+        return out.reshape(lead + (H, W, headings))
 
     def reading_channel(self) -> ReadingChannel:
         """The set sensor as a channel from the seen tile to the observed set
