@@ -36,34 +36,42 @@ def set_log_likelihood(table: np.ndarray, table_of: np.ndarray, labels: np.ndarr
     B, n = labels.shape
     H, W = table.shape[2], table.shape[3]
     D = out.shape[3]
-    acc = np.empty((D, W))  # one map row of every heading, heading-major, so each term is a contiguous add
+    M = table.shape[1]
+    # Flat arrays indexed by unsigned integers (no negative-index checks, so the row loops vectorize).
+    flat = table.ravel()
+    res = out.ravel()
+    acc = np.empty(D * W)  # one map row of every heading, heading-major, so each term is a contiguous add
     for b in range(B):
         t = table_of[b]
-        own = max(labels[b, 0], 0)
+        own_base = ((t * M + max(labels[b, 0], 0)) * H) * W
         for r in range(H):
+            row = own_base + r * W
             for h in range(D):
                 for c in range(W):
-                    acc[h, c] = table[t, own, r, c]
+                    acc[np.uint64(h * W + c)] = flat[np.uint64(row + c)]
             for j in range(1, n):
                 if not seen[b, j]:
                     continue
-                lab = labels[b, j]
+                lab_base = ((t * M + labels[b, j]) * H) * W
                 neutral = log_neutral[b, j]
                 for h in range(D):
+                    a0 = h * W
                     rr = r + offsets[h, j - 1, 0]
                     dc = offsets[h, j - 1, 1]
                     if rr < 0 or rr >= H:
                         for c in range(W):
-                            acc[h, c] += neutral
+                            acc[np.uint64(a0 + c)] += neutral
                         continue
                     lo = min(max(-dc, 0), W)  # columns whose tile c + dc is on the map: [lo, hi)
                     hi = max(min(W - dc, W), lo)
                     for c in range(lo):
-                        acc[h, c] += neutral
+                        acc[np.uint64(a0 + c)] += neutral
+                    src = lab_base + rr * W + dc
                     for c in range(lo, hi):
-                        acc[h, c] += table[t, lab, rr, c + dc]
+                        acc[np.uint64(a0 + c)] += flat[np.uint64(src + c)]
                     for c in range(hi, W):
-                        acc[h, c] += neutral
+                        acc[np.uint64(a0 + c)] += neutral
+            o = ((b * H + r) * W) * D
             for c in range(W):
                 for h in range(D):
-                    out[b, r, c, h] = acc[h, c]
+                    res[np.uint64(o + c * D + h)] = acc[np.uint64(h * W + c)]

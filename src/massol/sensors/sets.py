@@ -81,7 +81,8 @@ class SetSensor:
         The observations' table maps combined as
         :func:`massol.sensors.adjacent.combine_log_observations` does (the
         same additions in the same order), in one compiled pass over the
-        states (:func:`massol.sensors._set_kernels.set_log_likelihood`).
+        states (:func:`massol.sensors._set_kernels.set_log_likelihood`); at
+        depth 0 the own tile's table map, one gather.
         """
         labels = np.asarray(observation.labels)
         depth = int(observation.depth)
@@ -99,6 +100,10 @@ class SetSensor:
         # the world of each batch entry: an index into the distinct tables, broadcast like the observations
         table_of = np.broadcast_to(np.arange(len(worlds)).reshape(table.shape[:-3]), lead).reshape(B)
         labels_b = np.broadcast_to(labels, lead + (n,)).reshape(B, n).astype(np.int64)
+        if depth == 0:  # the own tile's table map alone (one gather), the same for every heading
+            own = worlds[table_of, np.maximum(labels_b[:, 0], 0)]  # (B, H, W)
+            return np.ascontiguousarray(np.broadcast_to(own[..., None], (B, H, W, headings))).reshape(
+                lead + (H, W, headings))
         # A hypothesis predicting an off-map tile: the chance 1/M of any particular label.
         neutral = np.full((B, n), -np.log(self.sets))
         out = np.empty((B, H, W, headings))
