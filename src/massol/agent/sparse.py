@@ -67,7 +67,8 @@ def sense(sb: SparseBelief, sensor, observation, on_conflict: str = "reset", del
     if not np.isfinite(top):
         raise ValueError("the observation's log-likelihood is -inf or NaN everywhere")
     res = sparse.update_log(sb, log_lik.reshape(-1)[sb.index], log_scale=top, on_conflict=on_conflict)
-    likelihood = np.exp(log_lik - top)
+    likelihood = log_lik - top  # one map-sized array: exp in place
+    np.exp(likelihood, out=likelihood)
     return SparseSense(sparse.truncate(res.belief, delta), likelihood, res.conflict)
 
 

@@ -53,7 +53,7 @@ import numpy as np
 
 from massol.core.filter import update, update_linear
 from massol.core.grid import FREE_STEPS, HEADING_STEPS, N_HEADINGS
-from massol.core._sparse_kernels import scatter_predict
+from massol.core._sparse_kernels import compact, reached_states, scatter_predict, smallest_within
 from massol.core.motion import MotionModel
 
 
@@ -116,52 +116,23 @@ def truncate(sb: SparseBelief, delta: float) -> SparseBelief:
     """
     if not 0 <= delta < 1:
         raise ValueError(f"truncation delta must lie in [0, 1), got {delta}")
-    keep = sb.mass > 0
-    if delta > 0 and keep.any():
-        keep[_smallest_within(sb.mass, delta)] = False
-    dropped = float(sb.mass[~keep].sum())
-    if dropped >= 1.0 or not keep.any():
+    mass = np.ascontiguousarray(sb.mass, dtype=float)
+    drop = smallest_within(mass, float(delta)) if delta > 0 else np.zeros(len(mass), dtype=bool)
+    index, kept, dropped = compact(np.ascontiguousarray(sb.index, dtype=np.int64), mass, drop)
+    if dropped >= 1.0 or len(index) == 0:
         raise ValueError("truncation would drop every state")
-    mass = sb.mass[keep]
-    return SparseBelief(sb.index[keep], mass / mass.sum(), sb.shape,
+    return SparseBelief(index, kept / kept.sum(), sb.shape,
                         (sb.bound + dropped) / (1.0 - dropped) if dropped else sb.bound)
 
 
-# Bins per octave of mass in _smallest_within: only the states of the one bin where the budget runs out are sorted.
-_BINS_PER_OCTAVE = 16
-
-
 def _smallest_within(mass: np.ndarray, delta: float) -> np.ndarray:
-    """Positions of the smallest states whose total mass is at most ``delta``:
-    the states a stable sort by mass would drop while the running total stays
-    within ``delta``, in O(n).
-
-    Only states of mass in ``(0, delta]`` can go.  They are binned by
-    ``log2(mass)`` (``_BINS_PER_OCTAVE`` per octave, so a lighter bin holds only
-    lighter states); the bins whose cumulative mass fits go whole, and only the
-    bin where the budget runs out is sorted.  The decisions equal the global
-    stable sort's up to round-off in the running total (a state within a few
-    ulps of the budget may go either way; the total dropped never exceeds
-    ``delta``).
-    """
-    small = np.flatnonzero((mass > 0) & (mass <= delta))
-    if len(small) == 0:
-        return small
-    m = mass[small]
-    total = float(m.sum())
-    if total <= delta:
-        return small
-    bins = np.floor(np.log2(m) * _BINS_PER_OCTAVE).astype(np.int64)
-    bins -= bins.min()
-    per_bin = np.bincount(bins, weights=m)
-    below = np.concatenate([[0.0], np.cumsum(per_bin)])  # mass of the bins lighter than bin b
-    edge = int(np.searchsorted(below, delta, side="right")) - 1  # the first bin that no longer fits whole
-    whole = bins < edge
-    inside = np.flatnonzero(bins == edge)
-    order = inside[np.argsort(m[inside], kind="stable")]
-    budget = delta - float(m[whole].sum())
-    cut = order[np.cumsum(m[order]) <= budget] if budget > 0 else order[:0]
-    return small[np.concatenate([np.flatnonzero(whole), cut])]
+    """Positions of the smallest states whose total mass is at most ``delta``
+    (:func:`massol.core._sparse_kernels.smallest_within`: the states a stable
+    sort by mass would drop while the running total stays within ``delta``,
+    in O(n): bins of 16 per octave, only the bin where the budget runs out is
+    sorted; equal to the global sort up to round-off in the running total,
+    and the total dropped never exceeds ``delta``)."""
+    return np.flatnonzero(smallest_within(np.ascontiguousarray(mass, dtype=float), float(delta)))
 
 
 def _move_tables(model: MotionModel) -> tuple[np.ndarray, np.ndarray]:
@@ -201,9 +172,9 @@ def predict(sb: SparseBelief, model: MotionModel, odometry: np.ndarray | None = 
     scatter_predict(np.ascontiguousarray(sb.index, dtype=np.int64), np.ascontiguousarray(sb.mass, dtype=float),
                     H, W, D, off, new_h, np.ones(model.n_moves) if odometry is None else odometry,
                     odometry is not None, total, reached)
-    index = np.flatnonzero(reached)
-    mass = total[index]
-    return SparseBelief(index, mass / mass.sum(), sb.shape, sb.bound)
+    index, mass, mass_sum = reached_states(total, reached)
+    mass /= mass_sum
+    return SparseBelief(index, mass, sb.shape, sb.bound)
 
 
 class SparseUpdate(NamedTuple):
