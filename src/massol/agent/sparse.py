@@ -31,7 +31,7 @@ from massol.cooperation.ranging import BoundedRanging
 from massol.cooperation.rings import RingGeometry, ring_sums_at
 from massol.core import motion as motion_model
 from massol.core import sparse
-from massol.core.sparse import SparseBelief, sorted_unique
+from massol.core.sparse import SparseBelief
 
 DEFAULT_DELTA = 1e-9
 
@@ -107,14 +107,13 @@ def ring_evidence(sb: SparseBelief, q: np.ndarray, distance: float, ranging: Bou
     q = np.asarray(q, dtype=float)
     if geometry is not None and (geometry.rows, geometry.cols) != (H, W):
         raise ValueError(f"ring geometry is for a {geometry.rows} x {geometry.cols} map, the belief's is {H} x {W}")
-    tiles, inverse = sorted_unique(sb.index // D)
+    tiles, inverse, tile_belief = sparse.tile_marginal(sb)
     d, eps, o = float(distance), ranging.epsilon, ranging.outlier
     # the ring of q and, from the same pass, the empty message's ring: the share of the map's tiles on it
     w, on_ring = ring_sums_at(q, tiles // W, tiles % W, d, eps)
     w_u = on_ring / (H * W)
     ratio = np.divide(w, w_u, out=np.ones_like(w), where=w_u > 1e-300)  # no ring: the range alone says so
     evidence = (1.0 - o) * ratio + o
-    tile_belief = np.bincount(inverse, weights=sb.mass, minlength=len(tiles))
     return TileEvidence(evidence, (1.0 - o) * H * W * float(q.max()) + o, inverse, tile_belief)
 
 

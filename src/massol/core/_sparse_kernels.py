@@ -203,3 +203,28 @@ def compact(index: np.ndarray, mass: np.ndarray, drop: np.ndarray):
         else:
             dropped += mass[i]
     return out_index, out_mass, dropped
+
+
+@numba.njit(cache=True, nogil=True)
+def sorted_groups(values: np.ndarray, weights: np.ndarray, divisor: int):
+    """Groups of a sorted ``(n,)`` int64 ``values // divisor``: ``(keys, inverse,
+    sums)``, the distinct keys ascending ``(g,)``, each value's group
+    ``(n,)`` and the sum of ``weights`` ``(n,)`` per group ``(g,)`` (in order),
+    in one pass (``np.unique(values // divisor, return_inverse=True)`` and a
+    ``bincount``)."""
+    n = values.shape[0]
+    keys = np.empty(n, dtype=np.int64)
+    inverse = np.empty(n, dtype=np.int64)
+    sums = np.empty(n)
+    g = -1
+    last = 0
+    for i in range(n):
+        k = values[i] // divisor
+        if g < 0 or k != last:
+            g += 1
+            keys[g] = k
+            sums[g] = 0.0
+            last = k
+        inverse[i] = g
+        sums[g] += weights[i]
+    return keys[:g + 1].copy(), inverse, sums[:g + 1].copy()

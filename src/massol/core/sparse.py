@@ -53,7 +53,7 @@ import numpy as np
 
 from massol.core.filter import update, update_linear
 from massol.core.grid import FREE_STEPS, HEADING_STEPS, N_HEADINGS
-from massol.core._sparse_kernels import compact, reached_states, scatter_predict, smallest_within
+from massol.core._sparse_kernels import compact, reached_states, scatter_predict, smallest_within, sorted_groups
 from massol.core.motion import MotionModel
 
 
@@ -82,13 +82,16 @@ class SparseBelief(NamedTuple):
 def sorted_unique(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``np.unique(values, return_inverse=True)`` for an already sorted ``(n,)``
     array, in O(n) (a kept state's tile ``index // D`` is sorted with ``index``)."""
-    values = np.asarray(values)
-    if len(values) == 0:
-        return values.copy(), np.zeros(0, dtype=np.int64)
-    start = np.empty(len(values), dtype=bool)
-    start[0] = True
-    np.not_equal(values[1:], values[:-1], out=start[1:])
-    return values[start], np.cumsum(start) - 1
+    keys, inverse, _ = sorted_groups(np.ascontiguousarray(values, dtype=np.int64), np.zeros(len(values)), 1)
+    return keys, inverse
+
+
+def tile_marginal(sb: "SparseBelief") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The kept tiles ``(n_tiles,)`` (flat ``row * W + col``, ascending), the
+    tile of each kept state ``(n,)`` and the belief's tile marginal
+    ``(n_tiles,)``, in one pass."""
+    return sorted_groups(np.ascontiguousarray(sb.index, dtype=np.int64), np.ascontiguousarray(sb.mass, dtype=float),
+                         int(sb.shape[2]))
 
 
 def from_dense(belief: np.ndarray, delta: float = 0.0) -> SparseBelief:
