@@ -155,7 +155,9 @@ def bench_big_map_1000(repeats: int = 3, size: int = 1000, delta: float = 1e-9, 
     and is not timed, as in :func:`bench_big_map`; the median of the next
     ``repeats`` steps is.  Peak memory: the largest total of live numpy and
     Python allocations (tracemalloc) during one more step, and the process's
-    peak RSS (which includes the first, map-wide step)."""
+    peak RSS (which includes the first, map-wide step).  Also printed: the
+    median CPU time of a timed step (all threads; a loaded machine inflates
+    wall time, not this) and every step's wall time, the first included."""
     import resource
     import tracemalloc
 
@@ -214,17 +216,20 @@ def bench_big_map_1000(repeats: int = 3, size: int = 1000, delta: float = 1e-9, 
             out[k], _ = sparse_step.fuse_rings(out[k], prod, delta=delta)
         return out
 
-    times = []
+    times, cpu = [], []
     for _ in range(repeats + warmup):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         beliefs = step(beliefs)
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)  # all threads of the process: the ring kernel's prange uses 2
     tracemalloc.start()
     beliefs = step(beliefs)
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     true_index = [(t[0] * W + t[1]) * D + t[2] for t in truth]
     return {"big_map_1000_step_s": float(np.median(times[warmup:])), "big_map_1000_first_step_s": times[0],
+            "big_map_1000_step_cpu_s": float(np.median(cpu[warmup:])),
+            "big_map_1000_steps_s": [round(t, 3) for t in times],
             "big_map_1000_peak_mb": peak / 2**20,
             "big_map_1000_rss_peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
             "big_map_1000_kept_states": int(np.mean([len(b.index) for b in beliefs])),
@@ -369,7 +374,9 @@ def main(argv=None) -> int:
         out.update(big)
         print(f"big_map_1000_step_s {big['big_map_1000_step_s']:6.2f} s (target <= 1.5; sparse step, {big['big_map_1000_kept_states']} "
               f"states kept per agent, tracemalloc peak {big['big_map_1000_peak_mb']:.0f} MB, RSS peak "
-              f"{big['big_map_1000_rss_peak_mb']:.0f} MB{', 200x200 under --quick' if args.quick else ''})", flush=True)
+              f"{big['big_map_1000_rss_peak_mb']:.0f} MB{', 200x200 under --quick' if args.quick else ''}; CPU "
+              f"{big['big_map_1000_step_cpu_s']:.2f} s a step over all threads; steps {big['big_map_1000_steps_s']} s)",
+              flush=True)
     out["quick"] = bool(args.quick)
     Path(args.json).write_text(json.dumps(out, indent=1))
     return 0

@@ -9,7 +9,7 @@ from massol.agent import sparse as sparse_step
 from massol.agent import steps
 from massol.cooperation import RawBroadcast, RingGeometry
 from massol.cooperation.ranging import BoundedRanging
-from massol.cooperation.rings import ring_offsets, ring_weights, ring_weights_at
+from massol.cooperation.rings import ring_offsets, ring_sums_at, ring_weights, ring_weights_at
 from massol.core import motion, sparse
 from massol.core.filter import uniform_belief
 from massol.core.grid import correlated_world
@@ -113,6 +113,99 @@ def test_ring_offsets_and_weights_at_match_the_class_table(d, eps):
     rr, cc = np.divmod(np.arange(13 * 17), 17)
     w = ring_weights(q[None], np.array([d]), g, epsilon=eps, method="table")[0]
     np.testing.assert_allclose(ring_weights_at(q, rr, cc, d, eps), w.ravel(), rtol=1e-12, atol=1e-16)
+
+
+def _numpy_ring_at(q, tile_rows, tile_cols, distance, epsilon, max_block=2**22):
+    """The numpy gather ring_weights_at did before its kernel (the reference): tiles x ring offsets."""
+    H, W = q.shape
+    off = ring_offsets(distance, epsilon, H, W)
+    out = np.zeros(len(tile_rows))
+    count = np.zeros(len(tile_rows))
+    if len(off) == 0 or len(tile_rows) == 0:
+        return out, count
+    flat = q.ravel()
+    step = max(1, max_block // len(off))
+    for a in range(0, len(tile_rows), step):
+        r = tile_rows[a:a + step, None] + off[None, :, 0]
+        c = tile_cols[a:a + step, None] + off[None, :, 1]
+        inside = (r >= 0) & (r < H) & (c >= 0) & (c < W)
+        out[a:a + step] = np.where(inside, flat[np.where(inside, r * W + c, 0)], 0.0).sum(axis=1)
+        count[a:a + step] = inside.sum(axis=1)
+    return out, count
+
+
+@pytest.mark.parametrize("H,W,d,eps,n,order", [
+    (13, 17, 4.2, 0.5, 100, "sorted"), (40, 9, 7.0, 0.1, 200, "sorted"), (9, 40, 12.5, 1.0, 360, "sorted"),
+    (30, 30, 5.0, 0.3, 77, "shuffled"), (25, 31, 0.0, 0.0, 50, "sorted"), (25, 31, 60.0, 0.1, 50, "sorted"),
+    (1, 50, 3.0, 0.2, 30, "sorted"), (50, 1, 3.0, 0.2, 30, "sorted"), (12, 12, 3.0, 0.5, 0, "sorted")])
+def test_ring_sums_at_equal_the_numpy_gather_and_the_exact_counts(H, W, d, eps, n, order):
+    rng = np.random.default_rng(int(H * W + n))
+    q = rng.random((H, W)) ** 3
+    q /= q.sum()
+    flat = np.sort(rng.choice(H * W, size=min(n, H * W), replace=False))  # runs, gaps and map edges
+    if order == "shuffled":
+        rng.shuffle(flat)
+    rr, cc = np.divmod(flat, W)
+    w, count = ring_sums_at(q, rr, cc, d, eps)
+    w_ref, count_ref = _numpy_ring_at(q, rr, cc, d, eps)
+    np.testing.assert_allclose(w, w_ref, rtol=1e-12, atol=1e-17)
+    np.testing.assert_array_equal(count, count_ref)
+    if H * W <= 1600:  # the geometry's exact counts of the class interval
+        g = RingGeometry(H, W)
+        lo, hi = g.ring_bounds(np.array([d]), eps)
+        np.testing.assert_array_equal(count, g.ring_counts(lo, hi)[0].ravel()[flat])
+    np.testing.assert_array_equal(ring_weights_at(q, rr, cc, d, eps), w)
+
+
+def test_ring_sums_at_do_not_depend_on_the_thread_count():
+    import numba
+
+    rng = np.random.default_rng(9)
+    H, W = 300, 260
+    q = rng.random((H, W))
+    q /= q.sum()
+    flat = np.flatnonzero(rng.random(H * W) < 0.3)
+    rr, cc = np.divmod(flat, W)
+    threads = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        one = ring_sums_at(q, rr, cc, 40.3, 0.5)
+    finally:
+        numba.set_num_threads(threads)
+    many = ring_sums_at(q, rr, cc, 40.3, 0.5)
+    np.testing.assert_array_equal(one[0], many[0])  # the same bits
+    np.testing.assert_array_equal(one[1], many[1])
+
+
+def test_tile_marginal_is_unique_and_bincount():
+    rng = np.random.default_rng(2)
+    sb = sparse.from_dense(_random_sparse(rng, (7, 9, 8), 150))
+    tiles, inverse, marginal = sparse.tile_marginal(sb)
+    want, want_inverse = np.unique(sb.index // 8, return_inverse=True)
+    np.testing.assert_array_equal(tiles, want)
+    np.testing.assert_array_equal(inverse, want_inverse.ravel())
+    np.testing.assert_allclose(marginal, np.bincount(want_inverse.ravel(), weights=sb.mass), rtol=1e-15)
+
+
+def test_sparse_predict_with_all_zero_odometry_falls_back_to_uniform_moves():
+    rng = np.random.default_rng(6)
+    model = motion.MotionModel(6, 5, "nonholonomic")
+    b = _random_sparse(rng, model.shape, 40)
+    odo = np.zeros(model.n_moves)
+    got = sparse.to_dense(sparse.predict(sparse.from_dense(b), model, odo))
+    np.testing.assert_allclose(got, motion.predict(b, model, odo), rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(got, motion.predict(b, model, None), rtol=1e-12, atol=1e-15)
+
+
+def test_truncate_keeps_zero_free_states_and_delta_zero_drops_nothing_positive():
+    mass = np.array([0.0, 0.5, 1e-12, 0.0, 0.5 - 1e-12])
+    sb = sparse.SparseBelief(np.arange(5) * 3, mass, (1, 5, 3))
+    t0 = sparse.truncate(sb, 0.0)
+    np.testing.assert_array_equal(t0.index, [3, 6, 12])
+    assert t0.bound == 0.0
+    t = sparse.truncate(sb, 1e-9)
+    np.testing.assert_array_equal(t.index, [3, 12])
+    assert t.bound == pytest.approx(1e-12 / (1 - 1e-12), rel=1e-9)
 
 
 def _flight(delta, steps_n=10, H=22, W=26, K=3, seed=8):
