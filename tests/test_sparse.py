@@ -93,13 +93,17 @@ def test_binned_truncation_drops_what_the_full_sort_drops(seed, n, spread, ties,
     assert len(np.setxor1d(got, ref)) <= 1, (len(got), len(ref))
 
 
-@given(values=st.lists(st.integers(0, 50), max_size=200))
-def test_sorted_unique_is_numpy_unique_on_sorted_input(values):
+@given(values=st.lists(st.integers(0, 400), max_size=200), divisor=st.sampled_from([1, 3, 8]))
+def test_sorted_groups_are_numpy_unique_and_bincount_on_sorted_input(values, divisor):
+    from massol.core._sparse_kernels import sorted_groups
+
     v = np.sort(np.array(values, dtype=np.int64))
-    want, want_inverse = np.unique(v, return_inverse=True)
-    got, inverse = sparse.sorted_unique(v)
-    np.testing.assert_array_equal(got, want)
+    weights = np.linspace(0.1, 1.0, len(v))
+    want, want_inverse = np.unique(v // divisor, return_inverse=True)
+    keys, inverse, sums = sorted_groups(v, weights, divisor)
+    np.testing.assert_array_equal(keys, want)
     np.testing.assert_array_equal(inverse, want_inverse.ravel())
+    np.testing.assert_array_equal(sums, np.bincount(want_inverse.ravel(), weights=weights, minlength=len(want)))
 
 
 @pytest.mark.parametrize("d,eps", [(0.0, 0.0), (1.0, 0.0), (1.5, 0.1), (2.3, 0.5), (6.0, 0.1), (9.9, 1.5), (40.0, 0.1)])
@@ -284,3 +288,9 @@ def test_sparse_step_refuses_gaussian_ranging():
     sb = sparse.from_dense(uniform_belief((4, 4, 8)))
     with pytest.raises(ValueError, match="bounded"):
         sparse_step.ring_evidence(sb, np.full((4, 4), 1 / 16), 1.0, GaussianRanging(0.5))
+
+
+def test_sparse_ring_evidence_refuses_another_maps_geometry():
+    sb = sparse.from_dense(uniform_belief((4, 5, 8)))
+    with pytest.raises(ValueError, match="geometry"):
+        sparse_step.ring_evidence(sb, np.full((4, 5), 1 / 20), 1.0, BoundedRanging(0.5), RingGeometry(5, 4))

@@ -5,7 +5,8 @@ build the message, fold in the rings of the messages received), for one
 agent whose belief is a :class:`massol.core.sparse.SparseBelief`: only the
 states holding all but ``delta`` of the mass are kept after each update, and
 the ring weights are evaluated at the kept tiles only
-(:func:`massol.cooperation.rings.ring_weights_at`), as the evidence of
+(:func:`massol.cooperation.rings.ring_sums_at`, a compiled pass that also
+counts the empty message's ring), as the evidence of
 :func:`massol.agent.steps.ring_evidence` (against an empty message, with the
 outlier floor) and, optionally, the sender-trust mixture.  The dense step's
 range-alone factor (:func:`massol.agent.steps.position_belief`, read by the

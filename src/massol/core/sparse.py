@@ -79,13 +79,6 @@ class SparseBelief(NamedTuple):
         return self.index % self.shape[2]
 
 
-def sorted_unique(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``np.unique(values, return_inverse=True)`` for an already sorted ``(n,)``
-    array, in O(n) (a kept state's tile ``index // D`` is sorted with ``index``)."""
-    keys, inverse, _ = sorted_groups(np.ascontiguousarray(values, dtype=np.int64), np.zeros(len(values)), 1)
-    return keys, inverse
-
-
 def tile_marginal(sb: "SparseBelief") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The kept tiles ``(n_tiles,)`` (flat ``row * W + col``, ascending), the
     tile of each kept state ``(n,)`` and the belief's tile marginal
