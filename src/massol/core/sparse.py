@@ -8,9 +8,9 @@ them: prediction is a scatter of each state's mass along its legal moves
 (the transition of :func:`massol.core.motion.predict`, O(kept states x
 moves)), an update multiplies by the likelihood at the kept states only
 (through :func:`massol.core.filter.update`, the one Bayes step), and
-:func:`truncate` drops the smallest states.  Nothing here is ``N x N`` or
-map-sized except :func:`to_dense` and a prediction of a belief that still
-covers more than ``DENSE_FRACTION`` of the map (done densely, exactly).
+:func:`truncate` drops the smallest states.  Nothing here is ``N x N``;
+only :func:`to_dense` and the prediction's running total are map-sized
+(linear in the map).
 
 What truncation drops, and the bound (``SparseBelief.bound``)
     :func:`truncate` drops the smallest states whose total mass is at most
@@ -53,10 +53,8 @@ import numpy as np
 
 from massol.core.filter import update, update_linear
 from massol.core.grid import FREE_STEPS, HEADING_STEPS, N_HEADINGS
-from massol.core.motion import MotionModel, predict as dense_predict
-
-# A prediction of a belief holding more than this fraction of the states runs densely (exact, linear in states).
-DENSE_FRACTION = 0.125
+from massol.core._sparse_kernels import compact, reached_states, scatter_predict, smallest_within, sorted_groups
+from massol.core.motion import MotionModel
 
 
 class SparseBelief(NamedTuple):
@@ -81,16 +79,12 @@ class SparseBelief(NamedTuple):
         return self.index % self.shape[2]
 
 
-def sorted_unique(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``np.unique(values, return_inverse=True)`` for an already sorted ``(n,)``
-    array, in O(n) (a kept state's tile ``index // D`` is sorted with ``index``)."""
-    values = np.asarray(values)
-    if len(values) == 0:
-        return values.copy(), np.zeros(0, dtype=np.int64)
-    start = np.empty(len(values), dtype=bool)
-    start[0] = True
-    np.not_equal(values[1:], values[:-1], out=start[1:])
-    return values[start], np.cumsum(start) - 1
+def tile_marginal(sb: "SparseBelief") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The kept tiles ``(n_tiles,)`` (flat ``row * W + col``, ascending), the
+    tile of each kept state ``(n,)`` and the belief's tile marginal
+    ``(n_tiles,)``, in one pass."""
+    return sorted_groups(np.ascontiguousarray(sb.index, dtype=np.int64), np.ascontiguousarray(sb.mass, dtype=float),
+                         int(sb.shape[2]))
 
 
 def from_dense(belief: np.ndarray, delta: float = 0.0) -> SparseBelief:
@@ -118,52 +112,23 @@ def truncate(sb: SparseBelief, delta: float) -> SparseBelief:
     """
     if not 0 <= delta < 1:
         raise ValueError(f"truncation delta must lie in [0, 1), got {delta}")
-    keep = sb.mass > 0
-    if delta > 0 and keep.any():
-        keep[_smallest_within(sb.mass, delta)] = False
-    dropped = float(sb.mass[~keep].sum())
-    if dropped >= 1.0 or not keep.any():
+    mass = np.ascontiguousarray(sb.mass, dtype=float)
+    drop = smallest_within(mass, float(delta)) if delta > 0 else np.zeros(len(mass), dtype=bool)
+    index, kept, dropped = compact(np.ascontiguousarray(sb.index, dtype=np.int64), mass, drop)
+    if dropped >= 1.0 or len(index) == 0:
         raise ValueError("truncation would drop every state")
-    mass = sb.mass[keep]
-    return SparseBelief(sb.index[keep], mass / mass.sum(), sb.shape,
+    return SparseBelief(index, kept / kept.sum(), sb.shape,
                         (sb.bound + dropped) / (1.0 - dropped) if dropped else sb.bound)
 
 
-# Bins per octave of mass in _smallest_within: only the states of the one bin where the budget runs out are sorted.
-_BINS_PER_OCTAVE = 16
-
-
 def _smallest_within(mass: np.ndarray, delta: float) -> np.ndarray:
-    """Positions of the smallest states whose total mass is at most ``delta``:
-    the states a stable sort by mass would drop while the running total stays
-    within ``delta``, in O(n).
-
-    Only states of mass in ``(0, delta]`` can go.  They are binned by
-    ``log2(mass)`` (``_BINS_PER_OCTAVE`` per octave, so a lighter bin holds only
-    lighter states); the bins whose cumulative mass fits go whole, and only the
-    bin where the budget runs out is sorted.  The decisions equal the global
-    stable sort's up to round-off in the running total (a state within a few
-    ulps of the budget may go either way; the total dropped never exceeds
-    ``delta``).
-    """
-    small = np.flatnonzero((mass > 0) & (mass <= delta))
-    if len(small) == 0:
-        return small
-    m = mass[small]
-    total = float(m.sum())
-    if total <= delta:
-        return small
-    bins = np.floor(np.log2(m) * _BINS_PER_OCTAVE).astype(np.int64)
-    bins -= bins.min()
-    per_bin = np.bincount(bins, weights=m)
-    below = np.concatenate([[0.0], np.cumsum(per_bin)])  # mass of the bins lighter than bin b
-    edge = int(np.searchsorted(below, delta, side="right")) - 1  # the first bin that no longer fits whole
-    whole = bins < edge
-    inside = np.flatnonzero(bins == edge)
-    order = inside[np.argsort(m[inside], kind="stable")]
-    budget = delta - float(m[whole].sum())
-    cut = order[np.cumsum(m[order]) <= budget] if budget > 0 else order[:0]
-    return small[np.concatenate([np.flatnonzero(whole), cut])]
+    """Positions of the smallest states whose total mass is at most ``delta``
+    (:func:`massol.core._sparse_kernels.smallest_within`: the states a stable
+    sort by mass would drop while the running total stays within ``delta``,
+    in O(n): bins of 16 per octave, only the bin where the budget runs out is
+    sorted; equal to the global sort up to round-off in the running total,
+    and the total dropped never exceeds ``delta``)."""
+    return np.flatnonzero(smallest_within(np.ascontiguousarray(mass, dtype=float), float(delta)))
 
 
 def _move_tables(model: MotionModel) -> tuple[np.ndarray, np.ndarray]:
@@ -171,7 +136,7 @@ def _move_tables(model: MotionModel) -> tuple[np.ndarray, np.ndarray]:
     D = model.headings
     if model.kind == "free":
         off = np.broadcast_to(FREE_STEPS[:, None, :], (len(FREE_STEPS), D, 2))
-        return np.ascontiguousarray(off), np.zeros((len(FREE_STEPS), D), dtype=np.int64)
+        return np.ascontiguousarray(off, dtype=np.int64), np.zeros((len(FREE_STEPS), D), dtype=np.int64)
     mv = np.asarray(model.moves)
     new_h = (np.arange(D)[None, :] + mv[:, 0, None]) % N_HEADINGS
     off = mv[:, 1, None, None] * HEADING_STEPS[new_h]
@@ -184,45 +149,28 @@ def predict(sb: SparseBelief, model: MotionModel, odometry: np.ndarray | None = 
     ``odometry`` ``(n_moves,)`` is ``P(m_obs | m)`` or None.  The transition
     is :func:`massol.core.motion.predict`'s: ``T(x + m | x) = P(m_obs | m)
     [m legal at x] / s(x)``, falling back to uniform legal moves where
-    ``s(x) = 0``.  O(n x moves) for ``n`` kept states; a belief covering more
-    than ``DENSE_FRACTION`` of the states is predicted densely (the same
-    numbers).  Mass is conserved; ``bound`` is unchanged.
+    ``s(x) = 0``.  O(n x moves) for ``n`` kept states
+    (:func:`massol.core._sparse_kernels.scatter_predict`) plus one pass over a
+    map-sized total (linear in the map, never ``N x N``).  Mass is conserved;
+    ``bound`` is unchanged.
     """
     H, W, D = model.shape
     if tuple(sb.shape) != (H, W, D):
         raise ValueError(f"belief has state shape {tuple(sb.shape)}, the motion model needs {(H, W, D)}")
-    if len(sb.index) > DENSE_FRACTION * H * W * D:
-        out = dense_predict(to_dense(sb), model, odometry)
-        dense = from_dense(out)
-        return dense._replace(bound=sb.bound)
     off, new_h = _move_tables(model)  # (M, D, 2), (M, D)
-    r, c = sb.tiles
-    h = sb.headings
-    r2 = r[:, None] + off[:, h, 0].T  # (n, M)
-    c2 = c[:, None] + off[:, h, 1].T
-    legal = (r2 >= 0) & (r2 < H) & (c2 >= 0) & (c2 < W)
-    counts = legal.sum(axis=1, keepdims=True)
-    if odometry is None:
-        weight = legal / counts
-    else:
+    if odometry is not None:
         odometry = np.asarray(odometry, dtype=float)
         if odometry.shape != (model.n_moves,):
             raise ValueError(f"odometry must be ({model.n_moves},), got {odometry.shape}")
-        w = legal * odometry[None, :]
-        s = w.sum(axis=1, keepdims=True)  # s(x) = sum_m P(m_obs | m) [m legal at x]  (section 5.6)
-        stuck = s <= 0.0
-        weight = np.where(stuck, legal / counts, w / np.where(stuck, 1.0, s))
-    dest = ((r2 * W + c2) * D + new_h[:, h].T)[legal]
-    moved = (sb.mass[:, None] * weight)[legal]
-    if len(dest) * np.log2(max(len(dest), 2)) > H * W * D:
-        # many moved states: one pass over a map-sized array beats sorting them (the same sums, in the same order)
-        total = np.bincount(dest, weights=moved, minlength=H * W * D)
-        index = np.flatnonzero(np.bincount(dest, minlength=H * W * D))
-        mass = total[index]
-    else:
-        index, inverse = np.unique(dest, return_inverse=True)
-        mass = np.bincount(inverse, weights=moved, minlength=len(index))
-    return SparseBelief(index, mass / mass.sum(), sb.shape, sb.bound)
+    # one scatter into a map-sized total (linear in the map; the same sums, in the order states then moves)
+    total = np.zeros(H * W * D)
+    reached = np.zeros(H * W * D, dtype=np.uint8)
+    scatter_predict(np.ascontiguousarray(sb.index, dtype=np.int64), np.ascontiguousarray(sb.mass, dtype=float),
+                    H, W, D, off, new_h, np.ones(model.n_moves) if odometry is None else odometry,
+                    odometry is not None, total, reached)
+    index, mass, mass_sum = reached_states(total, reached)
+    mass /= mass_sum
+    return SparseBelief(index, mass, sb.shape, sb.bound)
 
 
 class SparseUpdate(NamedTuple):
