@@ -1,4 +1,5 @@
-"""The set sensor's compiled likelihood (massol.sensors._set_kernels) against the numpy route it replaced."""
+"""The set sensor's likelihood (its table combined by index, massol.sensors.adjacent.combine_indexed) against the
+numpy route it replaced (gather each slot's map, then combine_log_observations)."""
 
 import numpy as np
 import pytest

@@ -111,16 +111,39 @@ def combine_log_observations(log_maps: np.ndarray, seen: np.ndarray, log_neutral
     if not 1 <= n <= 1 + 3 * depth or Dm not in (1, headings):
         raise ValueError(f"{n} observation maps over {Dm} headings do not fit depth {depth} and {headings} headings")
     lead = np.broadcast_shapes(lead, np.shape(seen)[:-1], np.shape(log_neutral)[:-1])
-    B = int(np.prod(lead))
+    B = int(np.prod(lead, dtype=np.int64))
+    maps = np.ascontiguousarray(np.broadcast_to(log_maps, lead + (n, H, W, Dm)), dtype=float).reshape(B * n, H, W, Dm)
+    out = combine_indexed(maps, np.arange(B * n, dtype=np.int64).reshape(B, n),
+                          np.broadcast_to(seen, lead + (n,)).reshape(B, n),
+                          np.broadcast_to(log_neutral, lead + (n,)).reshape(B, n), depth, headings)
+    return out.reshape(lead + (H, W, headings))
+
+
+def combine_indexed(maps: np.ndarray, index: np.ndarray, seen: np.ndarray, log_neutral: np.ndarray, depth: int,
+                    headings: int) -> np.ndarray:
+    """:func:`combine_log_observations` with the maps handed in by index.
+
+    ``maps`` ``(S, H, W, Dm)`` distinct log-likelihood maps; ``index``,
+    ``seen``, ``log_neutral`` ``(B, n)``: observation ``j`` of batch entry
+    ``b`` has the map ``maps[index[b, j]]``.  Returns ``(B, H, W, headings)``.
+    A sensor whose observation picks one of a few maps (the set sensor: one
+    map per set) passes its table, so nothing of size ``B x n x H x W`` is
+    gathered.  The additions are those of :func:`combine_log_observations`, in
+    the same order (one compiled kernel, :func:`massol.sensors._kernels.combine_adjacent`).
+    """
+    S, H, W, Dm = maps.shape
+    B, n = np.shape(index)
+    if depth > 0 and headings != N_HEADINGS:
+        raise ValueError("adjacent-tile sensing needs the 8-heading (nonholonomic) state")
+    if not 1 <= n <= 1 + 3 * depth or Dm not in (1, headings):
+        raise ValueError(f"{n} observation maps over {Dm} headings do not fit depth {depth} and {headings} headings")
     out = np.empty((B, H, W, headings))
     # one compiled pass per batch element: each seen adjacent tile one shifted add per heading
-    # (heading-major, on the maps padded with their neutral value; an unseen tile adds nothing)
-    _kernels.combine_adjacent(
-        np.ascontiguousarray(np.broadcast_to(log_maps, lead + (n, H, W, Dm)), dtype=float).reshape(B, n, H, W, Dm),
-        np.ascontiguousarray(np.broadcast_to(seen, lead + (n,)), dtype=bool).reshape(B, n),
-        np.ascontiguousarray(np.broadcast_to(log_neutral, lead + (n,)), dtype=float).reshape(B, n),
-        _offset_table(depth, headings), out)
-    return out.reshape(lead + (H, W, headings))
+    # (an unseen tile adds nothing; off the map, the neutral factor)
+    _kernels.combine_adjacent(np.ascontiguousarray(maps, dtype=float), np.ascontiguousarray(index, dtype=np.int64),
+                              np.ascontiguousarray(seen, dtype=bool), np.ascontiguousarray(log_neutral, dtype=float),
+                              _offset_table(depth, headings), out)
+    return out
 
 
 @lru_cache(maxsize=None)

@@ -19,8 +19,7 @@ import numpy as np
 
 from massol.core import confusion
 from massol.core.grid import N_HEADINGS
-from massol.sensors._set_kernels import set_log_likelihood
-from massol.sensors.adjacent import adjacent_offsets
+from massol.sensors.adjacent import adjacent_offsets, combine_indexed
 from massol.sensors.base import ReadingChannel, SetObservation
 
 
@@ -78,11 +77,10 @@ class SetSensor:
     def log_likelihood(self, observation: SetObservation, headings: int) -> np.ndarray:
         """``log P(z | x)`` of an own-tile plus adjacent-tile observation, ``(..., H, W, headings)``.
 
-        The observations' table maps combined as
-        :func:`massol.sensors.adjacent.combine_log_observations` does (the
-        same additions in the same order), in one compiled pass over the
-        states (:func:`massol.sensors._set_kernels.set_log_likelihood`); at
-        depth 0 the own tile's table map, one gather.
+        The observations' table maps combined by
+        :func:`massol.sensors.adjacent.combine_indexed` straight from the
+        sensor's table (the observed set picks the map, so no gathered copy of
+        ``n`` maps per batch entry); at depth 0 the own tile's table map, one gather.
         """
         labels = np.asarray(observation.labels)
         depth = int(observation.depth)
@@ -105,11 +103,10 @@ class SetSensor:
             return np.ascontiguousarray(np.broadcast_to(own[..., None], (B, H, W, headings))).reshape(
                 lead + (H, W, headings))
         # A hypothesis predicting an off-map tile: the chance 1/M of any particular label.
-        neutral = np.full((B, n), -np.log(self.sets))
-        out = np.empty((B, H, W, headings))
-        set_log_likelihood(np.ascontiguousarray(worlds, dtype=float),  # no copy: log_table is contiguous
-                           np.ascontiguousarray(table_of, dtype=np.int64),
-                           labels_b, labels_b >= 0, neutral, offsets, out)
+        M = worlds.shape[1]
+        index = table_of[:, None] * M + np.maximum(labels_b, 0)  # the table map of each slot (unseen: skipped)
+        out = combine_indexed(worlds.reshape((-1, H, W, 1)), index, labels_b >= 0,
+                              np.full((B, n), -np.log(self.sets)), depth, headings)
         return out.reshape(lead + (H, W, headings))
 
     def reading_channel(self) -> ReadingChannel:
