@@ -88,6 +88,18 @@ def ref_product_per_listener(factors, listener, listeners):
     return out
 
 
+def ref_received_rings(q, distance, ranging, geometry, tile_belief, listener, trust, method="auto", source=None,
+                       keep_ranges=False):
+    """The message pipeline before the fused kernel: ring factors, scaled trust mixtures, products."""
+    factors = ref_ring_factors(q, distance, ranging, geometry, method, source)
+    listener = np.asarray(listener)
+    trusted = ref_trusted_ring(factors, np.asarray(tile_belief)[listener], trust, scale=True)
+    L = len(tile_belief)
+    return steps.ReceivedRings(ref_product_per_listener(trusted.message, listener, L),
+                               ref_product_per_listener(trusted.range, listener, L), trusted.trust,
+                               trusted.range if keep_ranges else None)
+
+
 def ref_map_margin(belief):
     flat = belief.reshape(belief.shape[:-3] + (-1,))
     if flat.shape[-1] < 2:
@@ -156,7 +168,7 @@ def reference(monkeypatch):
     """Swap every fast path for its frozen reference."""
     monkeypatch.setattr(steps, "ring_factors", ref_ring_factors)
     monkeypatch.setattr(steps, "trusted_ring", ref_trusted_ring)
-    monkeypatch.setattr(localization, "_product_per_listener", ref_product_per_listener)
+    monkeypatch.setattr(steps, "received_rings", ref_received_rings)
     monkeypatch.setattr(metrics, "map_state_and_margin", lambda b, u=None: (ref_map_state(b, u), ref_map_margin(b)))
     monkeypatch.setattr(motion, "_apply_moves", ref_apply_moves)
     monkeypatch.setattr(RingGeometry, "ring_bounds", ref_ring_bounds)
@@ -239,12 +251,21 @@ def test_ring_factors_and_scaled_trust_equal_the_reference(ranging):
                                steps.scaled(steps.trusted_ring(fast, tile, trust).message), rtol=1e-12, atol=0)
 
 
-def test_product_per_listener_is_the_product_over_senders():
+def test_received_rings_are_the_factors_mixtures_and_products_of_the_reference():
     rng = np.random.default_rng(5)
-    factors = rng.random((9, 3, 4))
+    geometry = RingGeometry(6, 7)
+    q = rng.dirichlet(np.full(42, 0.5), size=5).reshape(5, 6, 7)
+    d = rng.uniform(0, 9, 9)
+    tile = rng.dirichlet(np.ones(42), size=6).reshape(6, 6, 7)
+    trust = rng.uniform(0, 1, 9)
+    source = rng.integers(0, 5, 9)
     for listener in (np.repeat(np.arange(3), 3), np.array([0, 0, 2, 2, 2, 3, 5, 5, 5]), np.zeros(9, int)):
-        np.testing.assert_array_equal(localization._product_per_listener(factors, listener, 6),
-                                      ref_product_per_listener(factors, listener, 6))
+        fast = steps.received_rings(q, d, BoundedRanging(0.1), geometry, tile, listener, trust, source=source,
+                                    keep_ranges=True)
+        slow = ref_received_rings(q, d, BoundedRanging(0.1), geometry, tile, listener, trust, source=source,
+                                  keep_ranges=True)
+        for x, y in zip(fast, slow):
+            np.testing.assert_allclose(x, y, rtol=1e-12, atol=0)
 
 
 def test_map_state_and_margin_are_the_partition_and_tie_ranking_decoding():

@@ -204,20 +204,17 @@ class Agent:
         q = np.stack([m for m, _, _ in inbox])
         d = np.array([d for _, d, _ in inbox])
         senders = [s for _, _, s in inbox]
-        factors = steps.ring_factors(q, d, self.ranging, self.geometry, self.ring_method)
         prior = np.array([self.trust.get(s, self.trust_prior) for s in senders])
-        tile = np.broadcast_to(self._belief.sum(axis=-1), factors.message.shape)
-        trusted = steps.trusted_ring(factors, tile, prior, scale=True)
-        for s, v in zip(senders, trusted.trust):
+        rings = steps.received_rings(q, d, self.ranging, self.geometry, self._belief.sum(axis=-1)[None],
+                                     np.zeros(len(q), dtype=np.int64), prior, self.ring_method, keep_ranges=True)
+        for s, v in zip(senders, rings.trust):
             if s is not None:
                 self.trust[s] = float(v)
-        product = np.ones(factors.message.shape[1:])
-        for ring in trusted.message:  # in arrival order, as the simulator multiplies them
-            product = product * ring
+        product = rings.message[0]  # the product in arrival order, as the simulator multiplies them
         res = steps.fuse_rings(self._belief, product, self.on_conflict)
         self._belief = res.posterior
         self.conflicts += int(res.conflict)
-        for key, factor in zip(keys, trusted.range):
+        for key, factor in zip(keys, rings.ranges):
             self._ranges.pop(key, None)
             self._ranges[key] = factor
 

@@ -28,7 +28,8 @@ from typing import NamedTuple
 import numpy as np
 
 from massol.cooperation.ranging import Ranging
-from massol.cooperation.rings import RingGeometry, ring_groups
+from massol.cooperation import _kernels
+from massol.cooperation.rings import RING_METHODS, RingGeometry, by_offsets, ring_groups, ring_offset_table
 from massol.core import motion as motion_model
 from massol.core.filter import update, update_linear
 
@@ -142,20 +143,141 @@ def ring_factors(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geometry
     """:func:`ring_evidence` and :func:`range_evidence` of the same messages,
     sharing the empty-message ring ``w_u``.
 
-    ``w_u`` and everything derived from it alone (the ratio's scale, the
-    floor, the range factor) depend on the measured range only through its
-    ring, so they are computed once per distinct ring of the batch and
-    gathered: ``message = w * ((1 - o) / w_u) + o`` (one where ``w_u`` is
-    zero) in two passes over the messages (the same value as
-    ``(1 - o) w / w_u + o`` to round-off)."""
-    w = ranging.ring_weights(q, distance, geometry, method=method, source=source)
-    w_u, inverse = _distinct_empty_rings(distance, ranging, geometry, method)  # (U, H, W), (B,)
-    o = ranging.outlier
-    on_ring = w_u > 1e-300  # no ring: the range's factor says so
-    scale = np.divide(1.0 - o, w_u, out=np.zeros_like(w_u), where=on_ring)
-    message = np.multiply(w, scale[inverse], out=w)
-    message += np.where(on_ring, o, 1.0)[inverse]
-    return RingFactors(message, _relative_to_mean(w_u, o)[inverse])
+    ``w_u`` and its mean depend on the measured range only through its
+    ring, so they are computed once per distinct ring of the batch; the
+    message factor is ``w * ((1 - o) / w_u) + o`` (one where ``w_u`` is
+    zero), the same value as ``(1 - o) w / w_u + o`` to round-off.  One pass
+    per message (:func:`massol.cooperation._kernels.message_rings`)."""
+    plan = _ring_plan(q, distance, ranging, geometry, method, source)
+    B, N = len(plan.source), geometry.n_tiles
+    message, ring_range = np.empty((B, N)), np.empty((B, N))
+    none = np.empty((0, N))
+    _kernels.message_rings(plan.q, plan.source, plan.ring, geometry.rows, geometry.cols, plan.off_start, plan.off_dr,
+                           plan.off_dc, plan.w_given, plan.given_row, plan.w_empty, plan.empty_mean,
+                           float(ranging.outlier), np.zeros((1, N)), np.zeros(B, dtype=np.int64), np.zeros(B),
+                           _kernels.FACTORS, none, none, message, ring_range, np.empty(B))
+    shape = (B, geometry.rows, geometry.cols)
+    return RingFactors(message.reshape(shape), ring_range.reshape(shape))
+
+
+class ReceivedRings(NamedTuple):
+    """:func:`received_rings`'s result: per listener ``(L, H, W)`` the
+    product of the received rings' scaled message mixtures (``message``, for
+    :func:`fuse_rings`) and of their scaled range mixtures (``range``, for
+    :func:`position_belief`); the senders' posterior trust ``(B,)``; and, when
+    asked for, each message's scaled range mixture ``(B, H, W)`` (else None)."""
+
+    message: np.ndarray
+    range: np.ndarray
+    trust: np.ndarray
+    ranges: np.ndarray | None
+
+
+def received_rings(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geometry: RingGeometry,
+                   tile_belief: np.ndarray, listener: np.ndarray, trust: np.ndarray, method: str = "auto",
+                   source: np.ndarray | None = None, keep_ranges: bool = False) -> ReceivedRings:
+    """Every received message from the broadcaster's tile distribution to its
+    listener's fused factors (eqs. 3.13, 3.14), one pass per message.
+
+    Per message: :func:`ring_factors`, then :func:`trusted_ring` with
+    ``scale=True`` (the mixtures divided by their peaks), then the product
+    over the messages of each listener in message order (one where a
+    listener heard nothing), all in
+    :func:`massol.cooperation._kernels.message_rings`.
+
+    ``q`` ``(Bq, H, W)`` broadcaster tile distributions, ``distance`` ``(B,)``
+    measured ranges (tiles), ``source`` ``(B,)`` the row of ``q`` each message
+    reads (None: one row per message); ``tile_belief`` ``(L, H, W)`` the
+    listeners' tile beliefs before this step's messages, ``listener``
+    ``(B,)`` which of them hears each message, ``trust`` ``(B,)`` its trust in
+    the sender.  ``keep_ranges`` also returns each message's scaled range
+    mixture (the online agent keeps each sender's latest)."""
+    plan = _ring_plan(q, distance, ranging, geometry, method, source)
+    B, N = len(plan.source), geometry.n_tiles
+    tile_belief = np.ascontiguousarray(tile_belief, dtype=float)
+    L = len(tile_belief)
+    tile_belief = tile_belief.reshape(L, N)
+    listener = np.ascontiguousarray(listener, dtype=np.int64).reshape(-1)
+    trust = np.ascontiguousarray(trust, dtype=float).reshape(-1)
+    if listener.shape != (B,) or trust.shape != (B,):
+        raise ValueError(f"need one listener and one trust per message: {B} messages, "
+                         f"listeners of shape {listener.shape}, trust of shape {trust.shape}")
+    if B and not (0 <= listener.min() and listener.max() < L):
+        raise ValueError(f"listeners must index the {L} tile beliefs")
+    message, ring_range = np.ones((L, N)), np.ones((L, N))
+    ranges = np.empty((B if keep_ranges else 0, N))
+    posterior = np.empty(B)
+    _kernels.message_rings(plan.q, plan.source, plan.ring, geometry.rows, geometry.cols, plan.off_start, plan.off_dr,
+                           plan.off_dc, plan.w_given, plan.given_row, plan.w_empty, plan.empty_mean,
+                           float(ranging.outlier), tile_belief, listener, trust, _kernels.TRUSTED,
+                           message, ring_range, np.empty((0, N)), ranges, posterior)
+    H, W = geometry.rows, geometry.cols
+    return ReceivedRings(message.reshape(L, H, W), ring_range.reshape(L, H, W), posterior,
+                         ranges.reshape(B, H, W) if keep_ranges else None)
+
+
+class _RingPlan(NamedTuple):
+    """What :func:`massol.cooperation._kernels.message_rings` reads, as contiguous arrays (see there)."""
+
+    q: np.ndarray
+    source: np.ndarray
+    ring: np.ndarray
+    off_start: np.ndarray
+    off_dr: np.ndarray
+    off_dc: np.ndarray
+    w_given: np.ndarray
+    given_row: np.ndarray
+    w_empty: np.ndarray
+    empty_mean: np.ndarray
+
+
+def _ring_plan(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geometry: RingGeometry,
+               method: str, source: np.ndarray | None) -> _RingPlan:
+    """The distinct rings of a batch of messages: their empty-message rings
+    ``w_u`` ``(U, N)`` and means, their tile offsets where the ring is a sum
+    over them (bounded noise, :func:`massol.cooperation.rings.by_offsets`),
+    else the ring weights of :meth:`Ranging.ring_weights` (Gaussian noise, FFT,
+    table)."""
+    q = np.asarray(q, dtype=float)
+    if q.ndim != 3 or q.shape[1:] != (geometry.rows, geometry.cols):
+        raise ValueError(f"messages are {q.shape[1:]}, the ring geometry is {geometry.rows}x{geometry.cols}")
+    N = geometry.n_tiles
+    q = np.ascontiguousarray(q.reshape(len(q), N))
+    source = np.arange(len(q), dtype=np.int64) if source is None else np.asarray(source, dtype=np.int64).reshape(-1)
+    distance = np.asarray(distance, dtype=float)
+    B = len(source)
+    if distance.shape != (B,):
+        raise ValueError(f"need one range per message: {B} messages, distances of shape {distance.shape}")
+    if method not in RING_METHODS:
+        raise ValueError(f"ring method must be one of {RING_METHODS}, got {method!r}")
+    if B and not (0 <= source.min() and source.max() < len(q)):
+        raise ValueError(f"message sources must index the {len(q)} tile distributions")
+    given_row = np.full(B, -1, dtype=np.int64)
+    w_given = np.zeros((0, N))
+    if ranging.noise == "bounded":
+        # an empty message's hard ring is the share of the map's tiles on it (exact counts, any map size)
+        lo, hi = geometry.ring_bounds(distance, ranging.epsilon)
+        u_lo, u_hi, ring = ring_groups(lo, hi)
+        w_empty = geometry.ring_counts(u_lo, u_hi) / N
+        offsets = by_offsets(geometry, u_lo, u_hi, method)
+        start, dr, dc = ring_offset_table(geometry, np.where(offsets, u_lo, 0), np.where(offsets, u_hi, 0))
+        other = ~offsets[ring]
+        if other.any():
+            given_row[other] = np.arange(int(other.sum()))
+            w_given = ranging.ring_weights(q.reshape((len(q),) + geometry.shape), distance[other], geometry,
+                                           method=method, source=source[other]).reshape(-1, N)
+    else:
+        ranges, ring = np.unique(distance, return_inverse=True)
+        w_empty = ranging.ring_weights(np.full((1,) + geometry.shape, 1.0 / N), ranges, geometry, method=method,
+                                       source=np.zeros(len(ranges), dtype=np.int64))
+        start, dr, dc = np.zeros(len(ranges) + 1, dtype=np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64)
+        given_row[:] = np.arange(B)
+        w_given = ranging.ring_weights(q.reshape((len(q),) + geometry.shape), distance, geometry, method=method,
+                                       source=source).reshape(-1, N)
+    empty_mean = w_empty.mean(axis=(-2, -1))
+    return _RingPlan(q, source, np.ascontiguousarray(ring, dtype=np.int64).reshape(-1), start, dr, dc,
+                     np.ascontiguousarray(w_given, dtype=float), given_row,
+                     np.ascontiguousarray(w_empty.reshape(len(w_empty), N), dtype=float), empty_mean)
 
 
 def range_evidence(distance: np.ndarray, ranging: Ranging, geometry: RingGeometry,

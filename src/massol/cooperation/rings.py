@@ -98,6 +98,11 @@ class RingGeometry:
     def n_tiles(self) -> int:
         return self.rows * self.cols
 
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(rows, cols)``."""
+        return (self.rows, self.cols)
+
     @cached_property
     def class_tile_cumcount(self) -> np.ndarray:
         """``(n_classes + 1, N)`` float: how many tiles lie at a distance class
@@ -422,11 +427,7 @@ def ring_weights(
         if H * W <= max_sparse_tiles:
             method = "sparse"
         else:
-            # Per message, so a message's ring never depends on what else is in the batch.
-            L1, L2 = geometry.fft_shape
-            prefix = geometry.class_offset_counts_prefix
-            shift_ops = (prefix[hi] - prefix[lo]).astype(float) * H * W
-            by_shift = shift_ops < 8.0 * L1 * L2 * np.log2(L1 * L2)
+            by_shift = shift_is_cheaper(geometry, lo, hi)
             if by_shift.all() or not by_shift.any():
                 method = "shift" if by_shift.all() else "fft"
             else:
@@ -450,6 +451,57 @@ def ring_weights(
         ks = geometry_kernel_spectra(geometry, kernel)
     w = _fft_ring(q, source, geometry, ks)
     return np.where(w > fft_tolerance, w, 0.0)
+
+
+def shift_is_cheaper(geometry: RingGeometry, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """``(B,)`` bool: where a ring's shifted sums (tiles x ring offsets) cost
+    less than its FFT, by an operation count; per message, so a message's
+    ring never depends on what else is in the batch."""
+    H, W = geometry.rows, geometry.cols
+    L1, L2 = geometry.fft_shape
+    prefix = geometry.class_offset_counts_prefix
+    shift_ops = (prefix[hi] - prefix[lo]).astype(float) * H * W
+    return shift_ops < 8.0 * L1 * L2 * np.log2(L1 * L2)
+
+
+def by_offsets(geometry: RingGeometry, lo: np.ndarray, hi: np.ndarray, method: str = "auto",
+               max_sparse_tiles: int = 4096) -> np.ndarray:
+    """``(B,)`` bool: the bounded rings ``[lo, hi)`` computed as sums over
+    their tile offsets (the exact ring of ``"sparse"`` and ``"shift"``, and of
+    ``"auto"`` where :func:`ring_weights` would pick one of them); the others
+    (``"table"``, ``"fft"``) go through :func:`ring_weights`."""
+    if method not in RING_METHODS:
+        raise ValueError(f"ring method must be one of {RING_METHODS}, got {method!r}")
+    lo = np.asarray(lo)
+    if method in ("sparse", "shift") or (method == "auto" and geometry.n_tiles <= max_sparse_tiles):
+        return np.ones(lo.shape, dtype=bool)
+    if method == "auto":
+        return shift_is_cheaper(geometry, lo, np.asarray(hi))
+    return np.zeros(lo.shape, dtype=bool)
+
+
+def ring_offset_table(geometry: RingGeometry, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The tile offsets of the class intervals ``[lo, hi)`` ``(U,)``, laid end to end.
+
+    Returns ``start`` ``(U + 1,)`` int64 and ``d_row``, ``d_col`` ``(n,)``
+    int64: ring ``u``'s offsets are ``[start[u], start[u + 1])``, sorted by
+    ``(d_row, d_col)``, the order in which a CSR row of :meth:`RingGeometry.ring_matrix`
+    holds a tile's ring partners (so a sum over them in this order is that
+    product's, bitwise).  No Python loop over rings."""
+    lo, hi = np.asarray(lo, dtype=np.int64), np.asarray(hi, dtype=np.int64)
+    offsets, starts = geometry._offsets_by_class
+    a, b = starts[lo], starts[np.maximum(hi, lo)]
+    counts = (b - a).astype(np.int64)
+    start = np.zeros(len(lo) + 1, dtype=np.int64)
+    np.cumsum(counts, out=start[1:])
+    index = np.repeat(a - start[:-1], counts) + np.arange(start[-1])
+    dr, dc = offsets[index, 0].astype(np.int64), offsets[index, 1].astype(np.int64)
+    # within one class the offsets are already in (d_row, d_col) order; a ring of several classes is sorted
+    if ((hi - lo) > 1).any():
+        ring = np.repeat(np.arange(len(lo)), counts)
+        order = np.lexsort((dc, dr, ring))
+        dr, dc = dr[order], dc[order]
+    return start, np.ascontiguousarray(dr), np.ascontiguousarray(dc)
 
 
 def geometry_kernel_spectra(geometry: RingGeometry, kernel: np.ndarray) -> np.ndarray:

@@ -84,16 +84,14 @@ def run_batched(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str
             heard = Heard(q, fl.received(t))
             rr, kk, hh = np.nonzero(heard.received)
             if len(rr):
-                factors = steps.ring_factors(q.reshape((R * K,) + q.shape[2:]), distances[rr, kk, hh], ranging,
-                                             geometry, ring_method, source=rr * K + hh)
-                trusted = steps.trusted_ring(factors, belief.sum(axis=-1)[rr, kk], trust[rr, kk, hh], scale=True)
-                trust[rr, kk, hh] = trusted.trust
-                listener = rr * K + kk  # sorted: np.nonzero walks (run, listener, sender) in order
-                ring_product = _product_per_listener(trusted.message, listener, R * K)
-                fused = steps.fuse_rings(belief, ring_product.reshape((R, K) + q.shape[2:]), sc.on_conflict)
+                # every message in one pass each: ring, evidence, trust mixture, product per listener
+                fused_rings = steps.received_rings(q.reshape((R * K,) + q.shape[2:]), distances[rr, kk, hh], ranging,
+                                                   geometry, belief.sum(axis=-1).reshape((R * K,) + q.shape[2:]),
+                                                   rr * K + kk, trust[rr, kk, hh], ring_method, source=rr * K + hh)
+                trust[rr, kk, hh] = fused_rings.trust
+                fused = steps.fuse_rings(belief, fused_rings.message.reshape((R, K) + q.shape[2:]), sc.on_conflict)
                 belief, conflicts = fused.posterior, conflicts + int(fused.conflict.sum())
-                range_product = _product_per_listener(trusted.range, listener, R * K)
-                estimate = steps.position_belief(belief, range_product.reshape((R, K) + q.shape[2:]))
+                estimate = steps.position_belief(belief, fused_rings.range.reshape((R, K) + q.shape[2:]))
             trust = steps.forget_trust(trust, sc.trust, sc.trust_forgetting)
         s = fl.state
         metrics.add(t, estimate, s.row, s.col, s.heading, fl.draws(t).tie)
@@ -152,23 +150,6 @@ def run_online(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str 
     mean_series = {name: np.mean([s[name] for s in series], axis=0) for name in series[0]}
     return ChunkResult(per_agent, mean_series, conflicts, None,
                        {name: np.concatenate([p[name] for p in pooled]) for name in pooled[0]})
-
-
-def _product_per_listener(factors: np.ndarray, listener: np.ndarray, listeners: int) -> np.ndarray:
-    """``(listeners, H, W)``: the product of the ``factors`` ``(B, H, W)`` each
-    listener received, in message order (one where it heard nothing).
-
-    ``listener`` ``(B,)`` is sorted, so each listener's messages are
-    contiguous: one reduction over the groups, no ``(R, K, K, H, W)`` array
-    of ones.  Multiplying by one is exact, so this is bitwise the product
-    over all senders with the pairs not heard set to one."""
-    B = len(listener)
-    if B % listeners == 0 and np.array_equal(listener, np.repeat(np.arange(listeners), B // listeners)):
-        return factors.reshape((listeners, B // listeners) + factors.shape[1:]).prod(axis=1)
-    out = np.ones((listeners,) + factors.shape[1:])
-    heard, starts = np.unique(listener, return_index=True)
-    out[heard] = np.multiply.reduceat(factors, starts, axis=0)
-    return out
 
 
 def _with_landing(sc: Scenario, fl: Flight, per_agent: dict) -> dict:
