@@ -153,8 +153,8 @@ def ring_factors(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geometry
     message, ring_range = np.empty((B, N)), np.empty((B, N))
     none = np.empty((0, N))
     _kernels.message_rings(plan.q, plan.source, plan.ring, geometry.rows, geometry.cols, plan.off_start, plan.off_dr,
-                           plan.off_dc, plan.w_given, plan.given_row, plan.w_empty, plan.empty_mean,
-                           float(ranging.outlier), np.zeros((1, N)), np.zeros(B, dtype=np.int64), np.zeros(B),
+                           plan.off_dc, plan.w_given, plan.given_row, plan.scale, plan.floor, plan.range_factor,
+                           plan.range_peak, np.zeros((1, N)), np.zeros(B, dtype=np.int64), np.zeros(B),
                            _kernels.FACTORS, none, none, message, ring_range, np.empty(B))
     shape = (B, geometry.rows, geometry.cols)
     return RingFactors(message.reshape(shape), ring_range.reshape(shape))
@@ -208,8 +208,8 @@ def received_rings(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geomet
     ranges = np.empty((B if keep_ranges else 0, N))
     posterior = np.empty(B)
     _kernels.message_rings(plan.q, plan.source, plan.ring, geometry.rows, geometry.cols, plan.off_start, plan.off_dr,
-                           plan.off_dc, plan.w_given, plan.given_row, plan.w_empty, plan.empty_mean,
-                           float(ranging.outlier), tile_belief, listener, trust, _kernels.TRUSTED,
+                           plan.off_dc, plan.w_given, plan.given_row, plan.scale, plan.floor, plan.range_factor,
+                           plan.range_peak, tile_belief, listener, trust, _kernels.TRUSTED,
                            message, ring_range, np.empty((0, N)), ranges, posterior)
     H, W = geometry.rows, geometry.cols
     return ReceivedRings(message.reshape(L, H, W), ring_range.reshape(L, H, W), posterior,
@@ -227,8 +227,10 @@ class _RingPlan(NamedTuple):
     off_dc: np.ndarray
     w_given: np.ndarray
     given_row: np.ndarray
-    w_empty: np.ndarray
-    empty_mean: np.ndarray
+    scale: np.ndarray
+    floor: np.ndarray
+    range_factor: np.ndarray
+    range_peak: np.ndarray
 
 
 def _ring_plan(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geometry: RingGeometry,
@@ -274,10 +276,17 @@ def _ring_plan(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geometry: 
         given_row[:] = np.arange(B)
         w_given = ranging.ring_weights(q.reshape((len(q),) + geometry.shape), distance, geometry, method=method,
                                        source=source).reshape(-1, N)
-    empty_mean = w_empty.mean(axis=(-2, -1))
+    # everything that depends on the range only through its ring: once per distinct ring
+    w_empty = w_empty.reshape(len(w_empty), N)
+    o = ranging.outlier
+    on_ring = w_empty > 1e-300  # no ring: the range's factor says so
+    scale = np.divide(1.0 - o, w_empty, out=np.zeros_like(w_empty), where=on_ring)
+    floor = np.where(on_ring, o, 1.0)
+    range_factor = _relative_to_mean(w_empty.reshape((-1,) + geometry.shape), o).reshape(-1, N)
+    range_peak = range_factor.max(axis=1) if N else np.zeros(len(range_factor))
     return _RingPlan(q, source, np.ascontiguousarray(ring, dtype=np.int64).reshape(-1), start, dr, dc,
-                     np.ascontiguousarray(w_given, dtype=float), given_row,
-                     np.ascontiguousarray(w_empty.reshape(len(w_empty), N), dtype=float), empty_mean)
+                     np.ascontiguousarray(w_given, dtype=float), given_row, scale, floor,
+                     np.ascontiguousarray(range_factor), range_peak)
 
 
 def range_evidence(distance: np.ndarray, ranging: Ranging, geometry: RingGeometry,

@@ -28,7 +28,7 @@ TRUSTED = 1  # the trust mixtures, their products per listener and the posterior
 
 @numba.njit(cache=True, nogil=True)
 def message_rings(q, source, ring, rows, cols, off_start, off_dr, off_dc, w_given, given_row,
-                  w_empty, empty_mean, outlier, tile_belief, listener, trust, mode,
+                  scale, floor, range_factor, range_peak, tile_belief, listener, trust, mode,
                   ring_product, range_product, message_out, range_out, posterior):
     """Eq. 3.13's ring, its evidence and (``mode == TRUSTED``) eq. 3.14's product, per message.
 
@@ -45,100 +45,188 @@ def message_rings(q, source, ring, rows, cols, off_start, off_dr, off_dc, w_give
     * ``given_row`` ``(B,)``: where not negative, the message's ring
       weights are ``w_given[given_row]`` ``(G, N)`` (computed elsewhere:
       Gaussian kernels, FFT) and the offsets are not used.
-    * ``w_empty`` ``(U, N)`` the empty message's ring ``w_u`` of each
-      distinct ring, ``empty_mean`` ``(U,)`` its mean over the map;
-      ``outlier`` the floor ``o``.
+    * per distinct ring, from the empty message's ring ``w_u`` and the
+      outlier floor ``o``: ``scale`` ``(U, N)`` = ``(1 - o) / w_u`` (zero off
+      the ring), ``floor`` ``(U, N)`` = ``o`` (one off the ring),
+      ``range_factor`` ``(U, N)`` the range-alone factor ``g`` and
+      ``range_peak`` ``(U,)`` its maximum.
     * ``tile_belief`` ``(L, N)`` each listener's tile belief, ``listener``
       ``(B,)`` whose message it is, ``trust`` ``(B,)`` the listener's trust
       in its sender.
 
-    Per message ``b`` (ring ``u``), with ``w`` the ring weights:
-
-    * message factor ``l = w * ((1 - o) / w_u) + o`` (one where ``w_u <= 1e-300``),
-    * range factor ``g = (1 - o) * w_u / mean(w_u) + o`` (mean one where it is zero).
+    Per message ``b`` (ring ``u``), with ``w`` the ring weights, the message
+    factor is ``l = w * scale[u] + floor[u]``.
 
     ``mode == FACTORS``: ``message_out[b] = l``, ``range_out[b] = g``.
-    ``mode == TRUSTED``: the agreement ``e = sum_i b(i) l(i) g(i)``, the
-    posterior trust ``t e / (t e + 1 - t)`` into ``posterior[b]``; the
-    mixtures divided by their peaks, ``(t x + 1 - t) / (t max(x) + 1 - t)``
-    (as ``x * (t / peak) + (1 - t) / peak``), multiplied into
+    ``mode == TRUSTED``: the agreement ``e = sum_i b(i) l(i) g(i)``, the posterior trust ``t e / (t e + 1 - t)``
+    into ``posterior[b]``; the mixtures divided by their peaks,
+    ``(t x + 1 - t) / (t max(x) + 1 - t)`` (as ``x * (t / peak) + (1 - t) /
+    peak``; peak one where it is not positive), multiplied into
     ``ring_product[listener[b]]`` and ``range_product[listener[b]]``
     (``(L, N)``, which the caller fills with ones), in message order; the
     range mixture also into ``range_out[b]`` when ``range_out`` has ``B``
-    rows.  Nothing is returned.
+    rows.  A NaN anywhere in ``l`` makes its peak NaN (as numpy's max).
+    Nothing is returned.
     """
     B = source.shape[0]
     N = rows * cols
     acc = np.empty(N)
-    msg = np.empty(N)
-    rng = np.empty(N)
     keep_range = range_out.shape[0] == B
     for b in range(B):
         u = ring[b]
         g_row = given_row[b]
         if g_row >= 0:
-            for i in range(N):
-                acc[i] = w_given[g_row, i]
+            acc[:] = w_given[g_row]
         else:
-            s = source[b]
-            for i in range(N):
-                acc[i] = 0.0
-            for o in range(off_start[u], off_start[u + 1]):
-                dr = off_dr[o]
-                dc = off_dc[o]
-                r_a = max(0, -dr)
-                r_b = min(rows, rows - dr)
-                c_a = max(0, -dc)
-                c_b = min(cols, cols - dc)
-                for r in range(r_a, r_b):
-                    base = r * cols
-                    shifted = (r + dr) * cols + dc
-                    for c in range(c_a, c_b):
-                        acc[base + c] += q[s, shifted + c]
-        mean = empty_mean[u]
-        if not mean > 1e-300:
-            mean = 1.0
-        peak_l = -np.inf
-        peak_g = -np.inf
-        agreement = 0.0
-        k = listener[b]
+            _ring_sum(q[source[b]], rows, cols, off_dr[off_start[u]:off_start[u + 1]],
+                      off_dc[off_start[u]:off_start[u + 1]], acc)
+        scale_u, floor_u, range_u = scale[u], floor[u], range_factor[u]
         for i in range(N):
-            wu = w_empty[u, i]
-            if wu > 1e-300:
-                lv = acc[i] * ((1.0 - outlier) / wu) + outlier
-            else:
-                lv = acc[i] * 0.0 + 1.0
-            gv = (1.0 - outlier) * wu / mean + outlier
-            msg[i] = lv
-            rng[i] = gv
-            if lv > peak_l or lv != lv:
-                if peak_l == peak_l:
-                    peak_l = lv
-            if gv > peak_g or gv != gv:
-                if peak_g == peak_g:
-                    peak_g = gv
-            if mode == TRUSTED:
-                agreement += tile_belief[k, i] * lv * gv
+            acc[i] = acc[i] * scale_u[i] + floor_u[i]
         if mode == FACTORS:
-            for i in range(N):
-                message_out[b, i] = msg[i]
-                range_out[b, i] = rng[i]
+            message_out[b] = acc
+            range_out[b] = range_u
             continue
+        k = listener[b]
+        peak_l = _peak(acc)
+        agreement = _agreement(tile_belief[k], acc, range_u)
         t = trust[b]
         rest = 1.0 - t
         posterior[b] = t * agreement / (t * agreement + rest)
         p_l = t * peak_l + rest
         if not p_l > 0:
             p_l = 1.0
-        p_g = t * peak_g + rest
+        p_g = t * range_peak[u] + rest
         if not p_g > 0:
             p_g = 1.0
         w_l, r_l = t / p_l, rest / p_l
         w_g, r_g = t / p_g, rest / p_g
+        ring_k, range_k = ring_product[k], range_product[k]
         for i in range(N):
-            m = msg[i] * w_l + r_l
-            gm = rng[i] * w_g + r_g
-            ring_product[k, i] *= m
-            range_product[k, i] *= gm
-            if keep_range:
-                range_out[b, i] = gm
+            ring_k[i] *= acc[i] * w_l + r_l
+        if keep_range:
+            out_b = range_out[b]
+            for i in range(N):
+                gm = range_u[i] * w_g + r_g
+                range_k[i] *= gm
+                out_b[i] = gm
+        else:
+            for i in range(N):
+                range_k[i] *= range_u[i] * w_g + r_g
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _ring_sum(q, rows, cols, off_dr, off_dc, acc):
+    """``acc[i] = sum over the offsets (in order) of q[i + offset]`` on the map, eq. 3.13's bounded ring.
+
+    ``q``, ``acc`` ``(rows * cols,)``; ``off_dr``, ``off_dc`` ``(n,)`` tile offsets."""
+    acc[:] = 0.0
+    for o in range(off_dr.shape[0]):
+        dr = off_dr[o]
+        dc = off_dc[o]
+        r_a = max(0, -dr)
+        r_b = min(rows, rows - dr)
+        c_a = max(0, -dc)
+        c_b = min(cols, cols - dc)
+        if r_b <= r_a or c_b <= c_a:
+            continue
+        n = c_b - c_a
+        for r in range(r_a, r_b):
+            dst = acc[r * cols + c_a:r * cols + c_a + n]
+            src = q[(r + dr) * cols + dc + c_a:(r + dr) * cols + dc + c_a + n]
+            for c in range(n):
+                dst[c] += src[c]
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _peak(x):
+    """``max(x)`` of a non-empty row; NaN if any value is NaN (as ``np.max``)."""
+    peak = x[0]
+    nan = peak != peak
+    for i in range(1, x.shape[0]):
+        v = x[i]
+        if v > peak:
+            peak = v
+        elif v != v:
+            nan = True
+    return np.nan if nan else peak
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _agreement(a, b, c):
+    """``sum_i a(i) b(i) c(i)``, a running sum in index order.
+
+    (Four interleaved partial sums were tried: faster, but their round-off,
+    carried through the trust posterior, moved a Gaussian-ranging sweep's
+    JSON by 1.1e-9 against the numpy reference, past the 1e-9 the engines
+    are held to.)"""
+    total = 0.0
+    for i in range(a.shape[0]):
+        total += a[i] * b[i] * c[i]
+    return total
+
+
+@numba.njit(cache=True, nogil=True)
+def interval_ring_counts(rows, cols, sq_lo, sq_hi, out):
+    """How many tiles ``j`` of a ``rows x cols`` map satisfy ``sq_lo[u] <= |i - j|^2 <= sq_hi[u]``, per tile ``i``.
+
+    ``sq_lo``, ``sq_hi`` ``(U,)`` int64 squared distances; ``out`` ``(U, rows
+    * cols)`` float64, written (exact integers; zero where ``sq_hi[u] <
+    sq_lo[u]``).  The empty message's ring of eq. 3.13 in counts.  Row offset
+    ``dr`` admits the column offsets ``a <= |dc| <= b`` (integer square
+    roots), so the admitted offsets that keep column ``c`` on the map are an
+    interval overlap ``g[dr, c]``, and tile ``(r, c)`` sums ``g`` over the row
+    offsets that keep row ``r`` on the map, a difference of prefix sums:
+    O((2 rows - 1) x cols) per ring, no ``N``-sized kernel.
+    """
+    H, W = rows, cols
+    prefix = np.zeros((2 * H, W), dtype=np.int64)
+    for u in range(sq_lo.shape[0]):
+        lo2, hi2 = sq_lo[u], sq_hi[u]
+        for x in range(2 * H - 1):
+            dr = x - (H - 1)
+            rest_hi = hi2 - dr * dr
+            rest_lo = lo2 - dr * dr
+            for c in range(W):
+                prefix[x + 1, c] = prefix[x, c]
+            if rest_hi < 0:
+                continue
+            b = min(_isqrt(rest_hi), W - 1)  # |dc| <= b
+            a = _isqrt(rest_lo - 1) + 1 if rest_lo > 0 else 0  # |dc| >= a: a^2 >= rest_lo
+            if b < a:
+                continue
+            a1 = max(a, 1)
+            for c in range(W):
+                # dc in [a, b] and in [-b, -max(a, 1)], with 0 <= c + dc < W
+                g = max(0, min(b, W - 1 - c) - max(a, -c) + 1)
+                if b >= a1:
+                    g += max(0, min(-a1, W - 1 - c) - max(-b, -c) + 1)
+                prefix[x + 1, c] += g
+        row = out[u]
+        for r in range(H):
+            for c in range(W):
+                # tile row r: row offsets -r .. H-1-r, i.e. rows H-1-r .. 2H-2-r of g
+                row[r * W + c] = prefix[2 * H - 1 - r, c] - prefix[H - 1 - r, c]
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _isqrt(x):
+    """Integer square root (floor) of a non-negative int64, exact."""
+    s = np.int64(np.sqrt(np.float64(x)))
+    if s * s > x:
+        s -= 1
+    if (s + 1) * (s + 1) <= x:
+        s += 1
+    return s
+
+
+@numba.njit(cache=True, nogil=True)
+def ring_sums(q, source, ring, rows, cols, off_start, off_dr, off_dc, out):
+    """Eq. 3.13's bounded ring alone: ``out[b] = sum over ring ring[b]'s offsets of q[source[b]]`` shifted.
+
+    ``q`` ``(Bq, N)``, ``source``, ``ring`` ``(B,)``, the offset table as in
+    :func:`message_rings`; ``out`` ``(B, N)`` float64, written."""
+    for b in range(source.shape[0]):
+        u = ring[b]
+        _ring_sum(q[source[b]], rows, cols, off_dr[off_start[u]:off_start[u + 1]],
+                  off_dc[off_start[u]:off_start[u + 1]], out[b])

@@ -27,17 +27,15 @@ Computing the ring never builds an ``N x N`` table on big maps: the ring is a
   equal distance; a bounded ring is a contiguous run of classes, so each
   message's ring is the exact 0/1 matrix ``[lo <= class(i, j) < hi]`` applied by
   a matrix product, one product per distinct ring in the batch.  Exact.
-* ``method="sparse"`` (default on maps up to ``max_sparse_tiles``): the same
-  exact 0/1 ring matrix kept sparse (its ``n x ring`` non-zeros, built from
-  the ring's tile offsets and cached per ring on the geometry), applied to
-  every message sharing it by one sparse product.  Work per message is
-  tiles x ring offsets instead of tiles squared, and each tile's sum runs
-  over its ring partners in one fixed order, so a message's ring does not
-  depend on the batch it is in.
-* ``method="shift"``: the same exact ring as a sum of shifted copies of
-  ``q``, one per tile offset on the ring, grouped by distance class so every
-  message sharing a class is shifted at once; cheap when rings are thin
-  (small epsilon, short ranges), whatever the map size.
+* ``method="sparse"`` (default on maps up to ``max_sparse_tiles``) and
+  ``method="shift"``: the same exact ring as a sum of copies of ``q``
+  shifted by the ring's tile offsets, compiled
+  (:func:`massol.cooperation._kernels.ring_sums`, :func:`offset_ring`).  Work
+  per message is tiles x ring offsets instead of tiles squared; each tile
+  sums its ring partners in ``(d_row, d_col)`` order (the order of a CSR
+  row of the 0/1 ring matrix), so a message's ring does not depend on the
+  batch it is in.  The two names give the same numbers (session 5 merged
+  the sparse product and the per-class slice-adds into the one kernel).
 * ``method="fft"``: circular convolution on a ``(2H-1) x (2W-1)`` padded grid
   with ``scipy.fft``; for bounded noise the kernel spectra are prefix sums
   over distance classes, precomputed once when they fit in memory.  Round-off
@@ -53,7 +51,8 @@ from functools import cached_property, lru_cache
 import numpy as np
 import scipy.fft
 
-from massol.core.grid import DIST_TOL, add_shifted, max_tile_distance
+from massol.cooperation import _kernels
+from massol.core.grid import DIST_TOL, max_tile_distance
 
 NOISE_MODELS = ("bounded", "gaussian")
 RING_METHODS = ("auto", "table", "sparse", "shift", "fft")
@@ -119,8 +118,9 @@ class RingGeometry:
 
         Exact integer counts, on a map of any size: from the tabulated
         :attr:`class_tile_cumcount` when it is small (at most
-        ``COUNT_TABLE_MAX_ENTRIES`` entries), else :func:`_interval_ring_counts`
-        per message, O((2H - 1) x W) each."""
+        ``COUNT_TABLE_MAX_ENTRIES`` entries), else
+        :func:`massol.cooperation._kernels.interval_ring_counts` per message,
+        O((2H - 1) x W) each (:func:`_interval_ring_counts` is its numpy form)."""
         lo, hi = np.asarray(lo, dtype=np.int64), np.asarray(hi, dtype=np.int64)
         if self.n_tiles * (len(self.class_distance) + 1) <= COUNT_TABLE_MAX_ENTRIES:
             cum = self.class_tile_cumcount
@@ -128,39 +128,12 @@ class RingGeometry:
             k_lo, k_hi, inverse = ring_groups(lo, hi)
             return (cum[k_hi] - cum[k_lo])[inverse].reshape((len(lo), self.rows, self.cols))
         sq = self.class_squares
-        out = np.zeros((len(lo), self.rows, self.cols))
-        for b in range(len(lo)):  # big maps carry few messages per batch
-            if hi[b] > lo[b]:
-                out[b] = _interval_ring_counts(self.rows, self.cols, int(sq[lo[b]]), int(sq[hi[b] - 1]))
-        return out
-
-    def ring_matrix(self, lo: int, hi: int):
-        """The ``(N, N)`` 0/1 ring matrix of the class interval ``[lo, hi)`` as
-        scipy CSR: row ``i`` holds the tiles ``j`` with ``lo <= class(i, j) < hi``
-        (symmetric).  Built from the classes' tile offsets in O(N x offsets)
-        and cached on this geometry (the cache is emptied past
-        ``SPARSE_CACHE_MAX_NONZEROS`` non-zeros)."""
-        import scipy.sparse
-
-        cache = self.__dict__.setdefault("_ring_matrices", {})
-        key = (int(lo), int(hi))
-        if key in cache:
-            return cache[key]
-        H, W, N = self.rows, self.cols, self.n_tiles
-        offsets, starts = self._offsets_by_class
-        off = offsets[starts[lo]:starts[hi]]
-        r, c = np.divmod(np.arange(N), W)
-        r2 = r[None, :] + off[:, 0:1]
-        c2 = c[None, :] + off[:, 1:2]
-        inside = (r2 >= 0) & (r2 < H) & (c2 >= 0) & (c2 < W)
-        rows = np.broadcast_to(np.arange(N), inside.shape)[inside]
-        cols = (r2 * W + c2)[inside]
-        m = scipy.sparse.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(N, N))
-        m.sort_indices()
-        if sum(x.nnz for x in cache.values()) + m.nnz > SPARSE_CACHE_MAX_NONZEROS:
-            cache.clear()
-        cache[key] = m
-        return m
+        out = np.zeros((len(lo), self.n_tiles))
+        on = np.flatnonzero(hi > lo)
+        counts = np.empty((len(on), self.n_tiles))
+        _kernels.interval_ring_counts(self.rows, self.cols, sq[lo[on]], sq[hi[on] - 1], counts)
+        out[on] = counts
+        return out.reshape((len(lo), self.rows, self.cols))
 
     @cached_property
     def class_squares(self) -> np.ndarray:
@@ -275,8 +248,6 @@ def ring_geometry(rows: int, cols: int) -> RingGeometry:
 COUNT_TABLE_MAX_ENTRIES = 2**21
 # Largest table of class ranks by integer squared distance (8 bytes each): maps up to about 1000 x 1000.
 RANK_TABLE_MAX_ENTRIES = 2**21
-# Non-zeros of cached sparse ring matrices per geometry (12 bytes each, about 100 MB).
-SPARSE_CACHE_MAX_NONZEROS = 2**23
 
 
 def ring_groups(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -312,47 +283,6 @@ def group_order(inverse: np.ndarray, groups: int) -> tuple[np.ndarray, np.ndarra
     starts = np.zeros(groups + 1, dtype=np.int64)
     np.cumsum(np.bincount(inverse, minlength=groups), out=starts[1:])
     return order, starts
-
-
-def _interval_ring_counts(rows: int, cols: int, sq_lo: int, sq_hi: int) -> np.ndarray:
-    """``(H, W)`` int64: how many tiles ``j`` of the map satisfy ``sq_lo <= |i - j|^2 <= sq_hi``, per tile ``i``.
-
-    Row offset ``dr`` admits the column offsets ``a <= |dc| <= b`` (integer
-    square roots), so ``g[dr, c]``, the admitted offsets that keep column
-    ``c`` on the map, is an interval overlap; tile ``(r, c)`` sums ``g`` over
-    the row offsets that keep row ``r`` on the map, a difference of prefix
-    sums.  O((2H - 1) x W), no ``N``-sized kernel, exact integers.
-    """
-    H, W = rows, cols
-    dr = np.arange(-(H - 1), H, dtype=np.int64)
-    rest_hi = sq_hi - dr * dr
-    rest_lo = sq_lo - dr * dr
-    ok = rest_hi >= 0
-    b = np.where(ok, _isqrt(np.maximum(rest_hi, 0)), -1)  # |dc| <= b
-    a = np.where(rest_lo > 0, _isqrt(np.maximum(rest_lo - 1, 0)) + 1, 0)  # |dc| >= a: a^2 >= rest_lo
-    b = np.minimum(b, W - 1)
-    c = np.arange(W, dtype=np.int64)[None, :]
-    a_, b_ = a[:, None], b[:, None]
-    valid = (b_ >= a_)
-
-    def overlap(lo_off, hi_off):  # offsets dc in [lo_off, hi_off] with 0 <= c + dc < W
-        return np.maximum(0, np.minimum(hi_off, W - 1 - c) - np.maximum(lo_off, -c) + 1)
-
-    g = np.where(valid, overlap(a_, b_), 0)  # dc in [a, b]
-    g += np.where(valid & (b_ >= np.maximum(a_, 1)), overlap(-b_, -np.maximum(a_, 1)), 0)  # dc in [-b, -max(a, 1)]
-    prefix = np.zeros((2 * H, W), dtype=np.int64)
-    np.cumsum(g, axis=0, out=prefix[1:])
-    r = np.arange(H)
-    # tile row r: row offsets -r .. H-1-r, i.e. g rows H-1-r .. 2H-2-r
-    return prefix[2 * H - 1 - r] - prefix[H - 1 - r]
-
-
-def _isqrt(x: np.ndarray) -> np.ndarray:
-    """Integer square root (floor) of non-negative int64 values, exact."""
-    s = np.floor(np.sqrt(x.astype(float))).astype(np.int64)
-    s -= s * s > x
-    s += (s + 1) * (s + 1) <= x
-    return s
 
 
 def ring_weights(
@@ -438,10 +368,8 @@ def ring_weights(
                 return out
     if method == "table":
         return _table_ring(q[source], geometry, lo, hi)
-    if method == "sparse":
-        return _sparse_ring(q, source, geometry, lo, hi)
-    if method == "shift":
-        return _shift_ring(q, source, geometry, lo, hi)
+    if method in ("sparse", "shift"):
+        return offset_ring(q, source, geometry, lo, hi)
     if geometry.prefix_spectra_bytes() <= max_spectra_bytes:
         spectra = geometry.class_prefix_spectra
         ks = spectra[hi] - spectra[lo]
@@ -516,44 +444,20 @@ def _fft_ring(q: np.ndarray, source: np.ndarray, geometry: RingGeometry, kernel_
     return scipy.fft.irfft2(qs[inverse] * kernel_spectra, s=geometry.fft_shape, workers=-1)[..., :H, :W]
 
 
-def _shift_ring(q: np.ndarray, source: np.ndarray, geometry: RingGeometry, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    B = len(source)
-    H, W = geometry.rows, geometry.cols
-    out = np.zeros((B, H, W))
-    counts = hi - lo
-    msg = np.repeat(np.arange(B), counts)
-    cls = lo[msg] + (np.arange(len(msg)) - np.repeat(np.cumsum(counts) - counts, counts))
-    order = np.argsort(cls, kind="stable")
-    cls, msg = cls[order], msg[order]
-    classes, starts = np.unique(cls, return_index=True)
-    ends = np.r_[starts[1:], len(cls)]
-    # Each message appears once per class, so the fancy-indexed add below is safe.
-    for c, a, b in zip(classes, starts, ends):
-        idx = msg[a:b]
-        block = q[source[idx]]
-        acc = np.zeros_like(block)
-        for dr, dc in geometry.class_offsets(int(c)):
-            add_shifted(acc, block, int(dr), int(dc))
-        out[idx] += acc
-    return out
+def offset_ring(q: np.ndarray, source: np.ndarray, geometry: RingGeometry, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """The exact bounded ring of the class intervals ``[lo, hi)`` ``(B,)`` as sums of ``q`` ``(Bq, H, W)``
+    shifted by the ring's tile offsets (:func:`massol.cooperation._kernels.ring_sums`), ``(B, H, W)``.
 
-
-def _sparse_ring(q: np.ndarray, source: np.ndarray, geometry: RingGeometry, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """Messages grouped by ring (class interval); one sparse product per ring for its whole group."""
-    B = len(source)
+    Each tile sums its ring partners in ``(d_row, d_col)`` order, so a
+    message's ring does not depend on the batch it is in; work per message
+    is tiles x ring offsets."""
     H, W = geometry.rows, geometry.cols
-    N = H * W
-    flat_t = q.reshape(len(q), N).T  # (N, Bq) view: a group's messages are gathered as columns in one pass
-    out = np.zeros((B, N))
-    u_lo, u_hi, inverse = ring_groups(lo, hi)
-    order, starts = group_order(inverse, len(u_lo))
-    for c0, c1, a, b in zip(u_lo.tolist(), u_hi.tolist(), starts[:-1].tolist(), starts[1:].tolist()):
-        if c1 <= c0:
-            continue
-        idx = order[a:b]
-        # (N, n) = ring (N, N) @ q^T (N, n); CSR rows sum their ring partners in index order
-        out[idx] = (geometry.ring_matrix(c0, c1) @ flat_t[:, source[idx]]).T
-    return out.reshape(B, H, W)
+    u_lo, u_hi, ring = ring_groups(lo, hi)
+    start, dr, dc = ring_offset_table(geometry, u_lo, u_hi)
+    out = np.empty((len(source), H * W))
+    _kernels.ring_sums(np.ascontiguousarray(q.reshape(len(q), H * W)), np.asarray(source, dtype=np.int64), ring,
+                       H, W, start, dr, dc, out)
+    return out.reshape(len(source), H, W)
 
 
 def _table_ring(q: np.ndarray, geometry: RingGeometry, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
