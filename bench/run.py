@@ -102,7 +102,8 @@ def bench_sweep(name: str, runs: int | None) -> float:
 
 def bench_big_map(repeats: int = 3) -> float:
     """One agent step of the harness (massol.agent.steps) for 4 agents on a
-    200x200 x 8 map: predict with odometry, depth-3 set sensing, 3 raw messages each."""
+    200x200 x 8 map: predict with odometry, depth-3 set sensing, 3 raw messages each
+    (:func:`massol.agent.steps.received_rings`, the fusion and the position belief, as the simulator's step)."""
     from massol.agent import steps as agent_steps
     from massol.cooperation import RawBroadcast, RingGeometry
     from massol.cooperation.ranging import BoundedRanging
@@ -132,11 +133,11 @@ def bench_big_map(repeats: int = 3) -> float:
         q = broadcast.tile_distribution(broadcast.build(belief, sensed.likelihood))[0]  # (K, H, W)
         kk, hh = np.nonzero(~np.eye(K, dtype=bool))
         d = np.hypot(*(pos[kk] - pos[hh]).T) + rng.uniform(-0.1, 0.1, len(kk))
-        evidence = agent_steps.ring_evidence(q, d, ranging, geometry, source=hh)
-        mixture, _ = agent_steps.trusted_evidence(evidence, belief[0, kk].sum(axis=-1), np.full(len(kk), 0.9))
-        per_pair = np.ones((1, K, K, H, W))
-        per_pair[0, kk, hh] = agent_steps.scaled(mixture)
-        belief = agent_steps.fuse_rings(belief, per_pair.prod(axis=2)).posterior
+        # the simulator's message step (sim/localization.py): rings, evidence, trust mixtures, products
+        rings = agent_steps.received_rings(q, d, ranging, geometry, belief[0].sum(axis=-1), kk, np.full(len(kk), 0.9),
+                                           source=hh)
+        belief = agent_steps.fuse_rings(belief, rings.message[None]).posterior
+        agent_steps.position_belief(belief, rings.range[None])
         times.append(time.perf_counter() - t0)
     return float(np.median(times[1:]))
 

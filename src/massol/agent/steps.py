@@ -153,7 +153,7 @@ def ring_factors(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geometry
     message, ring_range = np.empty((B, N)), np.empty((B, N))
     none = np.empty((0, N))
     _kernels.message_rings(plan.q, plan.source, plan.ring, geometry.rows, geometry.cols, plan.off_start, plan.off_dr,
-                           plan.off_dc, plan.w_given, plan.given_row, plan.scale, plan.floor, plan.range_factor,
+                           plan.off_dc, plan.w_given, plan.given_row, plan.scale, float(ranging.outlier), plan.range_factor,
                            plan.range_peak, np.zeros((1, N)), np.zeros(B, dtype=np.int64), np.zeros(B),
                            _kernels.FACTORS, none, none, message, ring_range, np.empty(B))
     shape = (B, geometry.rows, geometry.cols)
@@ -208,7 +208,7 @@ def received_rings(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geomet
     ranges = np.empty((B if keep_ranges else 0, N))
     posterior = np.empty(B)
     _kernels.message_rings(plan.q, plan.source, plan.ring, geometry.rows, geometry.cols, plan.off_start, plan.off_dr,
-                           plan.off_dc, plan.w_given, plan.given_row, plan.scale, plan.floor, plan.range_factor,
+                           plan.off_dc, plan.w_given, plan.given_row, plan.scale, float(ranging.outlier), plan.range_factor,
                            plan.range_peak, tile_belief, listener, trust, _kernels.TRUSTED,
                            message, ring_range, np.empty((0, N)), ranges, posterior)
     H, W = geometry.rows, geometry.cols
@@ -228,7 +228,6 @@ class _RingPlan(NamedTuple):
     w_given: np.ndarray
     given_row: np.ndarray
     scale: np.ndarray
-    floor: np.ndarray
     range_factor: np.ndarray
     range_peak: np.ndarray
 
@@ -256,37 +255,56 @@ def _ring_plan(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geometry: 
         raise ValueError(f"message sources must index the {len(q)} tile distributions")
     given_row = np.full(B, -1, dtype=np.int64)
     w_given = np.zeros((0, N))
+    empty = _empty_rings(distance, ranging, geometry, method)
+    if ranging.noise == "bounded":
+        offsets = by_offsets(geometry, empty.lo, empty.hi, method)
+        start, dr, dc = ring_offset_table(geometry, np.where(offsets, empty.lo, 0), np.where(offsets, empty.hi, 0))
+        other = ~offsets[empty.ring]
+    else:
+        start, dr, dc = np.zeros(len(empty.scale) + 1, dtype=np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64)
+        other = np.ones(B, dtype=bool)
+    if other.any():
+        given_row[other] = np.arange(int(other.sum()))
+        w_given = ranging.ring_weights(q.reshape((len(q),) + geometry.shape), distance[other], geometry,
+                                       method=method, source=source[other]).reshape(-1, N)
+    return _RingPlan(q, source, empty.ring, start, dr, dc, np.ascontiguousarray(w_given, dtype=float), given_row,
+                     empty.scale, empty.range_factor, empty.range_peak)
+
+
+class _EmptyRings(NamedTuple):
+    """The distinct rings of a batch's ranges (their class intervals ``lo``,
+    ``hi`` ``(U,)`` under bounded noise, else None), which one each range's is
+    (``ring`` ``(B,)``) and per ring ``(U, N)`` what an empty message's ring
+    ``w_u`` gives a message on it: ``scale`` ``(1 - o) / w_u`` (zero off the
+    ring), ``range_factor`` and its peak ``(U,)``
+    (:func:`massol.cooperation._kernels.ring_tables`)."""
+
+    lo: np.ndarray | None
+    hi: np.ndarray | None
+    ring: np.ndarray
+    scale: np.ndarray
+    range_factor: np.ndarray
+    range_peak: np.ndarray
+
+
+def _empty_rings(distance: np.ndarray, ranging: Ranging, geometry: RingGeometry, method: str) -> _EmptyRings:
+    """:class:`_EmptyRings` of the measured ranges ``(B,)``: once per distinct ring, not per message."""
+    N = geometry.n_tiles
+    distance = np.asarray(distance, dtype=float)
+    lo = hi = None
     if ranging.noise == "bounded":
         # an empty message's hard ring is the share of the map's tiles on it (exact counts, any map size)
-        lo, hi = geometry.ring_bounds(distance, ranging.epsilon)
-        u_lo, u_hi, ring = ring_groups(lo, hi)
-        w_empty = geometry.ring_counts(u_lo, u_hi) / N
-        offsets = by_offsets(geometry, u_lo, u_hi, method)
-        start, dr, dc = ring_offset_table(geometry, np.where(offsets, u_lo, 0), np.where(offsets, u_hi, 0))
-        other = ~offsets[ring]
-        if other.any():
-            given_row[other] = np.arange(int(other.sum()))
-            w_given = ranging.ring_weights(q.reshape((len(q),) + geometry.shape), distance[other], geometry,
-                                           method=method, source=source[other]).reshape(-1, N)
+        lo, hi, ring = ring_groups(*geometry.ring_bounds(distance, ranging.epsilon))
+        w_empty = geometry.ring_counts(lo, hi) / N
     else:
         ranges, ring = np.unique(distance, return_inverse=True)
         w_empty = ranging.ring_weights(np.full((1,) + geometry.shape, 1.0 / N), ranges, geometry, method=method,
                                        source=np.zeros(len(ranges), dtype=np.int64))
-        start, dr, dc = np.zeros(len(ranges) + 1, dtype=np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64)
-        given_row[:] = np.arange(B)
-        w_given = ranging.ring_weights(q.reshape((len(q),) + geometry.shape), distance, geometry, method=method,
-                                       source=source).reshape(-1, N)
-    # everything that depends on the range only through its ring: once per distinct ring
-    w_empty = w_empty.reshape(len(w_empty), N)
-    o = ranging.outlier
-    on_ring = w_empty > 1e-300  # no ring: the range's factor says so
-    scale = np.divide(1.0 - o, w_empty, out=np.zeros_like(w_empty), where=on_ring)
-    floor = np.where(on_ring, o, 1.0)
-    range_factor = _relative_to_mean(w_empty.reshape((-1,) + geometry.shape), o).reshape(-1, N)
-    range_peak = range_factor.max(axis=1) if N else np.zeros(len(range_factor))
-    return _RingPlan(q, source, np.ascontiguousarray(ring, dtype=np.int64).reshape(-1), start, dr, dc,
-                     np.ascontiguousarray(w_given, dtype=float), given_row, scale, floor,
-                     np.ascontiguousarray(range_factor), range_peak)
+    w_empty = np.ascontiguousarray(w_empty.reshape(len(w_empty), N))
+    scale, range_factor, range_peak = np.empty_like(w_empty), np.empty_like(w_empty), np.empty(len(w_empty))
+    _kernels.ring_tables(w_empty, w_empty.mean(axis=1), float(ranging.outlier), scale, range_factor, range_peak)
+    return _EmptyRings(lo, hi, np.ascontiguousarray(ring, dtype=np.int64).reshape(-1), scale, range_factor,
+                       range_peak)
 
 
 def range_evidence(distance: np.ndarray, ranging: Ranging, geometry: RingGeometry,
@@ -307,29 +325,8 @@ def range_evidence(distance: np.ndarray, ranging: Ranging, geometry: RingGeometr
 
     ``distance`` ``(B,)`` measured ranges (tiles).
     """
-    w_u, inverse = _distinct_empty_rings(distance, ranging, geometry, method)
-    return _relative_to_mean(w_u, ranging.outlier)[inverse]
-
-
-def _relative_to_mean(w_u: np.ndarray, outlier: float) -> np.ndarray:
-    """``(1 - o) w_u / mean(w_u) + o`` over each ring's tiles."""
-    mean = w_u.mean(axis=(-2, -1), keepdims=True)
-    return (1.0 - outlier) * w_u / np.where(mean > 1e-300, mean, 1.0) + outlier
-
-
-def _distinct_empty_rings(distance: np.ndarray, ranging: Ranging, geometry: RingGeometry,
-                          method: str) -> tuple[np.ndarray, np.ndarray]:
-    """The distinct rings of a uniform ``q`` among the measured ranges, ``(U, H, W)``,
-    and which of them each range's is, ``(B,)`` (``w_u = rings[inverse]``)."""
-    H, W = geometry.rows, geometry.cols
-    distance = np.asarray(distance, dtype=float)
-    if ranging.noise == "bounded":
-        # an empty message's hard ring is the share of the map's tiles on it (exact counts, any map size)
-        k_lo, k_hi, inverse = ring_groups(*geometry.ring_bounds(distance, ranging.epsilon))
-        return geometry.ring_counts(k_lo, k_hi) / (H * W), inverse
-    ranges, inverse = np.unique(distance, return_inverse=True)
-    return ranging.ring_weights(np.full((1, H, W), 1.0 / (H * W)), ranges, geometry, method=method,
-                                source=np.zeros(len(ranges), dtype=np.int64)), inverse.reshape(-1)
+    empty = _empty_rings(distance, ranging, geometry, method)
+    return empty.range_factor[empty.ring].reshape((len(empty.ring),) + geometry.shape)
 
 
 def trusted_evidence(evidence: np.ndarray, tile_belief: np.ndarray, trust: np.ndarray):

@@ -28,7 +28,7 @@ TRUSTED = 1  # the trust mixtures, their products per listener and the posterior
 
 @numba.njit(cache=True, nogil=True)
 def message_rings(q, source, ring, rows, cols, off_start, off_dr, off_dc, w_given, given_row,
-                  scale, floor, range_factor, range_peak, tile_belief, listener, trust, mode,
+                  scale, outlier, range_factor, range_peak, tile_belief, listener, trust, mode,
                   ring_product, range_product, message_out, range_out, posterior):
     """Eq. 3.13's ring, its evidence and (``mode == TRUSTED``) eq. 3.14's product, per message.
 
@@ -46,8 +46,8 @@ def message_rings(q, source, ring, rows, cols, off_start, off_dr, off_dc, w_give
       weights are ``w_given[given_row]`` ``(G, N)`` (computed elsewhere:
       Gaussian kernels, FFT) and the offsets are not used.
     * per distinct ring, from the empty message's ring ``w_u`` and the
-      outlier floor ``o``: ``scale`` ``(U, N)`` = ``(1 - o) / w_u`` (zero off
-      the ring), ``floor`` ``(U, N)`` = ``o`` (one off the ring),
+      outlier floor ``o`` (``outlier``), as :func:`ring_tables` writes them:
+      ``scale`` ``(U, N)`` = ``(1 - o) / w_u`` (zero off the ring),
       ``range_factor`` ``(U, N)`` the range-alone factor ``g`` and
       ``range_peak`` ``(U,)`` its maximum.
     * ``tile_belief`` ``(L, N)`` each listener's tile belief, ``listener``
@@ -55,7 +55,9 @@ def message_rings(q, source, ring, rows, cols, off_start, off_dr, off_dc, w_give
       in its sender.
 
     Per message ``b`` (ring ``u``), with ``w`` the ring weights, the message
-    factor is ``l = w * scale[u] + floor[u]``.
+    factor is ``l = w * scale[u] + floor`` with ``floor = o`` on the ring
+    (``scale > 0``) and one off it (there ``l = 1``: the message adds nothing
+    to what the range says).
 
     ``mode == FACTORS``: ``message_out[b] = l``, ``range_out[b] = g``.
     ``mode == TRUSTED``: the agreement ``e = sum_i b(i) l(i) g(i)``, the posterior trust ``t e / (t e + 1 - t)``
@@ -80,9 +82,10 @@ def message_rings(q, source, ring, rows, cols, off_start, off_dr, off_dc, w_give
         else:
             _ring_sum(q[source[b]], rows, cols, off_dr[off_start[u]:off_start[u + 1]],
                       off_dc[off_start[u]:off_start[u + 1]], acc)
-        scale_u, floor_u, range_u = scale[u], floor[u], range_factor[u]
+        scale_u, range_u = scale[u], range_factor[u]
         for i in range(N):
-            acc[i] = acc[i] * scale_u[i] + floor_u[i]
+            s_i = scale_u[i]
+            acc[i] = acc[i] * s_i + (outlier if s_i > 0.0 else 1.0)
         if mode == FACTORS:
             message_out[b] = acc
             range_out[b] = range_u
@@ -230,3 +233,27 @@ def ring_sums(q, source, ring, rows, cols, off_start, off_dr, off_dc, out):
         u = ring[b]
         _ring_sum(q[source[b]], rows, cols, off_dr[off_start[u]:off_start[u + 1]],
                   off_dc[off_start[u]:off_start[u + 1]], out[b])
+
+
+@numba.njit(cache=True, nogil=True)
+def ring_tables(w_empty, empty_mean, outlier, scale, range_factor, range_peak):
+    """What the empty message's rings ``w_empty`` ``(U, N)`` give every message on them, one pass per ring.
+
+    With ``o = outlier`` and ``m = empty_mean[u]`` (one where it is not
+    above 1e-300): ``scale[u] = (1 - o) / w_u`` (zero where ``w_u <= 1e-300``,
+    off the ring), ``range_factor[u] = (1 - o) * w_u / m + o`` (the
+    range-alone factor) and ``range_peak[u]`` its maximum (NaN if any value
+    is NaN).  The message factor is then ``l = w * scale + floor`` with
+    ``floor = o`` where ``scale > 0`` (on the ring) and one elsewhere; the
+    same IEEE operations as the numpy expressions of
+    :func:`massol.agent.steps.range_evidence`."""
+    for u in range(w_empty.shape[0]):
+        mean = empty_mean[u]
+        if not mean > 1e-300:
+            mean = 1.0
+        wu_row, scale_row, g_row = w_empty[u], scale[u], range_factor[u]
+        for i in range(wu_row.shape[0]):
+            wu = wu_row[i]
+            scale_row[i] = (1.0 - outlier) / wu if wu > 1e-300 else 0.0
+            g_row[i] = (1.0 - outlier) * wu / mean + outlier
+        range_peak[u] = _peak(g_row)
