@@ -13,7 +13,8 @@ Imports only numpy and numba (the cooperation layer wraps it:
 :func:`massol.agent.steps.received_rings`).  float64, no fastmath: every
 value is the same sequence of IEEE operations as the numpy code it
 replaces, except the trust agreement's sum (a plain running sum instead of
-numpy's blocked one: round-off, about 1e-16 relative).
+numpy's blocked one: round-off, about 1e-16 relative).  ``error_model="numpy"``:
+a division by zero gives inf or NaN, as numpy, instead of raising.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ FACTORS = 0  # write the message and range factors per message (ring_factors)
 TRUSTED = 1  # the trust mixtures, their products per listener and the posterior trust (received_rings)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def message_rings(q, source, ring, rows, cols, off_start, off_dr, off_dc, w_given, given_row,
                   scale, outlier, range_factor, range_peak, tile_belief, listener, trust, mode,
                   ring_product, range_product, message_out, range_out, posterior):
@@ -118,7 +119,7 @@ def message_rings(q, source, ring, rows, cols, off_start, off_dr, off_dc, w_give
                 range_k[i] *= range_u[i] * w_g + r_g
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _ring_sum(q, rows, cols, off_dr, off_dc, acc):
     """``acc[i] = sum over the offsets (in order) of q[i + offset]`` on the map, eq. 3.13's bounded ring.
 
@@ -141,7 +142,7 @@ def _ring_sum(q, rows, cols, off_dr, off_dc, acc):
                 dst[c] += src[c]
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _peak(x):
     """``max(x)`` of a non-empty row; NaN if any value is NaN (as ``np.max``)."""
     peak = x[0]
@@ -155,7 +156,7 @@ def _peak(x):
     return np.nan if nan else peak
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _agreement(a, b, c):
     """``sum_i a(i) b(i) c(i)``, a running sum in index order.
 
@@ -169,7 +170,7 @@ def _agreement(a, b, c):
     return total
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def interval_ring_counts(rows, cols, sq_lo, sq_hi, out):
     """How many tiles ``j`` of a ``rows x cols`` map satisfy ``sq_lo[u] <= |i - j|^2 <= sq_hi[u]``, per tile ``i``.
 
@@ -212,7 +213,7 @@ def interval_ring_counts(rows, cols, sq_lo, sq_hi, out):
                 row[r * W + c] = prefix[2 * H - 1 - r, c] - prefix[H - 1 - r, c]
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _isqrt(x):
     """Integer square root (floor) of a non-negative int64, exact."""
     s = np.int64(np.sqrt(np.float64(x)))
@@ -223,7 +224,7 @@ def _isqrt(x):
     return s
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def ring_sums(q, source, ring, rows, cols, off_start, off_dr, off_dc, out):
     """Eq. 3.13's bounded ring alone: ``out[b] = sum over ring ring[b]'s offsets of q[source[b]]`` shifted.
 
@@ -235,7 +236,7 @@ def ring_sums(q, source, ring, rows, cols, off_start, off_dr, off_dc, out):
                   off_dc[off_start[u]:off_start[u + 1]], out[b])
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def ring_tables(w_empty, empty_mean, outlier, scale, range_factor, range_peak):
     """What the empty message's rings ``w_empty`` ``(U, N)`` give every message on them, one pass per ring.
 

@@ -1,0 +1,236 @@
+"""The compiled message pipeline (cooperation/_kernels.py) against the numpy code it replaced.
+
+Session 5 (issue 14) replaced the sparse-product and slice-add rings, the
+interval ring counts and the numpy message pipeline (ring factors, trust
+mixtures, products per listener) by numba kernels.  The replaced numpy
+code lives on here as the reference: the rings and counts must be
+bitwise equal to it (the same additions in the same order), the fused
+pipeline equal to 1e-12 relative (its trust agreement is a running sum,
+numpy's einsum a blocked one), also on the edge cases: no message, one
+agent, all-zero and point messages, no outlier floor, NaN, non-square and
+one-tile maps, several distance classes in one ring, Gaussian ranging and
+the FFT and table routes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.sparse
+
+from massol.agent import steps
+from massol.cooperation import BoundedRanging, GaussianRanging, RingGeometry, rings
+from massol.cooperation import _kernels
+from massol.cooperation.rings import dense_ring_weights, ring_weights
+
+from test_speed_equivalence import ref_received_rings, ref_ring_factors
+
+
+# ---- frozen reference: main at 1336722 (before the kernels) ------------------------------------------
+
+def ref_sparse_ring(q, source, geometry, lo, hi):
+    """The CSR ring of the class interval, one sparse product per distinct ring (rings._sparse_ring)."""
+    H, W, N = geometry.rows, geometry.cols, geometry.n_tiles
+    out = np.zeros((len(source), N))
+    offsets, starts = geometry._offsets_by_class
+    r, c = np.divmod(np.arange(N), W)
+    for b in range(len(source)):
+        off = offsets[starts[lo[b]]:starts[hi[b]]]
+        r2, c2 = r[None, :] + off[:, 0:1], c[None, :] + off[:, 1:2]
+        inside = (r2 >= 0) & (r2 < H) & (c2 >= 0) & (c2 < W)
+        rows_ = np.broadcast_to(np.arange(N), inside.shape)[inside]
+        m = scipy.sparse.csr_matrix((np.ones(len(rows_)), (rows_, (r2 * W + c2)[inside])), shape=(N, N))
+        m.sort_indices()
+        out[b] = m @ q[source[b]].reshape(N)
+    return out.reshape(len(source), H, W)
+
+
+def ref_isqrt(x):
+    s = np.floor(np.sqrt(x.astype(float))).astype(np.int64)
+    s -= s * s > x
+    s += (s + 1) * (s + 1) <= x
+    return s
+
+
+def ref_interval_ring_counts(rows, cols, sq_lo, sq_hi):
+    """rings._interval_ring_counts: tiles at squared distance in [sq_lo, sq_hi] by row intervals (numpy)."""
+    H, W = rows, cols
+    dr = np.arange(-(H - 1), H, dtype=np.int64)
+    rest_hi, rest_lo = sq_hi - dr * dr, sq_lo - dr * dr
+    b = np.where(rest_hi >= 0, ref_isqrt(np.maximum(rest_hi, 0)), -1)
+    a = np.where(rest_lo > 0, ref_isqrt(np.maximum(rest_lo - 1, 0)) + 1, 0)
+    b = np.minimum(b, W - 1)
+    c = np.arange(W, dtype=np.int64)[None, :]
+    a_, b_ = a[:, None], b[:, None]
+    valid = b_ >= a_
+
+    def overlap(lo_off, hi_off):
+        return np.maximum(0, np.minimum(hi_off, W - 1 - c) - np.maximum(lo_off, -c) + 1)
+
+    g = np.where(valid, overlap(a_, b_), 0)
+    g += np.where(valid & (b_ >= np.maximum(a_, 1)), overlap(-b_, -np.maximum(a_, 1)), 0)
+    prefix = np.zeros((2 * H, W), dtype=np.int64)
+    np.cumsum(g, axis=0, out=prefix[1:])
+    r = np.arange(H)
+    return prefix[2 * H - 1 - r] - prefix[H - 1 - r]
+
+
+def _messages(rng, n, H, W):
+    q = rng.random((n, H, W)) ** 3
+    return q / q.sum(axis=(1, 2), keepdims=True)
+
+
+MAPS = [(10, 10), (1, 1), (2, 1), (1, 6), (7, 13), (13, 4), (30, 30)]
+
+
+# ---- the ring ---------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("H,W", MAPS)
+@pytest.mark.parametrize("eps", [0.0, 0.02, 0.6, 2.5])  # 0.6, 2.5: several distance classes in one ring
+def test_offset_ring_is_bitwise_the_csr_ring_and_equals_brute_force(H, W, eps):
+    rng = np.random.default_rng(H * 31 + W)
+    g = RingGeometry(H, W)
+    q = _messages(rng, 5, H, W)
+    q[0] = 0.0  # an all-zero message
+    q[1] = 0.0
+    q[1, H // 2, W // 2] = 1.0  # a point message
+    d = np.r_[0.0, 1.0, np.sqrt(2), rng.uniform(0, np.hypot(H, W) + 1, 9)]
+    source = rng.integers(0, 5, len(d))
+    lo, hi = g.ring_bounds(d, eps)
+    for method in ("sparse", "shift"):
+        fast = ring_weights(q, d, g, epsilon=eps, method=method, source=source)
+        np.testing.assert_array_equal(fast, ref_sparse_ring(q, source, g, lo, hi))
+    if H * W <= 100:
+        ref = np.stack([dense_ring_weights(q[s], x, eps) for s, x in zip(source, d)])
+        np.testing.assert_allclose(fast, ref, rtol=1e-13, atol=1e-15)
+
+
+def test_ring_offset_table_is_each_ring_in_row_then_column_order():
+    g = RingGeometry(9, 12)
+    d = np.array([0.0, 3.0, 5.0, 7.7, 40.0])
+    for eps in (0.02, 1.3):
+        lo, hi = g.ring_bounds(d, eps)
+        start, dr, dc = rings.ring_offset_table(g, lo, hi)
+        for u in range(len(d)):
+            got = np.stack([dr[start[u]:start[u + 1]], dc[start[u]:start[u + 1]]], axis=1)
+            ref = np.concatenate([g.class_offsets(c) for c in range(lo[u], hi[u])] or [np.zeros((0, 2), int)])
+            ref = ref[np.lexsort((ref[:, 1], ref[:, 0]))]
+            np.testing.assert_array_equal(got, ref)
+
+
+@pytest.mark.parametrize("H,W", [(1, 5), (6, 6), (7, 11), (13, 4), (50, 41)])
+def test_compiled_interval_counts_equal_the_numpy_intervals(H, W):
+    rng = np.random.default_rng(H + 7 * W)
+    sq = np.unique(rng.integers(0, H * H + W * W + 5, 40))
+    sq_lo = np.r_[0, 0, 1, sq[:-1]]
+    sq_hi = np.r_[0, 1, 1, sq[1:]]
+    out = np.empty((len(sq_lo), H * W))
+    _kernels.interval_ring_counts(H, W, sq_lo.astype(np.int64), sq_hi.astype(np.int64), out)
+    for u in range(len(sq_lo)):
+        assert np.array_equal(out[u].reshape(H, W), ref_interval_ring_counts(H, W, int(sq_lo[u]), int(sq_hi[u])))
+    empty = np.empty((1, H * W))
+    _kernels.interval_ring_counts(H, W, np.array([5], np.int64), np.array([4], np.int64), empty)
+    assert not empty.any()
+
+
+# ---- the fused pipeline -----------------------------------------------------------------------------
+
+RANGINGS = [BoundedRanging(0.02), BoundedRanging(0.3, outlier=0.0), BoundedRanging(1.5, outlier=0.05),
+            GaussianRanging(0.7)]
+
+
+def _close(fast, slow):
+    for x, y in zip(fast, slow):
+        if x is None or y is None:
+            assert x is None and y is None
+        else:
+            np.testing.assert_allclose(x, y, rtol=1e-12, atol=0)
+
+
+@pytest.mark.parametrize("H,W", [(10, 10), (1, 1), (2, 1), (7, 13)])
+@pytest.mark.parametrize("ranging", RANGINGS)
+@pytest.mark.parametrize("method", ["auto", "table", "fft"])
+def test_received_rings_equal_the_numpy_pipeline(H, W, ranging, method):
+    rng = np.random.default_rng(H * 13 + W)
+    g = RingGeometry(H, W)
+    q = _messages(rng, 6, H, W)
+    q[0] = 0.0
+    q[0, 0, 0] = 1.0
+    d = np.r_[0.0, 1.0, 2.0 * np.hypot(H, W), rng.uniform(0, np.hypot(H, W), 15)]  # one beyond the map
+    B = len(d)
+    source = rng.integers(0, 6, B)
+    listener = np.sort(rng.integers(0, 5, B))
+    tile = _messages(rng, 5, H, W)
+    trust = np.r_[0.0, 0.999, 1.0, rng.uniform(0, 1, B - 3)]
+    fast = steps.received_rings(q, d, ranging, g, tile, listener, trust, method, source, keep_ranges=True)
+    slow = ref_received_rings(q, d, ranging, g, tile, listener, trust, method, source, keep_ranges=True)
+    _close(fast, slow)
+    assert fast.message.shape == (5, H, W) and fast.ranges.shape == (B, H, W)
+    _close(steps.ring_factors(q, d, ranging, g, method, source), ref_ring_factors(q, d, ranging, g, method, source))
+    np.testing.assert_array_equal(steps.range_evidence(d, ranging, g, method),
+                                  ref_ring_factors(q, d, ranging, g, method, source).range)
+
+
+def test_no_message_leaves_every_listener_at_one():
+    g = RingGeometry(4, 5)
+    for ranging in (BoundedRanging(0.1), GaussianRanging(0.5)):
+        got = steps.received_rings(np.zeros((0, 4, 5)), np.zeros(0), ranging, g, np.full((3, 4, 5), 0.05),
+                                   np.zeros(0, int), np.zeros(0), keep_ranges=True)
+        assert np.array_equal(got.message, np.ones((3, 4, 5))) and np.array_equal(got.range, np.ones((3, 4, 5)))
+        assert got.trust.shape == (0,) and got.ranges.shape == (0, 4, 5)
+        assert steps.ring_factors(np.zeros((0, 4, 5)), np.zeros(0), ranging, g).message.shape == (0, 4, 5)
+
+
+def test_one_listener_multiplies_in_arrival_order_as_the_online_agent():
+    """The product of one listener's rings is the running product over its messages in order
+    (what the online agent multiplied one by one), bitwise."""
+    rng = np.random.default_rng(8)
+    g = RingGeometry(6, 9)
+    q = _messages(rng, 4, 6, 9)
+    d = rng.uniform(0, 8, 4)
+    tile = _messages(rng, 1, 6, 9)
+    trust = rng.uniform(0.2, 0.9, 4)
+    ranging = BoundedRanging(0.05)
+    together = steps.received_rings(q, d, ranging, g, tile, np.zeros(4, int), trust, keep_ranges=True)
+    product, ranges = np.ones((6, 9)), np.ones((6, 9))
+    for b in range(4):
+        alone = steps.received_rings(q[b:b + 1], d[b:b + 1], ranging, g, tile, np.zeros(1, int), trust[b:b + 1],
+                                     keep_ranges=True)
+        assert alone.trust[0] == together.trust[b]
+        assert np.array_equal(alone.ranges[0], together.ranges[b])
+        product, ranges = product * alone.message[0], ranges * alone.range[0]
+    assert np.array_equal(product, together.message[0]) and np.array_equal(ranges, together.range[0])
+
+
+def test_nan_in_a_message_is_not_hidden():
+    """A NaN in a message reaches its listener's product (as in the numpy pipeline), never a silent number."""
+    g = RingGeometry(5, 5)
+    q = np.full((2, 5, 5), 1 / 25)
+    q[1, 2, 2] = np.nan
+    tile = np.full((2, 5, 5), 1 / 25)
+    got = steps.received_rings(q, np.array([1.0, 1.0]), BoundedRanging(0.1), g, tile, np.array([0, 1]),
+                               np.array([0.9, 0.9]))
+    slow = ref_received_rings(q, np.array([1.0, 1.0]), BoundedRanging(0.1), g, tile, np.array([0, 1]),
+                              np.array([0.9, 0.9]))
+    assert np.isfinite(got.message[0]).all()
+    assert np.array_equal(np.isnan(got.message), np.isnan(slow.message)) and np.isnan(got.message[1]).any()
+    assert np.isnan(got.trust[1]) and np.isnan(slow.trust[1])
+
+
+def test_bad_batches_are_refused():
+    g = RingGeometry(4, 4)
+    q = np.full((2, 4, 4), 1 / 16)
+    tile = np.full((1, 4, 4), 1 / 16)
+    r = BoundedRanging(0.1)
+    with pytest.raises(ValueError, match="one range per message"):
+        steps.received_rings(q, np.ones(3), r, g, tile, np.zeros(2, int), np.ones(2))
+    with pytest.raises(ValueError, match="one listener and one trust"):
+        steps.received_rings(q, np.ones(2), r, g, tile, np.zeros(3, int), np.ones(2))
+    with pytest.raises(ValueError, match="listeners must index"):
+        steps.received_rings(q, np.ones(2), r, g, tile, np.array([0, 1]), np.ones(2))
+    with pytest.raises(ValueError, match="sources must index"):
+        steps.received_rings(q, np.ones(2), r, g, tile, np.zeros(2, int), np.ones(2), source=np.array([0, 2]))
+    with pytest.raises(ValueError, match="ring geometry"):
+        steps.received_rings(np.full((2, 4, 5), 0.05), np.ones(2), r, g, tile, np.zeros(2, int), np.ones(2))
+    with pytest.raises(ValueError, match="ring method"):
+        steps.received_rings(q, np.ones(2), r, g, tile, np.zeros(2, int), np.ones(2), method="magic")
