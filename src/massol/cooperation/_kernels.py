@@ -84,16 +84,32 @@ def message_rings(q, source, ring, rows, cols, off_start, off_dr, off_dc, w_give
             _ring_sum(q[source[b]], rows, cols, off_dr[off_start[u]:off_start[u + 1]],
                       off_dc[off_start[u]:off_start[u + 1]], acc)
         scale_u, range_u = scale[u], range_factor[u]
-        for i in range(N):
-            s_i = scale_u[i]
-            acc[i] = acc[i] * s_i + (outlier if s_i > 0.0 else 1.0)
         if mode == FACTORS:
+            for i in range(N):
+                s_i = scale_u[i]
+                acc[i] = acc[i] * s_i + (outlier if s_i > 0.0 else 1.0)
             message_out[b] = acc
             range_out[b] = range_u
             continue
         k = listener[b]
-        peak_l = _peak(acc)
-        agreement = _agreement(tile_belief[k], acc, range_u)
+        # one pass: the message factor, its peak and the agreement (a running sum in index order:
+        # four interleaved partial sums were faster, but their round-off, carried through the trust
+        # posterior, moved a Gaussian-ranging sweep's JSON by 1.1e-9, past the engines' 1e-9)
+        belief_k = tile_belief[k]
+        peak_l = -np.inf
+        nan = False
+        agreement = 0.0
+        for i in range(N):
+            s_i = scale_u[i]
+            lv = acc[i] * s_i + (outlier if s_i > 0.0 else 1.0)
+            acc[i] = lv
+            if lv > peak_l:
+                peak_l = lv
+            elif lv != lv:
+                nan = True
+            agreement += belief_k[i] * lv * range_u[i]
+        if nan:
+            peak_l = np.nan
         t = trust[b]
         rest = 1.0 - t
         posterior[b] = t * agreement / (t * agreement + rest)
@@ -154,20 +170,6 @@ def _peak(x):
         elif v != v:
             nan = True
     return np.nan if nan else peak
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _agreement(a, b, c):
-    """``sum_i a(i) b(i) c(i)``, a running sum in index order.
-
-    (Four interleaved partial sums were tried: faster, but their round-off,
-    carried through the trust posterior, moved a Gaussian-ranging sweep's
-    JSON by 1.1e-9 against the numpy reference, past the 1e-9 the engines
-    are held to.)"""
-    total = 0.0
-    for i in range(a.shape[0]):
-        total += a[i] * b[i] * c[i]
-    return total
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
