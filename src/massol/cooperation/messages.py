@@ -62,22 +62,25 @@ def set_message(belief: np.ndarray, world: np.ndarray, sets: int, onehot: np.nda
 
 
 def spread_set_message(set_probs: np.ndarray, world: np.ndarray, sets: int,
-                       onehot_t: np.ndarray | None = None) -> np.ndarray:
+                       onehot_t: np.ndarray | None = None, sizes: np.ndarray | None = None) -> np.ndarray:
     """Tile distribution ``q(j) = P_m / |S_m|`` implied by a set message (eq. 3.13).
 
     ``set_probs`` is ``(..., sets)``, ``world`` ``(..., H, W)``; returns ``(..., H, W)``.
     Empty sets carry no tiles; their probability is dropped and q renormalised.
-    ``onehot_t`` is the optional ``(..., sets, H * W)`` transpose of :func:`set_onehot`.
+    ``onehot_t`` is the optional ``(..., sets, H * W)`` transpose of :func:`set_onehot`,
+    ``sizes`` the optional ``(..., sets)`` set sizes ``|S_m|`` (its sum over tiles).
     """
     H, W = world.shape[-2:]
     if onehot_t is None:
         onehot_t = np.ascontiguousarray(np.swapaxes(set_onehot(world, sets), -1, -2))
-    sizes = onehot_t.sum(axis=-1)  # |S_m|
+    if sizes is None:
+        sizes = onehot_t.sum(axis=-1)  # |S_m|
     per_tile = np.divide(set_probs, sizes, out=np.zeros(np.broadcast_shapes(set_probs.shape, sizes.shape)),
                          where=sizes > 0)
     q = _matmul_batched(per_tile, onehot_t)  # q(j) = P_m / |S_m| for j in S_m
     total = q.sum(axis=-1, keepdims=True)
-    return (q / np.where(total > 0, total, 1.0)).reshape(q.shape[:-1] + (H, W))
+    q /= np.where(total > 0, total, 1.0)  # in place: no second map-sized array per step
+    return q.reshape(q.shape[:-1] + (H, W))
 
 
 def raw_message(likelihood: np.ndarray) -> np.ndarray:
@@ -91,7 +94,8 @@ def raw_message(likelihood: np.ndarray) -> np.ndarray:
     total = tile.sum(axis=(-2, -1), keepdims=True)
     if not (np.isfinite(total).all() and (total > 0).all()):
         raise ValueError("a raw-measurement message needs a finite, non-zero likelihood")
-    return tile / total
+    tile /= total  # in place: the sum is a new array
+    return tile
 
 
 @dataclass(frozen=True)
@@ -140,12 +144,13 @@ class SetBroadcast:
         onehot = set_onehot(np.asarray(self.labels), self.sets)
         object.__setattr__(self, "_onehot", onehot)
         object.__setattr__(self, "_onehot_t", np.ascontiguousarray(np.swapaxes(onehot, -1, -2)))
+        object.__setattr__(self, "_sizes", self._onehot_t.sum(axis=-1))  # |S_m|, once per map
 
     def build(self, belief: np.ndarray, likelihood: np.ndarray | None = None) -> SetMessage:
         return SetMessage(set_message(belief, self.labels, self.sets, self._onehot))
 
     def tile_distribution(self, message: SetMessage) -> np.ndarray:
-        return spread_set_message(message.set_probs, self.labels, self.sets, self._onehot_t)
+        return spread_set_message(message.set_probs, self.labels, self.sets, self._onehot_t, self._sizes)
 
 
 @dataclass(frozen=True)
