@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import pytest
@@ -27,7 +28,7 @@ from massol.cooperation import rings
 from massol.core import filter as belief_filter
 from massol.core import motion
 from massol.core.grid import HEADING_STEPS, add_shifted
-from massol.sim import localization, metrics
+from massol.sim import metrics
 from massol.sim.scenario import Scenario, Sweep, load_sweep
 from massol.sim.sweep import run_sweep
 
@@ -71,14 +72,21 @@ def ref_scaled(evidence):
     return evidence / np.where(peak > 0, peak, 1.0)
 
 
+class RefTrustedRing(NamedTuple):
+    message: np.ndarray
+    range: np.ndarray
+    trust: np.ndarray
+
+
 def ref_trusted_ring(factors, tile_belief, trust, scale=False):
+    """steps.trusted_ring before the kernel (session 5 folded it into steps.received_rings)."""
     agreement = (tile_belief * factors.message * factors.range).sum(axis=(-2, -1))
     posterior = trust * agreement / (trust * agreement + (1.0 - trust))
     t = trust[:, None, None]
     message, ring_range = t * factors.message + (1.0 - t), t * factors.range + (1.0 - t)
     if scale:
         message, ring_range = ref_scaled(message), ref_scaled(ring_range)
-    return steps.TrustedRing(message, ring_range, posterior)
+    return RefTrustedRing(message, ring_range, posterior)
 
 
 def ref_product_per_listener(factors, listener, listeners):
@@ -167,7 +175,6 @@ def ref_apply_moves(scaled, model, odometry):
 def reference(monkeypatch):
     """Swap every fast path for its frozen reference."""
     monkeypatch.setattr(steps, "ring_factors", ref_ring_factors)
-    monkeypatch.setattr(steps, "trusted_ring", ref_trusted_ring)
     monkeypatch.setattr(steps, "received_rings", ref_received_rings)
     monkeypatch.setattr(metrics, "map_state_and_margin", lambda b, u=None: (ref_map_state(b, u), ref_map_margin(b)))
     monkeypatch.setattr(motion, "_apply_moves", ref_apply_moves)
@@ -243,12 +250,12 @@ def test_ring_factors_and_scaled_trust_equal_the_reference(ranging):
     np.testing.assert_array_equal(steps.range_evidence(d, ranging, geometry), slow.range)
     tile = rng.dirichlet(np.ones(99), size=40).reshape(40, 9, 11)
     trust = np.concatenate([rng.uniform(0, 1, 38), [0.0, 0.999]])
-    for scale in (False, True):
-        a, b = steps.trusted_ring(fast, tile, trust, scale), ref_trusted_ring(slow, tile, trust, scale)
-        for x, y in zip(a, b):
-            np.testing.assert_allclose(x, y, rtol=1e-12, atol=0)
-    np.testing.assert_allclose(steps.trusted_ring(fast, tile, trust, True).message,
-                               steps.scaled(steps.trusted_ring(fast, tile, trust).message), rtol=1e-12, atol=0)
+    got = steps.received_rings(q, d, ranging, geometry, tile, np.arange(40), trust, source=source, keep_ranges=True)
+    ref = ref_trusted_ring(slow, tile, trust, scale=True)
+    for x, y in ((got.message, ref.message), (got.range, ref.range), (got.ranges, ref.range), (got.trust, ref.trust)):
+        np.testing.assert_allclose(x, y, rtol=1e-12, atol=0)
+    unscaled = ref_trusted_ring(slow, tile, trust)
+    np.testing.assert_allclose(got.message, steps.scaled(unscaled.message), rtol=1e-12, atol=0)
 
 
 def test_received_rings_are_the_factors_mixtures_and_products_of_the_reference():

@@ -179,11 +179,18 @@ def received_rings(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geomet
     """Every received message from the broadcaster's tile distribution to its
     listener's fused factors (eqs. 3.13, 3.14), one pass per message.
 
-    Per message: :func:`ring_factors`, then :func:`trusted_ring` with
-    ``scale=True`` (the mixtures divided by their peaks), then the product
-    over the messages of each listener in message order (one where a
-    listener heard nothing), all in
-    :func:`massol.cooperation._kernels.message_rings`.
+    Per message: :func:`ring_factors`; then the sender-trust mixture of
+    the whole ring (a sender is honest, its message and its range following
+    the model, with probability ``t``; otherwise its ring says nothing, both
+    factors one): ``t l + 1 - t`` and ``t g + 1 - t``, each divided by its
+    peak ``t max + 1 - t`` (at most one, as :func:`fuse_rings` and
+    :func:`position_belief` take them); the posterior trust from the whole
+    ring's agreement with the listener's belief, ``e = sum_i b(i) l(i) g(i)``,
+    ``t' = t e / (t e + 1 - t)``, so ranges that keep missing what the
+    listener sees (noise beyond the model) lose their say as a liar's
+    messages do; then the product over the messages of each listener in
+    message order (one where a listener heard nothing).  All in
+    :func:`massol.cooperation._kernels.message_rings`, one pass per message.
 
     ``q`` ``(Bq, H, W)`` broadcaster tile distributions, ``distance`` ``(B,)``
     measured ranges (tiles), ``source`` ``(B,)`` the row of ``q`` each message
@@ -346,50 +353,6 @@ def trusted_evidence(evidence: np.ndarray, tile_belief: np.ndarray, trust: np.nd
     posterior = trust * agreement / (trust * agreement + (1.0 - trust))
     mixture = trust[:, None, None] * evidence + (1.0 - trust)[:, None, None]
     return mixture, posterior
-
-
-class TrustedRing(NamedTuple):
-    """:func:`trusted_ring`'s result: the mixtures ``(B, H, W)`` of the
-    message and range factors and the senders' posterior trust ``(B,)``."""
-
-    message: np.ndarray
-    range: np.ndarray
-    trust: np.ndarray
-
-
-def trusted_ring(factors: RingFactors, tile_belief: np.ndarray, trust: np.ndarray, scale: bool = False) -> TrustedRing:
-    """:func:`trusted_evidence` for a whole ring: a sender is honest (its
-    message and its range follow the model) with probability ``trust``;
-    otherwise its ring says nothing (both factors one).
-
-    The mixtures are ``trust * l + (1 - trust)`` and ``trust * g + (1 -
-    trust)``; the posterior trust weighs the whole ring's agreement with the
-    listener's belief, ``e = sum_i b(i) l(i) g(i)``, so ranges that keep
-    missing what the listener sees (noise beyond the model) lose their say
-    as a liar's messages do.  ``factors`` from :func:`ring_factors`,
-    ``tile_belief`` ``(B, H, W)``, ``trust`` ``(B,)``.
-
-    With ``scale`` the mixtures come divided by their peaks, as
-    :func:`fuse_rings` and :func:`position_belief` take them (:func:`scaled`
-    of each, to round-off): the peak of ``trust * l + (1 - trust)`` is
-    ``trust * max(l) + (1 - trust)``, so each mixture is one multiply-add
-    pass over the messages.
-    """
-    agreement = np.einsum("bij,bij,bij->b", tile_belief, factors.message, factors.range)
-    posterior = trust * agreement / (trust * agreement + (1.0 - trust))
-    return TrustedRing(_mixture(factors.message, trust, scale), _mixture(factors.range, trust, scale), posterior)
-
-
-def _mixture(factor: np.ndarray, trust: np.ndarray, scale: bool) -> np.ndarray:
-    """``trust * factor + (1 - trust)`` ``(B, H, W)``, divided by its peak when ``scale``."""
-    weight, rest = trust, 1.0 - trust
-    if scale:
-        peak = trust * factor.reshape(len(factor), -1).max(axis=1) + rest
-        peak = np.where(peak > 0, peak, 1.0)
-        weight, rest = weight / peak, rest / peak
-    out = factor * weight[:, None, None]
-    out += rest[:, None, None]
-    return out
 
 
 def forget_trust(trust: np.ndarray, prior: float, forgetting: float) -> np.ndarray:

@@ -120,7 +120,7 @@ class RingGeometry:
         :attr:`class_tile_cumcount` when it is small (at most
         ``COUNT_TABLE_MAX_ENTRIES`` entries), else
         :func:`massol.cooperation._kernels.interval_ring_counts` per message,
-        O((2H - 1) x W) each (:func:`_interval_ring_counts` is its numpy form)."""
+        O((2H - 1) x W) each."""
         lo, hi = np.asarray(lo, dtype=np.int64), np.asarray(hi, dtype=np.int64)
         if self.n_tiles * (len(self.class_distance) + 1) <= COUNT_TABLE_MAX_ENTRIES:
             cum = self.class_tile_cumcount
@@ -413,9 +413,9 @@ def ring_offset_table(geometry: RingGeometry, lo: np.ndarray, hi: np.ndarray) ->
 
     Returns ``start`` ``(U + 1,)`` int64 and ``d_row``, ``d_col`` ``(n,)``
     int64: ring ``u``'s offsets are ``[start[u], start[u + 1])``, sorted by
-    ``(d_row, d_col)``, the order in which a CSR row of :meth:`RingGeometry.ring_matrix`
-    holds a tile's ring partners (so a sum over them in this order is that
-    product's, bitwise).  No Python loop over rings."""
+    ``(d_row, d_col)``, the order in which a sorted CSR row of the 0/1 ring
+    matrix holds a tile's ring partners (so a sum over them in this order is
+    that sparse product's, bitwise; tests/test_ring_kernels.py).  No Python loop over rings."""
     lo, hi = np.asarray(lo, dtype=np.int64), np.asarray(hi, dtype=np.int64)
     offsets, starts = geometry._offsets_by_class
     a, b = starts[lo], starts[np.maximum(hi, lo)]
