@@ -239,7 +239,7 @@ class RingGeometry:
 @lru_cache(maxsize=4)
 def ring_geometry(rows: int, cols: int) -> RingGeometry:
     """The :class:`RingGeometry` of a map size, shared within a process, so
-    its tables (distance classes, ring counts, sparse rings) are built once
+    its tables (distance classes, ring counts, offsets by class) are built once
     per process rather than once per chunk of runs."""
     return RingGeometry(int(rows), int(cols))
 
