@@ -234,3 +234,23 @@ def test_bad_batches_are_refused():
         steps.received_rings(np.full((2, 4, 5), 0.05), np.ones(2), r, g, tile, np.zeros(2, int), np.ones(2))
     with pytest.raises(ValueError, match="ring method"):
         steps.received_rings(q, np.ones(2), r, g, tile, np.zeros(2, int), np.ones(2), method="magic")
+
+
+def test_read_only_and_strided_inputs_use_the_compiled_kernel_as_is():
+    """Read-only or strided inputs (a live agent's views, broadcasts) give the same numbers and no
+    second compiled specialisation (one signature per kernel)."""
+    rng = np.random.default_rng(9)
+    g = RingGeometry(5, 6)
+    q = _messages(rng, 3, 5, 6)
+    d = np.array([1.0, 2.0, 3.5])
+    tile = np.broadcast_to(_messages(rng, 1, 5, 6), (2, 5, 6))  # read-only
+    trust = np.full(6, 0.8)[::2]  # strided
+    frozen = q.copy()
+    frozen.flags.writeable = False
+    a = steps.received_rings(frozen, d, BoundedRanging(0.1), g, tile, np.array([0, 0, 1]), trust)
+    b = steps.received_rings(q, d, BoundedRanging(0.1), g, np.ascontiguousarray(tile), np.array([0, 0, 1]),
+                             np.full(3, 0.8))
+    for x, y in zip(a, b):
+        if x is not None:
+            np.testing.assert_array_equal(x, y)
+    assert len(_kernels.message_rings.signatures) == 1

@@ -201,11 +201,11 @@ def received_rings(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geomet
     mixture (the online agent keeps each sender's latest)."""
     plan = _ring_plan(q, distance, ranging, geometry, method, source)
     B, N = len(plan.source), geometry.n_tiles
-    tile_belief = np.ascontiguousarray(tile_belief, dtype=float)
+    tile_belief = _kernels.kernel_array(tile_belief)
     L = len(tile_belief)
     tile_belief = tile_belief.reshape(L, N)
-    listener = np.ascontiguousarray(listener, dtype=np.int64).reshape(-1)
-    trust = np.ascontiguousarray(trust, dtype=float).reshape(-1)
+    listener = _kernels.kernel_array(np.reshape(listener, -1), np.int64)
+    trust = _kernels.kernel_array(np.reshape(trust, -1))
     if listener.shape != (B,) or trust.shape != (B,):
         raise ValueError(f"need one listener and one trust per message: {B} messages, "
                          f"listeners of shape {listener.shape}, trust of shape {trust.shape}")
@@ -250,8 +250,8 @@ def _ring_plan(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geometry: 
     if q.ndim != 3 or q.shape[1:] != (geometry.rows, geometry.cols):
         raise ValueError(f"messages are {q.shape[1:]}, the ring geometry is {geometry.rows}x{geometry.cols}")
     N = geometry.n_tiles
-    q = np.ascontiguousarray(q.reshape(len(q), N))
-    source = np.arange(len(q), dtype=np.int64) if source is None else np.asarray(source, dtype=np.int64).reshape(-1)
+    q = _kernels.kernel_array(q.reshape(len(q), N))
+    source = np.arange(len(q), dtype=np.int64) if source is None else _kernels.kernel_array(np.reshape(source, -1), np.int64)
     distance = np.asarray(distance, dtype=float)
     B = len(source)
     if distance.shape != (B,):
@@ -274,7 +274,7 @@ def _ring_plan(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geometry: 
         given_row[other] = np.arange(int(other.sum()))
         w_given = ranging.ring_weights(q.reshape((len(q),) + geometry.shape), distance[other], geometry,
                                        method=method, source=source[other]).reshape(-1, N)
-    return _RingPlan(q, source, empty.ring, start, dr, dc, np.ascontiguousarray(w_given, dtype=float), given_row,
+    return _RingPlan(q, source, empty.ring, start, dr, dc, _kernels.kernel_array(w_given), given_row,
                      empty.scale, empty.range_factor, empty.range_peak)
 
 
@@ -307,10 +307,10 @@ def _empty_rings(distance: np.ndarray, ranging: Ranging, geometry: RingGeometry,
         ranges, ring = np.unique(distance, return_inverse=True)
         w_empty = ranging.ring_weights(np.full((1,) + geometry.shape, 1.0 / N), ranges, geometry, method=method,
                                        source=np.zeros(len(ranges), dtype=np.int64))
-    w_empty = np.ascontiguousarray(w_empty.reshape(len(w_empty), N))
+    w_empty = _kernels.kernel_array(w_empty.reshape(len(w_empty), N))
     scale, range_factor, range_peak = np.empty_like(w_empty), np.empty_like(w_empty), np.empty(len(w_empty))
     _kernels.ring_tables(w_empty, w_empty.mean(axis=1), float(ranging.outlier), scale, range_factor, range_peak)
-    return _EmptyRings(lo, hi, np.ascontiguousarray(ring, dtype=np.int64).reshape(-1), scale, range_factor,
+    return _EmptyRings(lo, hi, _kernels.kernel_array(np.reshape(ring, -1), np.int64), scale, range_factor,
                        range_peak)
 
 

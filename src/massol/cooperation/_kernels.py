@@ -22,6 +22,14 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+def kernel_array(a, dtype=np.float64) -> np.ndarray:
+    """``a`` as a C-contiguous, writeable array of ``dtype``: the one array type the kernels are
+    compiled for (a read-only or strided array would make numba compile another specialisation,
+    seconds at run time)."""
+    a = np.ascontiguousarray(a, dtype=dtype)
+    return a if a.flags.writeable else a.copy()
+
+
 # how the kernel finishes each message
 FACTORS = 0  # write the message and range factors per message (ring_factors)
 TRUSTED = 1  # the trust mixtures, their products per listener and the posterior trust (received_rings)

@@ -131,7 +131,8 @@ class RingGeometry:
         out = np.zeros((len(lo), self.n_tiles))
         on = np.flatnonzero(hi > lo)
         counts = np.empty((len(on), self.n_tiles))
-        _kernels.interval_ring_counts(self.rows, self.cols, sq[lo[on]], sq[hi[on] - 1], counts)
+        _kernels.interval_ring_counts(self.rows, self.cols, _kernels.kernel_array(sq[lo[on]], np.int64),
+                                      _kernels.kernel_array(sq[hi[on] - 1], np.int64), counts)
         out[on] = counts
         return out.reshape((len(lo), self.rows, self.cols))
 
@@ -429,7 +430,7 @@ def ring_offset_table(geometry: RingGeometry, lo: np.ndarray, hi: np.ndarray) ->
         ring = np.repeat(np.arange(len(lo)), counts)
         order = np.lexsort((dc, dr, ring))
         dr, dc = dr[order], dc[order]
-    return start, np.ascontiguousarray(dr), np.ascontiguousarray(dc)
+    return start, _kernels.kernel_array(dr, np.int64), _kernels.kernel_array(dc, np.int64)
 
 
 def geometry_kernel_spectra(geometry: RingGeometry, kernel: np.ndarray) -> np.ndarray:
@@ -455,7 +456,7 @@ def offset_ring(q: np.ndarray, source: np.ndarray, geometry: RingGeometry, lo: n
     u_lo, u_hi, ring = ring_groups(lo, hi)
     start, dr, dc = ring_offset_table(geometry, u_lo, u_hi)
     out = np.empty((len(source), H * W))
-    _kernels.ring_sums(np.ascontiguousarray(q.reshape(len(q), H * W)), np.asarray(source, dtype=np.int64), ring,
+    _kernels.ring_sums(_kernels.kernel_array(q.reshape(len(q), H * W)), _kernels.kernel_array(source, np.int64), ring,
                        H, W, start, dr, dc, out)
     return out.reshape(len(source), H, W)
 
