@@ -152,10 +152,8 @@ def ring_factors(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geometry
     B, N = len(plan.source), geometry.n_tiles
     message, ring_range = np.empty((B, N)), np.empty((B, N))
     none = np.empty((0, N))
-    _kernels.message_rings(plan.q, plan.source, plan.ring, geometry.rows, geometry.cols, plan.off_start, plan.off_dr,
-                           plan.off_dc, plan.w_given, plan.given_row, plan.scale, float(ranging.outlier), plan.range_factor,
-                           plan.range_peak, np.zeros((1, N)), np.zeros(B, dtype=np.int64), np.zeros(B),
-                           _kernels.FACTORS, none, none, message, ring_range, np.empty(B))
+    _kernels.message_rings(*plan.kernel_args(geometry, ranging), np.zeros((1, N)), np.zeros(B, dtype=np.int64),
+                           np.zeros(B), _kernels.FACTORS, none, none, message, ring_range, np.empty(B))
     shape = (B, geometry.rows, geometry.cols)
     return RingFactors(message.reshape(shape), ring_range.reshape(shape))
 
@@ -214,9 +212,7 @@ def received_rings(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geomet
     message, ring_range = np.ones((L, N)), np.ones((L, N))
     ranges = np.empty((B if keep_ranges else 0, N))
     posterior = np.empty(B)
-    _kernels.message_rings(plan.q, plan.source, plan.ring, geometry.rows, geometry.cols, plan.off_start, plan.off_dr,
-                           plan.off_dc, plan.w_given, plan.given_row, plan.scale, float(ranging.outlier), plan.range_factor,
-                           plan.range_peak, tile_belief, listener, trust, _kernels.TRUSTED,
+    _kernels.message_rings(*plan.kernel_args(geometry, ranging), tile_belief, listener, trust, _kernels.TRUSTED,
                            message, ring_range, np.empty((0, N)), ranges, posterior)
     H, W = geometry.rows, geometry.cols
     return ReceivedRings(message.reshape(L, H, W), ring_range.reshape(L, H, W), posterior,
@@ -238,20 +234,27 @@ class _RingPlan(NamedTuple):
     range_factor: np.ndarray
     range_peak: np.ndarray
 
+    def kernel_args(self, geometry: RingGeometry, ranging: Ranging) -> tuple:
+        """The kernel's arguments up to ``range_peak``, in its order."""
+        return (self.q, self.source, self.ring, geometry.rows, geometry.cols, self.off_start, self.off_dr,
+                self.off_dc, self.w_given, self.given_row, self.scale, float(ranging.outlier), self.range_factor,
+                self.range_peak)
+
 
 def _ring_plan(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geometry: RingGeometry,
                method: str, source: np.ndarray | None) -> _RingPlan:
-    """The distinct rings of a batch of messages: their empty-message rings
-    ``w_u`` ``(U, N)`` and means, their tile offsets where the ring is a sum
-    over them (bounded noise, :func:`massol.cooperation.rings.by_offsets`),
-    else the ring weights of :meth:`Ranging.ring_weights` (Gaussian noise, FFT,
-    table)."""
+    """The distinct rings of a batch of messages: what their empty-message
+    rings give every message on them (:func:`_empty_rings`), their tile
+    offsets where the ring is a sum over them (bounded noise,
+    :func:`massol.cooperation.rings.by_offsets`), else the ring weights of
+    :meth:`Ranging.ring_weights` (Gaussian noise, FFT, table)."""
     q = np.asarray(q, dtype=float)
     if q.ndim != 3 or q.shape[1:] != (geometry.rows, geometry.cols):
         raise ValueError(f"messages are {q.shape[1:]}, the ring geometry is {geometry.rows}x{geometry.cols}")
     N = geometry.n_tiles
     q = _kernels.kernel_array(q.reshape(len(q), N))
-    source = np.arange(len(q), dtype=np.int64) if source is None else _kernels.kernel_array(np.reshape(source, -1), np.int64)
+    source = (np.arange(len(q), dtype=np.int64) if source is None
+              else _kernels.kernel_array(np.reshape(source, -1), np.int64))
     distance = np.asarray(distance, dtype=float)
     B = len(source)
     if distance.shape != (B,):

@@ -69,8 +69,8 @@ def message_rings(q, source, ring, rows, cols, off_start, off_dr, off_dc, w_give
     to what the range says).
 
     ``mode == FACTORS``: ``message_out[b] = l``, ``range_out[b] = g``.
-    ``mode == TRUSTED``: the agreement ``e = sum_i b(i) l(i) g(i)``, the posterior trust ``t e / (t e + 1 - t)``
-    into ``posterior[b]``; the mixtures divided by their peaks,
+    ``mode == TRUSTED``: the agreement ``e = sum_i b(i) l(i) g(i)``, the
+    posterior trust ``t e / (t e + 1 - t)`` into ``posterior[b]``; the mixtures divided by their peaks,
     ``(t x + 1 - t) / (t max(x) + 1 - t)`` (as ``x * (t / peak) + (1 - t) /
     peak``; peak one where it is not positive), multiplied into
     ``ring_product[listener[b]]`` and ``range_product[listener[b]]``
@@ -89,11 +89,12 @@ def message_rings(q, source, ring, rows, cols, off_start, off_dr, off_dc, w_give
         if g_row >= 0:
             acc[:] = w_given[g_row]
         else:
+            # eq. 3.13: w(i) = sum_j [j on the ring around i] q(j), as q shifted by each ring offset
             _ring_sum(q[source[b]], rows, cols, off_dr[off_start[u]:off_start[u + 1]],
                       off_dc[off_start[u]:off_start[u + 1]], acc)
         scale_u, range_u = scale[u], range_factor[u]
         if mode == FACTORS:
-            for i in range(N):
+            for i in range(N):  # l = (1 - o) w / w_u + o, one off the ring (steps.ring_evidence)
                 s_i = scale_u[i]
                 acc[i] = acc[i] * s_i + (outlier if s_i > 0.0 else 1.0)
             message_out[b] = acc
@@ -130,6 +131,7 @@ def message_rings(q, source, ring, rows, cols, off_start, off_dr, off_dc, w_give
         w_l, r_l = t / p_l, rest / p_l
         w_g, r_g = t / p_g, rest / p_g
         ring_k, range_k = ring_product[k], range_product[k]
+        # eq. 3.14: each listener's product of its scaled mixtures, in message order
         for i in range(N):
             ring_k[i] *= acc[i] * w_l + r_l
         if keep_range:

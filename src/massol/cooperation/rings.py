@@ -409,7 +409,8 @@ def by_offsets(geometry: RingGeometry, lo: np.ndarray, hi: np.ndarray, method: s
     return np.zeros(lo.shape, dtype=bool)
 
 
-def ring_offset_table(geometry: RingGeometry, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def ring_offset_table(geometry: RingGeometry, lo: np.ndarray,
+                      hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The tile offsets of the class intervals ``[lo, hi)`` ``(U,)``, laid end to end.
 
     Returns ``start`` ``(U + 1,)`` int64 and ``d_row``, ``d_col`` ``(n,)``
@@ -445,9 +446,11 @@ def _fft_ring(q: np.ndarray, source: np.ndarray, geometry: RingGeometry, kernel_
     return scipy.fft.irfft2(qs[inverse] * kernel_spectra, s=geometry.fft_shape, workers=-1)[..., :H, :W]
 
 
-def offset_ring(q: np.ndarray, source: np.ndarray, geometry: RingGeometry, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """The exact bounded ring of the class intervals ``[lo, hi)`` ``(B,)`` as sums of ``q`` ``(Bq, H, W)``
-    shifted by the ring's tile offsets (:func:`massol.cooperation._kernels.ring_sums`), ``(B, H, W)``.
+def offset_ring(q: np.ndarray, source: np.ndarray, geometry: RingGeometry, lo: np.ndarray,
+                hi: np.ndarray) -> np.ndarray:
+    """The exact bounded ring of the class intervals ``[lo, hi)`` ``(B,)`` as
+    sums of ``q`` ``(Bq, H, W)`` shifted by the ring's tile offsets
+    (:func:`massol.cooperation._kernels.ring_sums`; eq. 3.13), ``(B, H, W)``.
 
     Each tile sums its ring partners in ``(d_row, d_col)`` order, so a
     message's ring does not depend on the batch it is in; work per message
