@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import pytest
@@ -28,7 +29,7 @@ from massol.core import filter as belief_filter
 from massol.core import motion
 from massol.core.grid import HEADING_STEPS, add_shifted
 from massol.sensors import adjacent, sets
-from massol.sim import localization, metrics
+from massol.sim import metrics
 from massol.sim.scenario import Scenario, Sweep, load_sweep
 from massol.sim.sweep import run_sweep
 
@@ -72,14 +73,21 @@ def ref_scaled(evidence):
     return evidence / np.where(peak > 0, peak, 1.0)
 
 
+class RefTrustedRing(NamedTuple):
+    message: np.ndarray
+    range: np.ndarray
+    trust: np.ndarray
+
+
 def ref_trusted_ring(factors, tile_belief, trust, scale=False):
+    """steps.trusted_ring before the kernel (session 5 folded it into steps.received_rings)."""
     agreement = (tile_belief * factors.message * factors.range).sum(axis=(-2, -1))
     posterior = trust * agreement / (trust * agreement + (1.0 - trust))
     t = trust[:, None, None]
     message, ring_range = t * factors.message + (1.0 - t), t * factors.range + (1.0 - t)
     if scale:
         message, ring_range = ref_scaled(message), ref_scaled(ring_range)
-    return steps.TrustedRing(message, ring_range, posterior)
+    return RefTrustedRing(message, ring_range, posterior)
 
 
 def ref_product_per_listener(factors, listener, listeners):
@@ -87,6 +95,18 @@ def ref_product_per_listener(factors, listener, listeners):
     for b, k in enumerate(listener):  # in message order, as the per-pair product over senders
         out[k] = out[k] * factors[b]
     return out
+
+
+def ref_received_rings(q, distance, ranging, geometry, tile_belief, listener, trust, method="auto", source=None,
+                       keep_ranges=False):
+    """The message pipeline before the fused kernel: ring factors, scaled trust mixtures, products."""
+    factors = ref_ring_factors(q, distance, ranging, geometry, method, source)
+    listener = np.asarray(listener)
+    trusted = ref_trusted_ring(factors, np.asarray(tile_belief)[listener], trust, scale=True)
+    L = len(tile_belief)
+    return steps.ReceivedRings(ref_product_per_listener(trusted.message, listener, L),
+                               ref_product_per_listener(trusted.range, listener, L), trusted.trust,
+                               trusted.range if keep_ranges else None)
 
 
 def ref_map_margin(belief):
@@ -173,6 +193,22 @@ def ref_predict(belief, model, odometry=None, exact=False):
         return ref_apply_moves(belief / s, model, odometry)
     out = ref_apply_moves(belief / np.where(stuck, 1.0, s) * ~stuck, model, odometry)
     return out + ref_apply_moves(belief * stuck / model.legal_count, model, None)
+
+
+# main at 1336722: the set sensor gathered each slot's table map, then combined them
+
+def ref_set_log_likelihood(self, observation, headings: int) -> np.ndarray:
+    labels = np.asarray(observation.labels)
+    seen = labels >= 0
+    table = self.log_table
+    lead = np.broadcast_shapes(table.shape[:-3], labels.shape[:-1])
+    n = labels.shape[-1]
+    table = np.broadcast_to(table, lead + table.shape[-3:])
+    batch = tuple(np.arange(s).reshape((s,) + (1,) * (len(lead) - i)) for i, s in enumerate(lead))
+    log_maps = table[batch + (np.broadcast_to(np.maximum(labels, 0), lead + (n,)),)]
+    log_neutral = np.full(lead + (n,), -np.log(self.sets))
+    return ref_combine_log_observations(log_maps[..., None], np.broadcast_to(seen, lead + (n,)), log_neutral,
+                                        observation.depth, headings)
 
 
 # main at 1336722: adjacent sensing and the Bayes update before the compiled kernels
@@ -327,13 +363,12 @@ def ref_bayes(belief: np.ndarray, likelihood: np.ndarray, shift: np.ndarray, log
 def reference(monkeypatch):
     """Swap every fast path for its frozen reference."""
     monkeypatch.setattr(steps, "ring_factors", ref_ring_factors)
-    monkeypatch.setattr(steps, "trusted_ring", ref_trusted_ring)
-    monkeypatch.setattr(localization, "_product_per_listener", ref_product_per_listener)
+    monkeypatch.setattr(steps, "received_rings", ref_received_rings)
     monkeypatch.setattr(metrics, "map_state_and_margin", lambda b, u=None: (ref_map_state(b, u), ref_map_margin(b)))
     monkeypatch.setattr(motion, "predict", ref_predict)
     monkeypatch.setattr(steps, "update", ref_update)
     monkeypatch.setattr(steps, "update_linear", ref_update_linear)
-    monkeypatch.setattr(sets, "combine_log_observations", ref_combine_log_observations)
+    monkeypatch.setattr(sets.SetSensor, "log_likelihood", ref_set_log_likelihood)
     monkeypatch.setattr(RingGeometry, "ring_bounds", ref_ring_bounds)
     monkeypatch.setattr(RingGeometry, "class_rank", lambda self, x, side: pytest.fail("fast path used"))
 
@@ -502,20 +537,29 @@ def test_ring_factors_and_scaled_trust_equal_the_reference(ranging):
     np.testing.assert_array_equal(steps.range_evidence(d, ranging, geometry), slow.range)
     tile = rng.dirichlet(np.ones(99), size=40).reshape(40, 9, 11)
     trust = np.concatenate([rng.uniform(0, 1, 38), [0.0, 0.999]])
-    for scale in (False, True):
-        a, b = steps.trusted_ring(fast, tile, trust, scale), ref_trusted_ring(slow, tile, trust, scale)
-        for x, y in zip(a, b):
-            np.testing.assert_allclose(x, y, rtol=1e-12, atol=0)
-    np.testing.assert_allclose(steps.trusted_ring(fast, tile, trust, True).message,
-                               steps.scaled(steps.trusted_ring(fast, tile, trust).message), rtol=1e-12, atol=0)
+    got = steps.received_rings(q, d, ranging, geometry, tile, np.arange(40), trust, source=source, keep_ranges=True)
+    ref = ref_trusted_ring(slow, tile, trust, scale=True)
+    for x, y in ((got.message, ref.message), (got.range, ref.range), (got.ranges, ref.range), (got.trust, ref.trust)):
+        np.testing.assert_allclose(x, y, rtol=1e-12, atol=0)
+    unscaled = ref_trusted_ring(slow, tile, trust)
+    np.testing.assert_allclose(got.message, steps.scaled(unscaled.message), rtol=1e-12, atol=0)
 
 
-def test_product_per_listener_is_the_product_over_senders():
+def test_received_rings_are_the_factors_mixtures_and_products_of_the_reference():
     rng = np.random.default_rng(5)
-    factors = rng.random((9, 3, 4))
+    geometry = RingGeometry(6, 7)
+    q = rng.dirichlet(np.full(42, 0.5), size=5).reshape(5, 6, 7)
+    d = rng.uniform(0, 9, 9)
+    tile = rng.dirichlet(np.ones(42), size=6).reshape(6, 6, 7)
+    trust = rng.uniform(0, 1, 9)
+    source = rng.integers(0, 5, 9)
     for listener in (np.repeat(np.arange(3), 3), np.array([0, 0, 2, 2, 2, 3, 5, 5, 5]), np.zeros(9, int)):
-        np.testing.assert_array_equal(localization._product_per_listener(factors, listener, 6),
-                                      ref_product_per_listener(factors, listener, 6))
+        fast = steps.received_rings(q, d, BoundedRanging(0.1), geometry, tile, listener, trust, source=source,
+                                    keep_ranges=True)
+        slow = ref_received_rings(q, d, BoundedRanging(0.1), geometry, tile, listener, trust, source=source,
+                                  keep_ranges=True)
+        for x, y in zip(fast, slow):
+            np.testing.assert_allclose(x, y, rtol=1e-12, atol=0)
 
 
 def test_map_state_and_margin_are_the_partition_and_tie_ranking_decoding():

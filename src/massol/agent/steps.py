@@ -28,7 +28,8 @@ from typing import NamedTuple
 import numpy as np
 
 from massol.cooperation.ranging import Ranging
-from massol.cooperation.rings import RingGeometry, ring_groups
+from massol.cooperation import _kernels
+from massol.cooperation.rings import RING_METHODS, RingGeometry, by_offsets, ring_groups, ring_offset_table
 from massol.core import motion as motion_model
 from massol.core.filter import update, update_linear
 
@@ -142,20 +143,178 @@ def ring_factors(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geometry
     """:func:`ring_evidence` and :func:`range_evidence` of the same messages,
     sharing the empty-message ring ``w_u``.
 
-    ``w_u`` and everything derived from it alone (the ratio's scale, the
-    floor, the range factor) depend on the measured range only through its
-    ring, so they are computed once per distinct ring of the batch and
-    gathered: ``message = w * ((1 - o) / w_u) + o`` (one where ``w_u`` is
-    zero) in two passes over the messages (the same value as
-    ``(1 - o) w / w_u + o`` to round-off)."""
-    w = ranging.ring_weights(q, distance, geometry, method=method, source=source)
-    w_u, inverse = _distinct_empty_rings(distance, ranging, geometry, method)  # (U, H, W), (B,)
-    o = ranging.outlier
-    on_ring = w_u > 1e-300  # no ring: the range's factor says so
-    scale = np.divide(1.0 - o, w_u, out=np.zeros_like(w_u), where=on_ring)
-    message = np.multiply(w, scale[inverse], out=w)
-    message += np.where(on_ring, o, 1.0)[inverse]
-    return RingFactors(message, _relative_to_mean(w_u, o)[inverse])
+    ``w_u`` and its mean depend on the measured range only through its
+    ring, so they are computed once per distinct ring of the batch; the
+    message factor is ``w * ((1 - o) / w_u) + o`` (one where ``w_u`` is
+    zero), the same value as ``(1 - o) w / w_u + o`` to round-off.  One pass
+    per message (:func:`massol.cooperation._kernels.message_rings`)."""
+    plan = _ring_plan(q, distance, ranging, geometry, method, source)
+    B, N = len(plan.source), geometry.n_tiles
+    message, ring_range = np.empty((B, N)), np.empty((B, N))
+    none = np.empty((0, N))
+    _kernels.message_rings(*plan.kernel_args(geometry, ranging), np.zeros((1, N)), np.zeros(B, dtype=np.int64),
+                           np.zeros(B), _kernels.FACTORS, none, none, message, ring_range, np.empty(B))
+    shape = (B, geometry.rows, geometry.cols)
+    return RingFactors(message.reshape(shape), ring_range.reshape(shape))
+
+
+class ReceivedRings(NamedTuple):
+    """:func:`received_rings`'s result: per listener ``(L, H, W)`` the
+    product of the received rings' scaled message mixtures (``message``, for
+    :func:`fuse_rings`) and of their scaled range mixtures (``range``, for
+    :func:`position_belief`); the senders' posterior trust ``(B,)``; and, when
+    asked for, each message's scaled range mixture ``(B, H, W)`` (else None)."""
+
+    message: np.ndarray
+    range: np.ndarray
+    trust: np.ndarray
+    ranges: np.ndarray | None
+
+
+def received_rings(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geometry: RingGeometry,
+                   tile_belief: np.ndarray, listener: np.ndarray, trust: np.ndarray, method: str = "auto",
+                   source: np.ndarray | None = None, keep_ranges: bool = False) -> ReceivedRings:
+    """Every received message from the broadcaster's tile distribution to its
+    listener's fused factors (eqs. 3.13, 3.14), one pass per message.
+
+    Per message: :func:`ring_factors`; then the sender-trust mixture of
+    the whole ring (a sender is honest, its message and its range following
+    the model, with probability ``t``; otherwise its ring says nothing, both
+    factors one): ``t l + 1 - t`` and ``t g + 1 - t``, each divided by its
+    peak ``t max + 1 - t`` (at most one, as :func:`fuse_rings` and
+    :func:`position_belief` take them); the posterior trust from the whole
+    ring's agreement with the listener's belief, ``e = sum_i b(i) l(i) g(i)``,
+    ``t' = t e / (t e + 1 - t)``, so ranges that keep missing what the
+    listener sees (noise beyond the model) lose their say as a liar's
+    messages do; then the product over the messages of each listener in
+    message order (one where a listener heard nothing).  All in
+    :func:`massol.cooperation._kernels.message_rings`, one pass per message.
+
+    ``q`` ``(Bq, H, W)`` broadcaster tile distributions, ``distance`` ``(B,)``
+    measured ranges (tiles), ``source`` ``(B,)`` the row of ``q`` each message
+    reads (None: one row per message); ``tile_belief`` ``(L, H, W)`` the
+    listeners' tile beliefs before this step's messages, ``listener``
+    ``(B,)`` which of them hears each message, ``trust`` ``(B,)`` its trust in
+    the sender.  ``keep_ranges`` also returns each message's scaled range
+    mixture (the online agent keeps each sender's latest)."""
+    plan = _ring_plan(q, distance, ranging, geometry, method, source)
+    B, N = len(plan.source), geometry.n_tiles
+    tile_belief = _kernels.kernel_array(tile_belief)
+    L = len(tile_belief)
+    tile_belief = tile_belief.reshape(L, N)
+    listener = _kernels.kernel_array(np.reshape(listener, -1), np.int64)
+    trust = _kernels.kernel_array(np.reshape(trust, -1))
+    if listener.shape != (B,) or trust.shape != (B,):
+        raise ValueError(f"need one listener and one trust per message: {B} messages, "
+                         f"listeners of shape {listener.shape}, trust of shape {trust.shape}")
+    if B and not (0 <= listener.min() and listener.max() < L):
+        raise ValueError(f"listeners must index the {L} tile beliefs")
+    message, ring_range = np.ones((L, N)), np.ones((L, N))
+    ranges = np.empty((B if keep_ranges else 0, N))
+    posterior = np.empty(B)
+    _kernels.message_rings(*plan.kernel_args(geometry, ranging), tile_belief, listener, trust, _kernels.TRUSTED,
+                           message, ring_range, np.empty((0, N)), ranges, posterior)
+    H, W = geometry.rows, geometry.cols
+    return ReceivedRings(message.reshape(L, H, W), ring_range.reshape(L, H, W), posterior,
+                         ranges.reshape(B, H, W) if keep_ranges else None)
+
+
+class _RingPlan(NamedTuple):
+    """What :func:`massol.cooperation._kernels.message_rings` reads, as contiguous arrays (see there)."""
+
+    q: np.ndarray
+    source: np.ndarray
+    ring: np.ndarray
+    off_start: np.ndarray
+    off_dr: np.ndarray
+    off_dc: np.ndarray
+    w_given: np.ndarray
+    given_row: np.ndarray
+    scale: np.ndarray
+    range_factor: np.ndarray
+    range_peak: np.ndarray
+
+    def kernel_args(self, geometry: RingGeometry, ranging: Ranging) -> tuple:
+        """The kernel's arguments up to ``range_peak``, in its order."""
+        return (self.q, self.source, self.ring, geometry.rows, geometry.cols, self.off_start, self.off_dr,
+                self.off_dc, self.w_given, self.given_row, self.scale, float(ranging.outlier), self.range_factor,
+                self.range_peak)
+
+
+def _ring_plan(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geometry: RingGeometry,
+               method: str, source: np.ndarray | None) -> _RingPlan:
+    """The distinct rings of a batch of messages: what their empty-message
+    rings give every message on them (:func:`_empty_rings`), their tile
+    offsets where the ring is a sum over them (bounded noise,
+    :func:`massol.cooperation.rings.by_offsets`), else the ring weights of
+    :meth:`Ranging.ring_weights` (Gaussian noise, FFT, table)."""
+    q = np.asarray(q, dtype=float)
+    if q.ndim != 3 or q.shape[1:] != (geometry.rows, geometry.cols):
+        raise ValueError(f"messages are {q.shape[1:]}, the ring geometry is {geometry.rows}x{geometry.cols}")
+    N = geometry.n_tiles
+    q = _kernels.kernel_array(q.reshape(len(q), N))
+    source = (np.arange(len(q), dtype=np.int64) if source is None
+              else _kernels.kernel_array(np.reshape(source, -1), np.int64))
+    distance = np.asarray(distance, dtype=float)
+    B = len(source)
+    if distance.shape != (B,):
+        raise ValueError(f"need one range per message: {B} messages, distances of shape {distance.shape}")
+    if method not in RING_METHODS:
+        raise ValueError(f"ring method must be one of {RING_METHODS}, got {method!r}")
+    if B and not (0 <= source.min() and source.max() < len(q)):
+        raise ValueError(f"message sources must index the {len(q)} tile distributions")
+    given_row = np.full(B, -1, dtype=np.int64)
+    w_given = np.zeros((0, N))
+    empty = _empty_rings(distance, ranging, geometry, method)
+    if ranging.noise == "bounded":
+        offsets = by_offsets(geometry, empty.lo, empty.hi, method)
+        start, dr, dc = ring_offset_table(geometry, np.where(offsets, empty.lo, 0), np.where(offsets, empty.hi, 0))
+        other = ~offsets[empty.ring]
+    else:
+        start, dr, dc = np.zeros(len(empty.scale) + 1, dtype=np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64)
+        other = np.ones(B, dtype=bool)
+    if other.any():
+        given_row[other] = np.arange(int(other.sum()))
+        w_given = ranging.ring_weights(q.reshape((len(q),) + geometry.shape), distance[other], geometry,
+                                       method=method, source=source[other]).reshape(-1, N)
+    return _RingPlan(q, source, empty.ring, start, dr, dc, _kernels.kernel_array(w_given), given_row,
+                     empty.scale, empty.range_factor, empty.range_peak)
+
+
+class _EmptyRings(NamedTuple):
+    """The distinct rings of a batch's ranges (their class intervals ``lo``,
+    ``hi`` ``(U,)`` under bounded noise, else None), which one each range's is
+    (``ring`` ``(B,)``) and per ring ``(U, N)`` what an empty message's ring
+    ``w_u`` gives a message on it: ``scale`` ``(1 - o) / w_u`` (zero off the
+    ring), ``range_factor`` and its peak ``(U,)``
+    (:func:`massol.cooperation._kernels.ring_tables`)."""
+
+    lo: np.ndarray | None
+    hi: np.ndarray | None
+    ring: np.ndarray
+    scale: np.ndarray
+    range_factor: np.ndarray
+    range_peak: np.ndarray
+
+
+def _empty_rings(distance: np.ndarray, ranging: Ranging, geometry: RingGeometry, method: str) -> _EmptyRings:
+    """:class:`_EmptyRings` of the measured ranges ``(B,)``: once per distinct ring, not per message."""
+    N = geometry.n_tiles
+    distance = np.asarray(distance, dtype=float)
+    lo = hi = None
+    if ranging.noise == "bounded":
+        # an empty message's hard ring is the share of the map's tiles on it (exact counts, any map size)
+        lo, hi, ring = ring_groups(*geometry.ring_bounds(distance, ranging.epsilon))
+        w_empty = geometry.ring_counts(lo, hi) / N
+    else:
+        ranges, ring = np.unique(distance, return_inverse=True)
+        w_empty = ranging.ring_weights(np.full((1,) + geometry.shape, 1.0 / N), ranges, geometry, method=method,
+                                       source=np.zeros(len(ranges), dtype=np.int64))
+    w_empty = _kernels.kernel_array(w_empty.reshape(len(w_empty), N))
+    scale, range_factor, range_peak = np.empty_like(w_empty), np.empty_like(w_empty), np.empty(len(w_empty))
+    _kernels.ring_tables(w_empty, w_empty.mean(axis=1), float(ranging.outlier), scale, range_factor, range_peak)
+    return _EmptyRings(lo, hi, _kernels.kernel_array(np.reshape(ring, -1), np.int64), scale, range_factor,
+                       range_peak)
 
 
 def range_evidence(distance: np.ndarray, ranging: Ranging, geometry: RingGeometry,
@@ -176,29 +335,8 @@ def range_evidence(distance: np.ndarray, ranging: Ranging, geometry: RingGeometr
 
     ``distance`` ``(B,)`` measured ranges (tiles).
     """
-    w_u, inverse = _distinct_empty_rings(distance, ranging, geometry, method)
-    return _relative_to_mean(w_u, ranging.outlier)[inverse]
-
-
-def _relative_to_mean(w_u: np.ndarray, outlier: float) -> np.ndarray:
-    """``(1 - o) w_u / mean(w_u) + o`` over each ring's tiles."""
-    mean = w_u.mean(axis=(-2, -1), keepdims=True)
-    return (1.0 - outlier) * w_u / np.where(mean > 1e-300, mean, 1.0) + outlier
-
-
-def _distinct_empty_rings(distance: np.ndarray, ranging: Ranging, geometry: RingGeometry,
-                          method: str) -> tuple[np.ndarray, np.ndarray]:
-    """The distinct rings of a uniform ``q`` among the measured ranges, ``(U, H, W)``,
-    and which of them each range's is, ``(B,)`` (``w_u = rings[inverse]``)."""
-    H, W = geometry.rows, geometry.cols
-    distance = np.asarray(distance, dtype=float)
-    if ranging.noise == "bounded":
-        # an empty message's hard ring is the share of the map's tiles on it (exact counts, any map size)
-        k_lo, k_hi, inverse = ring_groups(*geometry.ring_bounds(distance, ranging.epsilon))
-        return geometry.ring_counts(k_lo, k_hi) / (H * W), inverse
-    ranges, inverse = np.unique(distance, return_inverse=True)
-    return ranging.ring_weights(np.full((1, H, W), 1.0 / (H * W)), ranges, geometry, method=method,
-                                source=np.zeros(len(ranges), dtype=np.int64)), inverse.reshape(-1)
+    empty = _empty_rings(distance, ranging, geometry, method)
+    return empty.range_factor[empty.ring].reshape((len(empty.ring),) + geometry.shape)
 
 
 def trusted_evidence(evidence: np.ndarray, tile_belief: np.ndarray, trust: np.ndarray):
@@ -218,50 +356,6 @@ def trusted_evidence(evidence: np.ndarray, tile_belief: np.ndarray, trust: np.nd
     posterior = trust * agreement / (trust * agreement + (1.0 - trust))
     mixture = trust[:, None, None] * evidence + (1.0 - trust)[:, None, None]
     return mixture, posterior
-
-
-class TrustedRing(NamedTuple):
-    """:func:`trusted_ring`'s result: the mixtures ``(B, H, W)`` of the
-    message and range factors and the senders' posterior trust ``(B,)``."""
-
-    message: np.ndarray
-    range: np.ndarray
-    trust: np.ndarray
-
-
-def trusted_ring(factors: RingFactors, tile_belief: np.ndarray, trust: np.ndarray, scale: bool = False) -> TrustedRing:
-    """:func:`trusted_evidence` for a whole ring: a sender is honest (its
-    message and its range follow the model) with probability ``trust``;
-    otherwise its ring says nothing (both factors one).
-
-    The mixtures are ``trust * l + (1 - trust)`` and ``trust * g + (1 -
-    trust)``; the posterior trust weighs the whole ring's agreement with the
-    listener's belief, ``e = sum_i b(i) l(i) g(i)``, so ranges that keep
-    missing what the listener sees (noise beyond the model) lose their say
-    as a liar's messages do.  ``factors`` from :func:`ring_factors`,
-    ``tile_belief`` ``(B, H, W)``, ``trust`` ``(B,)``.
-
-    With ``scale`` the mixtures come divided by their peaks, as
-    :func:`fuse_rings` and :func:`position_belief` take them (:func:`scaled`
-    of each, to round-off): the peak of ``trust * l + (1 - trust)`` is
-    ``trust * max(l) + (1 - trust)``, so each mixture is one multiply-add
-    pass over the messages.
-    """
-    agreement = np.einsum("bij,bij,bij->b", tile_belief, factors.message, factors.range)
-    posterior = trust * agreement / (trust * agreement + (1.0 - trust))
-    return TrustedRing(_mixture(factors.message, trust, scale), _mixture(factors.range, trust, scale), posterior)
-
-
-def _mixture(factor: np.ndarray, trust: np.ndarray, scale: bool) -> np.ndarray:
-    """``trust * factor + (1 - trust)`` ``(B, H, W)``, divided by its peak when ``scale``."""
-    weight, rest = trust, 1.0 - trust
-    if scale:
-        peak = trust * factor.reshape(len(factor), -1).max(axis=1) + rest
-        peak = np.where(peak > 0, peak, 1.0)
-        weight, rest = weight / peak, rest / peak
-    out = factor * weight[:, None, None]
-    out += rest[:, None, None]
-    return out
 
 
 def forget_trust(trust: np.ndarray, prior: float, forgetting: float) -> np.ndarray:

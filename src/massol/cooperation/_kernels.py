@@ -1,0 +1,272 @@
+"""Compiled kernels of the message pipeline (eqs. 3.13, 3.14), one pass per message.
+
+:func:`message_rings` takes every message of a step from the broadcaster's
+tile distribution to the listener's fused factors in one go: the bounded
+ring as shifted sums over the ring's tile offsets (eq. 3.13), the ratio to
+the empty message's ring with the outlier floor, the range-alone factor,
+the sender-trust mixture scaled by its peak and the product over the
+senders of each listener (eq. 3.14's product).  The numpy path it replaces
+made some ten passes over every message's map; here each message's map is
+read once into a scratch row of ``N`` values and finished there.
+
+Imports only numpy and numba (the cooperation layer wraps it:
+:func:`massol.agent.steps.received_rings`).  float64, no fastmath: every
+value is the same sequence of IEEE operations as the numpy code it
+replaces, except the trust agreement's sum (a plain running sum instead of
+numpy's blocked one: round-off, about 1e-16 relative).  ``error_model="numpy"``:
+a division by zero gives inf or NaN, as numpy, instead of raising.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+def kernel_array(a, dtype=np.float64) -> np.ndarray:
+    """``a`` as a C-contiguous, writeable array of ``dtype``: the one array type the kernels are
+    compiled for (a read-only or strided array would make numba compile another specialisation,
+    seconds at run time)."""
+    a = np.ascontiguousarray(a, dtype=dtype)
+    return a if a.flags.writeable else a.copy()
+
+
+# how the kernel finishes each message
+FACTORS = 0  # write the message and range factors per message (ring_factors)
+TRUSTED = 1  # the trust mixtures, their products per listener and the posterior trust (received_rings)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def message_rings(q, source, ring, rows, cols, off_start, off_dr, off_dc, w_given, given_row,
+                  scale, outlier, range_factor, range_peak, tile_belief, listener, trust, mode,
+                  ring_product, range_product, message_out, range_out, posterior):
+    """Eq. 3.13's ring, its evidence and (``mode == TRUSTED``) eq. 3.14's product, per message.
+
+    Shapes (``B`` messages, ``U`` distinct rings, ``N = rows * cols`` tiles,
+    ``L`` listeners; all float64 or int64, C-contiguous):
+
+    * ``q`` ``(Bq, N)`` broadcaster tile distributions; ``source`` ``(B,)``
+      the row of ``q`` each message reads.
+    * ``ring`` ``(B,)`` the distinct ring (0..U-1) of each message's range.
+    * ``off_start`` ``(U + 1,)``, ``off_dr``, ``off_dc`` ``(n,)``: ring
+      ``u``'s tile offsets are ``off_*[off_start[u]:off_start[u + 1]]``, in
+      ``(d_row, d_col)`` order (the order a CSR ring matrix sums a tile's
+      partners in, so the sums are the same bitwise).
+    * ``given_row`` ``(B,)``: where not negative, the message's ring
+      weights are ``w_given[given_row]`` ``(G, N)`` (computed elsewhere:
+      Gaussian kernels, FFT) and the offsets are not used.
+    * per distinct ring, from the empty message's ring ``w_u`` and the
+      outlier floor ``o`` (``outlier``), as :func:`ring_tables` writes them:
+      ``scale`` ``(U, N)`` = ``(1 - o) / w_u`` (zero off the ring),
+      ``range_factor`` ``(U, N)`` the range-alone factor ``g`` and
+      ``range_peak`` ``(U,)`` its maximum.
+    * ``tile_belief`` ``(L, N)`` each listener's tile belief, ``listener``
+      ``(B,)`` whose message it is, ``trust`` ``(B,)`` the listener's trust
+      in its sender.
+
+    Per message ``b`` (ring ``u``), with ``w`` the ring weights, the message
+    factor is ``l = w * scale[u] + floor`` with ``floor = o`` on the ring
+    (``scale > 0``) and one off it (there ``l = 1``: the message adds nothing
+    to what the range says).
+
+    ``mode == FACTORS``: ``message_out[b] = l``, ``range_out[b] = g``.
+    ``mode == TRUSTED``: the agreement ``e = sum_i b(i) l(i) g(i)``, the
+    posterior trust ``t e / (t e + 1 - t)`` into ``posterior[b]``; the mixtures divided by their peaks,
+    ``(t x + 1 - t) / (t max(x) + 1 - t)`` (as ``x * (t / peak) + (1 - t) /
+    peak``; peak one where it is not positive), multiplied into
+    ``ring_product[listener[b]]`` and ``range_product[listener[b]]``
+    (``(L, N)``, which the caller fills with ones), in message order; the
+    range mixture also into ``range_out[b]`` when ``range_out`` has ``B``
+    rows.  A NaN anywhere in ``l`` makes its peak NaN (as numpy's max).
+    Nothing is returned.
+    """
+    B = source.shape[0]
+    N = rows * cols
+    acc = np.empty(N)
+    keep_range = range_out.shape[0] == B
+    for b in range(B):
+        u = ring[b]
+        g_row = given_row[b]
+        if g_row >= 0:
+            acc[:] = w_given[g_row]
+        else:
+            # eq. 3.13: w(i) = sum_j [j on the ring around i] q(j), as q shifted by each ring offset
+            _ring_sum(q[source[b]], rows, cols, off_dr[off_start[u]:off_start[u + 1]],
+                      off_dc[off_start[u]:off_start[u + 1]], acc)
+        scale_u, range_u = scale[u], range_factor[u]
+        if mode == FACTORS:
+            for i in range(N):  # l = (1 - o) w / w_u + o, one off the ring (steps.ring_evidence)
+                s_i = scale_u[i]
+                acc[i] = acc[i] * s_i + (outlier if s_i > 0.0 else 1.0)
+            message_out[b] = acc
+            range_out[b] = range_u
+            continue
+        k = listener[b]
+        # one pass: the message factor, its peak and the agreement (a running sum in index order:
+        # four interleaved partial sums were faster, but their round-off, carried through the trust
+        # posterior, moved a Gaussian-ranging sweep's JSON by 1.1e-9, past the engines' 1e-9)
+        belief_k = tile_belief[k]
+        peak_l = -np.inf
+        nan = False
+        agreement = 0.0
+        for i in range(N):
+            s_i = scale_u[i]
+            lv = acc[i] * s_i + (outlier if s_i > 0.0 else 1.0)
+            acc[i] = lv
+            if lv > peak_l:
+                peak_l = lv
+            elif lv != lv:
+                nan = True
+            agreement += belief_k[i] * lv * range_u[i]
+        if nan:
+            peak_l = np.nan
+        t = trust[b]
+        rest = 1.0 - t
+        posterior[b] = t * agreement / (t * agreement + rest)
+        p_l = t * peak_l + rest
+        if not p_l > 0:
+            p_l = 1.0
+        p_g = t * range_peak[u] + rest
+        if not p_g > 0:
+            p_g = 1.0
+        w_l, r_l = t / p_l, rest / p_l
+        w_g, r_g = t / p_g, rest / p_g
+        ring_k, range_k = ring_product[k], range_product[k]
+        # eq. 3.14: each listener's product of its scaled mixtures, in message order
+        for i in range(N):
+            ring_k[i] *= acc[i] * w_l + r_l
+        if keep_range:
+            out_b = range_out[b]
+            for i in range(N):
+                gm = range_u[i] * w_g + r_g
+                range_k[i] *= gm
+                out_b[i] = gm
+        else:
+            for i in range(N):
+                range_k[i] *= range_u[i] * w_g + r_g
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _ring_sum(q, rows, cols, off_dr, off_dc, acc):
+    """``acc[i] = sum over the offsets (in order) of q[i + offset]`` on the map, eq. 3.13's bounded ring.
+
+    ``q``, ``acc`` ``(rows * cols,)``; ``off_dr``, ``off_dc`` ``(n,)`` tile offsets."""
+    acc[:] = 0.0
+    for o in range(off_dr.shape[0]):
+        dr = off_dr[o]
+        dc = off_dc[o]
+        r_a = max(0, -dr)
+        r_b = min(rows, rows - dr)
+        c_a = max(0, -dc)
+        c_b = min(cols, cols - dc)
+        if r_b <= r_a or c_b <= c_a:
+            continue
+        n = c_b - c_a
+        for r in range(r_a, r_b):
+            dst = acc[r * cols + c_a:r * cols + c_a + n]
+            src = q[(r + dr) * cols + dc + c_a:(r + dr) * cols + dc + c_a + n]
+            for c in range(n):
+                dst[c] += src[c]
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _peak(x):
+    """``max(x)`` of a non-empty row; NaN if any value is NaN (as ``np.max``)."""
+    peak = x[0]
+    nan = peak != peak
+    for i in range(1, x.shape[0]):
+        v = x[i]
+        if v > peak:
+            peak = v
+        elif v != v:
+            nan = True
+    return np.nan if nan else peak
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def interval_ring_counts(rows, cols, sq_lo, sq_hi, out):
+    """How many tiles ``j`` of a ``rows x cols`` map satisfy ``sq_lo[u] <= |i - j|^2 <= sq_hi[u]``, per tile ``i``.
+
+    ``sq_lo``, ``sq_hi`` ``(U,)`` int64 squared distances; ``out`` ``(U, rows
+    * cols)`` float64, written (exact integers; zero where ``sq_hi[u] <
+    sq_lo[u]``).  The empty message's ring of eq. 3.13 in counts.  Row offset
+    ``dr`` admits the column offsets ``a <= |dc| <= b`` (integer square
+    roots), so the admitted offsets that keep column ``c`` on the map are an
+    interval overlap ``g[dr, c]``, and tile ``(r, c)`` sums ``g`` over the row
+    offsets that keep row ``r`` on the map, a difference of prefix sums:
+    O((2 rows - 1) x cols) per ring, no ``N``-sized kernel.
+    """
+    H, W = rows, cols
+    prefix = np.zeros((2 * H, W), dtype=np.int64)
+    for u in range(sq_lo.shape[0]):
+        lo2, hi2 = sq_lo[u], sq_hi[u]
+        for x in range(2 * H - 1):
+            dr = x - (H - 1)
+            rest_hi = hi2 - dr * dr
+            rest_lo = lo2 - dr * dr
+            for c in range(W):
+                prefix[x + 1, c] = prefix[x, c]
+            if rest_hi < 0:
+                continue
+            b = min(_isqrt(rest_hi), W - 1)  # |dc| <= b
+            a = _isqrt(rest_lo - 1) + 1 if rest_lo > 0 else 0  # |dc| >= a: a^2 >= rest_lo
+            if b < a:
+                continue
+            a1 = max(a, 1)
+            for c in range(W):
+                # dc in [a, b] and in [-b, -max(a, 1)], with 0 <= c + dc < W
+                g = max(0, min(b, W - 1 - c) - max(a, -c) + 1)
+                if b >= a1:
+                    g += max(0, min(-a1, W - 1 - c) - max(-b, -c) + 1)
+                prefix[x + 1, c] += g
+        row = out[u]
+        for r in range(H):
+            for c in range(W):
+                # tile row r: row offsets -r .. H-1-r, i.e. rows H-1-r .. 2H-2-r of g
+                row[r * W + c] = prefix[2 * H - 1 - r, c] - prefix[H - 1 - r, c]
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _isqrt(x):
+    """Integer square root (floor) of a non-negative int64, exact."""
+    s = np.int64(np.sqrt(np.float64(x)))
+    if s * s > x:
+        s -= 1
+    if (s + 1) * (s + 1) <= x:
+        s += 1
+    return s
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def ring_sums(q, source, ring, rows, cols, off_start, off_dr, off_dc, out):
+    """Eq. 3.13's bounded ring alone: ``out[b] = sum over ring ring[b]'s offsets of q[source[b]]`` shifted.
+
+    ``q`` ``(Bq, N)``, ``source``, ``ring`` ``(B,)``, the offset table as in
+    :func:`message_rings`; ``out`` ``(B, N)`` float64, written."""
+    for b in range(source.shape[0]):
+        u = ring[b]
+        _ring_sum(q[source[b]], rows, cols, off_dr[off_start[u]:off_start[u + 1]],
+                  off_dc[off_start[u]:off_start[u + 1]], out[b])
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def ring_tables(w_empty, empty_mean, outlier, scale, range_factor, range_peak):
+    """What the empty message's rings ``w_empty`` ``(U, N)`` give every message on them, one pass per ring.
+
+    With ``o = outlier`` and ``m = empty_mean[u]`` (one where it is not
+    above 1e-300): ``scale[u] = (1 - o) / w_u`` (zero where ``w_u <= 1e-300``,
+    off the ring), ``range_factor[u] = (1 - o) * w_u / m + o`` (the
+    range-alone factor) and ``range_peak[u]`` its maximum (NaN if any value
+    is NaN).  The message factor is then ``l = w * scale + floor`` with
+    ``floor = o`` where ``scale > 0`` (on the ring) and one elsewhere; the
+    same IEEE operations as the numpy expressions of
+    :func:`massol.agent.steps.range_evidence`."""
+    for u in range(w_empty.shape[0]):
+        mean = empty_mean[u]
+        if not mean > 1e-300:
+            mean = 1.0
+        wu_row, scale_row, g_row = w_empty[u], scale[u], range_factor[u]
+        for i in range(wu_row.shape[0]):
+            wu = wu_row[i]
+            scale_row[i] = (1.0 - outlier) / wu if wu > 1e-300 else 0.0
+            g_row[i] = (1.0 - outlier) * wu / mean + outlier
+        range_peak[u] = _peak(g_row)
