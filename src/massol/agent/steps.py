@@ -94,9 +94,23 @@ class SenseResult(NamedTuple):
 
 
 def sense(belief: np.ndarray, sensor, observation, on_conflict: str = "reset") -> SenseResult:
-    """Measurement update with the sensor's log-likelihood (eq. 3.6)."""
-    res = update(belief, sensor.log_likelihood(observation, belief.shape[-1]), on_conflict)
-    return SenseResult(res.posterior, res.likelihood, res.conflict)
+    """Measurement update with the sensor's log-likelihood (eq. 3.6).
+
+    A sensor whose likelihood of this observation is a table lookup hands it
+    on the linear scale (``tile_likelihood``, ``(..., H, W, 1)`` with maximum
+    one, or None): the numbers :func:`update` would form from the
+    log-likelihood, so it goes straight to :func:`update_linear`, the same
+    posterior without a logarithm and an exponential per state."""
+    tile_likelihood = getattr(sensor, "tile_likelihood", None)
+    likelihood = None if tile_likelihood is None else tile_likelihood(observation)
+    if likelihood is None:
+        res = update(belief, sensor.log_likelihood(observation, belief.shape[-1]), on_conflict)
+        return SenseResult(res.posterior, res.likelihood, res.conflict)
+    res = update_linear(belief, likelihood, on_conflict)
+    D = belief.shape[-1]
+    if D > 1:  # the likelihood over states, as update returns it (a raw message sums it over headings)
+        likelihood = np.ascontiguousarray(np.broadcast_to(likelihood, likelihood.shape[:-1] + (D,)))
+    return SenseResult(res.posterior, likelihood, res.conflict)
 
 
 def ring_evidence(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geometry: RingGeometry,

@@ -64,7 +64,12 @@ class SetSensor:
 
     def __post_init__(self):
         # C-contiguous once, so the compiled likelihood reads it in place
-        object.__setattr__(self, "log_table", np.ascontiguousarray(set_loglik_table(self.labels, self.sets, self.p)))
+        log_table = np.ascontiguousarray(set_loglik_table(self.labels, self.sets, self.p))
+        object.__setattr__(self, "log_table", log_table)
+        # eq. 4.2 on the linear scale, each observed set's map over its peak: exp(log P - max log P), the
+        # very numbers the filter's update forms from a depth-0 log-likelihood (core._kernels.log_shift)
+        peak = log_table.max(axis=(-2, -1), keepdims=True)
+        object.__setattr__(self, "table", np.exp(log_table - np.where(peak == -np.inf, 0.0, peak)))
 
     @property
     def rows(self) -> int:
@@ -108,6 +113,31 @@ class SetSensor:
         out = combine_indexed(worlds.reshape((-1, H, W, 1)), index, labels_b >= 0,
                               np.full((B, n), -np.log(self.sets)), depth, headings)
         return out.reshape(lead + (H, W, headings))
+
+    def tile_likelihood(self, observation: SetObservation) -> np.ndarray | None:
+        """``P(z | x)`` of an own-tile observation (depth 0) on the linear scale, ``(..., H, W, 1)``
+        (the same for every heading), maximum one; None at depth > 0 (the adjacent tiles' product
+        is formed in the log domain, :meth:`log_likelihood`).
+
+        The own tile's map of :attr:`table`, one gather: the likelihood
+        :func:`massol.core.filter.update` would form from :meth:`log_likelihood`,
+        without the logarithm, the shift and the exponential per state
+        (:func:`massol.agent.steps.sense` takes it to
+        :func:`massol.core.filter.update_linear`).
+        """
+        if int(observation.depth) != 0:
+            return None
+        labels = np.asarray(observation.labels)
+        if labels.shape[-1] != 1:
+            raise ValueError(f"a depth-0 set observation has 1 slot, got {labels.shape[-1]}")
+        table = self.table  # (..., M, H, W)
+        H, W = table.shape[-2:]
+        lead = np.broadcast_shapes(table.shape[:-3], labels.shape[:-1])
+        B = int(np.prod(lead, dtype=np.int64))
+        worlds = table.reshape((-1,) + table.shape[-3:])
+        table_of = np.broadcast_to(np.arange(len(worlds)).reshape(table.shape[:-3]), lead).reshape(B)
+        observed = np.maximum(np.broadcast_to(labels[..., 0], lead).reshape(B).astype(np.int64), 0)
+        return worlds[table_of, observed].reshape(lead + (H, W, 1))
 
     def reading_channel(self) -> ReadingChannel:
         """The set sensor as a channel from the seen tile to the observed set
