@@ -270,3 +270,119 @@ def ring_tables(w_empty, empty_mean, outlier, scale, range_factor, range_peak):
             scale_row[i] = (1.0 - outlier) / wu if wu > 1e-300 else 0.0
             g_row[i] = (1.0 - outlier) * wu / mean + outlier
         range_peak[u] = _peak(g_row)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def set_probabilities(belief, world, labels, out):
+    """Eq. 3.12's set probabilities ``P_m = sum_{j in S_m} b(j)`` of each belief, one pass.
+
+    ``belief`` ``(B, N, D)`` over tiles and headings (summed over headings
+    first, in order), ``world`` ``(B,)`` which row of ``labels`` ``(Wn, N)``
+    (int64 set labels) each belief's map is, ``out`` ``(B, M)`` written; a
+    label outside ``0..M-1`` belongs to no set.  Each set's mass is a running
+    sum over its tiles in index order."""
+    B, N, D = belief.shape
+    M = out.shape[1]
+    for b in range(B):
+        label = labels[world[b]]
+        probs = out[b]
+        probs[:] = 0.0
+        for j in range(N):
+            m = label[j]
+            if 0 <= m < M:
+                tile = belief[b, j, 0]
+                for d in range(1, D):
+                    tile += belief[b, j, d]
+                probs[m] += tile
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def spread_sets(set_probs, world, labels, sizes, out):
+    """Eq. 3.13's tile distribution of set messages, ``q(j) = P_m / |S_m|`` normalised, one pass.
+
+    ``set_probs`` ``(B, M)``, ``world`` ``(B,)`` which row of ``labels``
+    ``(Wn, N)`` (int64) and ``sizes`` ``(Wn, M)`` (the set sizes ``|S_m|``,
+    float) each message's map is; ``out`` ``(B, N)`` written.  An empty set's
+    probability is dropped (its tiles: none), a tile outside every set gets
+    zero; the row is divided by its total (numpy's pairwise sum, so the same
+    bits as ``q.sum(axis=-1)``) where that is positive."""
+    B, M = set_probs.shape
+    per_tile = np.empty(M)
+    for b in range(B):
+        w = world[b]
+        for m in range(M):
+            size = sizes[w, m]
+            per_tile[m] = set_probs[b, m] / size if size > 0 else 0.0
+        label = labels[w]
+        q = out[b]
+        for j in range(q.shape[0]):
+            m = label[j]
+            q[j] = per_tile[m] if 0 <= m < M else 0.0
+        total = _pairwise_sum(q, 0, q.shape[0])
+        if total > 0:
+            for j in range(q.shape[0]):
+                q[j] /= total
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _pairwise_sum(x, start, n):
+    """``x[start:start + n].sum()`` as numpy sums a contiguous row, so the same bits: blocks of at
+    most 128 summed by :func:`_block_sum`, a longer row split in two halves (the first a multiple
+    of 8) and their sums added, left + right.  The recursion runs on an explicit stack (a
+    recursive kernel does not survive numba's on-disk cache)."""
+    if n <= 128:
+        return _block_sum(x, start, n)
+    # tasks: kind 0 sums x[s:s + m] (splitting it), kind 1 adds the two sums on top of the value stack
+    task_s = np.empty(256, dtype=np.int64)
+    task_n = np.empty(256, dtype=np.int64)
+    task_k = np.empty(256, dtype=np.int64)
+    values = np.empty(128)
+    nt, nv = 1, 0
+    task_s[0], task_n[0], task_k[0] = start, n, 0
+    while nt > 0:
+        nt -= 1
+        s, m, k = task_s[nt], task_n[nt], task_k[nt]
+        if k == 1:
+            values[nv - 2] = values[nv - 2] + values[nv - 1]
+            nv -= 1
+        elif m <= 128:
+            values[nv] = _block_sum(x, s, m)
+            nv += 1
+        else:
+            m2 = m // 2
+            m2 -= m2 % 8
+            task_s[nt], task_n[nt], task_k[nt] = 0, 0, 1  # then add them
+            task_s[nt + 1], task_n[nt + 1], task_k[nt + 1] = s + m2, m - m2, 0  # the right half second
+            task_s[nt + 2], task_n[nt + 2], task_k[nt + 2] = s, m2, 0  # the left half first
+            nt += 3
+    return values[0]
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _block_sum(x, start, n):
+    """numpy's sum of at most 128 contiguous values: a plain loop under 8, else eight accumulators
+    combined pairwise, then the remainder."""
+    if n < 8:
+        res = 0.0
+        for i in range(start, start + n):
+            res += x[i]
+        return res
+    r0, r1, r2, r3 = x[start], x[start + 1], x[start + 2], x[start + 3]
+    r4, r5, r6, r7 = x[start + 4], x[start + 5], x[start + 6], x[start + 7]
+    i = 8
+    while i < n - n % 8:
+        k = start + i
+        r0 += x[k]
+        r1 += x[k + 1]
+        r2 += x[k + 2]
+        r3 += x[k + 3]
+        r4 += x[k + 4]
+        r5 += x[k + 5]
+        r6 += x[k + 6]
+        r7 += x[k + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += x[start + i]
+        i += 1
+    return res

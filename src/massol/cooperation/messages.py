@@ -23,64 +23,80 @@ from typing import Protocol, Union
 
 import numpy as np
 
+from massol.cooperation import _kernels
 
 BROADCAST_MODES = ("sets", "raw")
 
 
-def set_onehot(world: np.ndarray, sets: int) -> np.ndarray:
-    """``(..., H * W, sets)`` float membership of every tile in every set."""
-    H, W = world.shape[-2:]
-    return (world[..., None] == np.arange(sets)).astype(float).reshape(world.shape[:-2] + (H * W, sets))
+def _world_rows(labels: np.ndarray, lead: tuple[int, ...]) -> np.ndarray:
+    """``(prod(lead),)`` int64: the map (a row of ``labels`` flattened to ``(-1, H * W)``) of every
+    batch entry, the map's batch axes ``labels.shape[:-2]`` broadcast against ``lead``."""
+    maps = labels.shape[:-2]
+    full = np.broadcast_shapes(maps, lead)
+    return _kernels.kernel_array(
+        np.broadcast_to(np.arange(int(np.prod(maps, dtype=np.int64))).reshape(maps), full).reshape(-1), np.int64)
 
 
-def _matmul_batched(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``a (..., n) @ b (..., n, m) -> (..., m)`` with ``b``'s batch axes
-    broadcast against ``a``'s; when ``b`` has a singleton axis where ``a``
-    batches agents, the agents become the rows of one product per run."""
-    lead_a, lead_b = a.shape[:-1], b.shape[:-2]
-    if len(lead_a) == len(lead_b) and lead_b and lead_b[-1] == 1:
-        return a @ b[..., 0, :, :]
-    return (a[..., None, :] @ b)[..., 0, :]
+def _map_labels(world: np.ndarray) -> np.ndarray:
+    """``(n_maps, H * W)`` int64 labels, the map's batch axes flattened."""
+    world = np.asarray(world)
+    return _kernels.kernel_array(world.reshape((-1, world.shape[-2] * world.shape[-1])), np.int64)
 
 
-def set_message(belief: np.ndarray, world: np.ndarray, sets: int, onehot: np.ndarray | None = None) -> np.ndarray:
+def set_message(belief: np.ndarray, world: np.ndarray, sets: int, labels: np.ndarray | None = None) -> np.ndarray:
     """Set probabilities of a belief (eq. 3.12): ``P_m = sum_{j in S_m} b(j)``.
 
     Parameters
     ----------
     belief : (..., H, W, D)
     world : (..., H, W) int labels (broadcast against the belief's batch axes).
-    onehot : optional :func:`set_onehot` of ``world`` (computed when None).
+    labels : optional ``world`` as ``(n_maps, H * W)`` int64 (:class:`SetBroadcast` keeps it).
 
     Returns
     -------
-    (..., sets), sums to one.
+    (..., sets), sums to one.  One compiled pass
+    (:func:`massol.cooperation._kernels.set_probabilities`).
     """
-    tile = belief.sum(axis=-1)
-    onehot = set_onehot(world, sets) if onehot is None else onehot
-    return _matmul_batched(tile.reshape(tile.shape[:-2] + (-1,)), onehot)
+    belief = np.asarray(belief, dtype=float)
+    world = np.asarray(world)
+    H, W, D = belief.shape[-3:]
+    lead = np.broadcast_shapes(belief.shape[:-3], world.shape[:-2])
+    rows = _world_rows(world, lead)
+    b = _kernels.kernel_array(np.broadcast_to(belief, lead + (H, W, D))).reshape(len(rows), H * W, D)
+    out = np.empty((len(rows), sets))
+    _kernels.set_probabilities(b, rows, _map_labels(world) if labels is None else labels, out)
+    return out.reshape(lead + (sets,))
 
 
-def spread_set_message(set_probs: np.ndarray, world: np.ndarray, sets: int,
-                       onehot_t: np.ndarray | None = None, sizes: np.ndarray | None = None) -> np.ndarray:
+def spread_set_message(set_probs: np.ndarray, world: np.ndarray, sets: int, labels: np.ndarray | None = None,
+                       sizes: np.ndarray | None = None) -> np.ndarray:
     """Tile distribution ``q(j) = P_m / |S_m|`` implied by a set message (eq. 3.13).
 
     ``set_probs`` is ``(..., sets)``, ``world`` ``(..., H, W)``; returns ``(..., H, W)``.
     Empty sets carry no tiles; their probability is dropped and q renormalised.
-    ``onehot_t`` is the optional ``(..., sets, H * W)`` transpose of :func:`set_onehot`,
-    ``sizes`` the optional ``(..., sets)`` set sizes ``|S_m|`` (its sum over tiles).
+    ``labels`` is the optional ``(n_maps, H * W)`` int64 ``world``, ``sizes`` the optional
+    ``(n_maps, sets)`` set sizes ``|S_m|``.  One compiled pass
+    (:func:`massol.cooperation._kernels.spread_sets`).
     """
+    world = np.asarray(world)
     H, W = world.shape[-2:]
-    if onehot_t is None:
-        onehot_t = np.ascontiguousarray(np.swapaxes(set_onehot(world, sets), -1, -2))
+    labels = _map_labels(world) if labels is None else labels
     if sizes is None:
-        sizes = onehot_t.sum(axis=-1)  # |S_m|
-    per_tile = np.divide(set_probs, sizes, out=np.zeros(np.broadcast_shapes(set_probs.shape, sizes.shape)),
-                         where=sizes > 0)
-    q = _matmul_batched(per_tile, onehot_t)  # q(j) = P_m / |S_m| for j in S_m
-    total = q.sum(axis=-1, keepdims=True)
-    q /= np.where(total > 0, total, 1.0)  # in place: no second map-sized array per step
-    return q.reshape(q.shape[:-1] + (H, W))
+        sizes = set_sizes(labels, sets)
+    set_probs = np.asarray(set_probs, dtype=float)
+    lead = np.broadcast_shapes(set_probs.shape[:-1], world.shape[:-2])
+    rows = _world_rows(world, lead)
+    probs = _kernels.kernel_array(np.broadcast_to(set_probs, lead + (set_probs.shape[-1],))).reshape(len(rows), -1)
+    if probs.shape[-1] != sets:
+        raise ValueError(f"a set message over {sets} sets has {sets} probabilities, got {probs.shape[-1]}")
+    q = np.empty((len(rows), H * W))
+    _kernels.spread_sets(probs, rows, labels, sizes, q)
+    return q.reshape(lead + (H, W))
+
+
+def set_sizes(labels: np.ndarray, sets: int) -> np.ndarray:
+    """``(n_maps, sets)`` float: how many tiles of each map ``labels`` ``(n_maps, H * W)`` each set holds."""
+    return _kernels.kernel_array((labels[..., None] == np.arange(sets)).sum(axis=-2), float)
 
 
 def raw_message(likelihood: np.ndarray) -> np.ndarray:
@@ -141,16 +157,15 @@ class SetBroadcast:
     name: str = "sets"
 
     def __post_init__(self):
-        onehot = set_onehot(np.asarray(self.labels), self.sets)
-        object.__setattr__(self, "_onehot", onehot)
-        object.__setattr__(self, "_onehot_t", np.ascontiguousarray(np.swapaxes(onehot, -1, -2)))
-        object.__setattr__(self, "_sizes", self._onehot_t.sum(axis=-1))  # |S_m|, once per map
+        labels = _map_labels(self.labels)  # (n_maps, H * W) int64, once per map
+        object.__setattr__(self, "_labels", labels)
+        object.__setattr__(self, "_sizes", set_sizes(labels, self.sets))  # |S_m|, once per map
 
     def build(self, belief: np.ndarray, likelihood: np.ndarray | None = None) -> SetMessage:
-        return SetMessage(set_message(belief, self.labels, self.sets, self._onehot))
+        return SetMessage(set_message(belief, self.labels, self.sets, self._labels))
 
     def tile_distribution(self, message: SetMessage) -> np.ndarray:
-        return spread_set_message(message.set_probs, self.labels, self.sets, self._onehot_t, self._sizes)
+        return spread_set_message(message.set_probs, self.labels, self.sets, self._labels, self._sizes)
 
 
 @dataclass(frozen=True)
