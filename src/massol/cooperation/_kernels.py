@@ -9,11 +9,16 @@ senders of each listener (eq. 3.14's product).  The numpy path it replaces
 made some ten passes over every message's map; here each message's map is
 read once into a scratch row of ``N`` values and finished there.
 
+:func:`set_probabilities` and :func:`spread_sets` build and read set
+messages (eqs. 3.12, 3.13) in one pass per message each, in place of
+products with a one-hot ``(N, M)`` matrix of the map's sets.
+
 Imports only numpy and numba (the cooperation layer wraps it:
 :func:`massol.agent.steps.received_rings`).  float64, no fastmath: every
 value is the same sequence of IEEE operations as the numpy code it
 replaces, except the trust agreement's sum (a plain running sum instead of
-numpy's blocked one: round-off, about 1e-16 relative).  ``error_model="numpy"``:
+numpy's blocked one: round-off, about 1e-16 relative) and the set
+probabilities (a running sum per set where BLAS blocked the product).  ``error_model="numpy"``:
 a division by zero gives inf or NaN, as numpy, instead of raising.
 """
 
