@@ -28,7 +28,8 @@ from massol.agent import steps
 from massol.cooperation.messages import Message, MessageKind
 from massol.cooperation.ranging import Ranging
 from massol.cooperation.rings import RingGeometry
-from massol.core.filter import CONFLICT_POLICIES, check_belief, credible_tiles, map_state, uniform_belief
+from massol.core.filter import (CONFLICT_POLICIES, check_belief, credible_tiles, map_state, tile_marginal,
+                                uniform_belief)
 from massol.core.motion import MotionModel
 
 
@@ -205,7 +206,7 @@ class Agent:
         d = np.array([d for _, d, _ in inbox])
         senders = [s for _, _, s in inbox]
         prior = np.array([self.trust.get(s, self.trust_prior) for s in senders])
-        rings = steps.received_rings(q, d, self.ranging, self.geometry, self._belief.sum(axis=-1)[None],
+        rings = steps.received_rings(q, d, self.ranging, self.geometry, tile_marginal(self._belief)[None],
                                      np.zeros(len(q), dtype=np.int64), prior, self.ring_method, keep_ranges=True)
         for s, v in zip(senders, rings.trust):
             if s is not None:

@@ -23,6 +23,8 @@ from typing import Protocol, Union
 
 import numpy as np
 
+from massol.core.filter import tile_marginal
+
 
 BROADCAST_MODES = ("sets", "raw")
 
@@ -90,7 +92,7 @@ def raw_message(likelihood: np.ndarray) -> np.ndarray:
     ``likelihood`` ``(..., H, W, D)`` is the observation's likelihood scaled
     to maximum one (as the filter's update returns it); returns ``(..., H, W)``.
     """
-    tile = np.asarray(likelihood, dtype=float).sum(axis=-1)
+    tile = tile_marginal(likelihood)  # a new array, bitwise sum(axis=-1)
     total = tile.sum(axis=(-2, -1), keepdims=True)
     if not (np.isfinite(total).all() and (total > 0).all()):
         raise ValueError("a raw-measurement message needs a finite, non-zero likelihood")

@@ -36,16 +36,6 @@ def _out(dtype, ndim):
 REWEIGHT, EXACT, UNIFORM = 0, 1, 2
 
 
-@numba.njit(numba.void(_in(_f8, 1), _out(_f8, 2), _i8, _i8, _i8), cache=True, nogil=True)
-def _to_heading_major(x, padded, H, W, D):
-    """``x`` ``(H * W * D,)`` state-major into the interior of ``padded`` ``(D, (H + 2) * (W + 2))``."""
-    Wp = W + 2
-    for r in range(H):
-        for c in range(W):
-            for h in range(D):
-                padded[h, (r + 1) * Wp + c + 1] = x[(r * W + c) * D + h]
-
-
 @numba.njit(numba.void(_in(_f8, 4), _in(_f8, 2), _in(_f8, 2), _in(_f8, 1), _in(_i8, 2), _in(_i8, 2), _in(_i8, 2), _i8,
                       _out(_f8, 4)), cache=True, nogil=True)
 def predict_moves(belief, odometry, legal, legal_count, dr, dc, source_heading, mode, out):
@@ -70,62 +60,79 @@ def predict_moves(belief, odometry, legal, legal_count, dr, dc, source_heading, 
     The work is heading-major on grids padded by a zero border one tile
     wide: a move leaving the map reads the border, so the legal table is
     needed only for the normaliser, and each move adds one contiguous run
-    of the padded grid per heading.
+    of the padded grid per arriving heading.  Each arriving heading's run is
+    summed over the moves in move order while it is in the first-level cache
+    (the stuck states' uniform share after each move), and the flat unsigned
+    indices let the runs vectorize.
     """
     B, H, W, D = belief.shape
     M = dr.shape[0]
     S = H * W * D
     Wp = W + 2
+    P = (H + 2) * Wp  # one heading's padded grid
     lo, hi = Wp + 1, (H + 1) * Wp - 1  # the padded grid from the first tile of the map to the last
     n = hi - lo
-    scaled = np.zeros((D, (H + 2) * Wp))  # sources divided by their normaliser
-    uniform = np.zeros((D, (H + 2) * Wp))  # stuck sources (s(x) = 0), spread uniformly over their legal moves
-    acc = np.zeros((D, n))
+    scaled = np.zeros(D * P)  # sources divided by their normaliser, heading-major, zero border
+    uniform = np.zeros(D * P)  # stuck sources (s(x) = 0), spread uniformly over their legal moves
+    acc = np.empty(D * n)
     s = np.empty(S)
-    x = np.empty(S)
-    flat = belief.reshape(B, S)
-    flat_out = out.reshape(B, S)
+    w = np.empty(M)
+    flat = belief.reshape(B * S)
+    flat_out = out.reshape(B * S)
+    start = np.empty((M, D), np.int64)  # where move m's run for arriving heading h' starts in ``scaled``
+    for m in range(M):
+        for h2 in range(D):
+            start[m, h2] = source_heading[m, h2] * P + lo - (dr[m, h2] * Wp + dc[m, h2])
     for b in range(B):
         ob = b if odometry.shape[0] > 1 else 0
+        base = b * S
         any_stuck = False
+        for m in range(M):
+            w[m] = 1.0 if mode == UNIFORM else odometry[ob, m]
         if mode == REWEIGHT:
             s[:] = 0.0
             for m in range(M):
-                w = odometry[ob, m]
+                wm = odometry[ob, m]
                 for i in range(S):
-                    s[i] += w * legal[m, i]
+                    s[i] += wm * legal[m, i]
             for i in range(S):
-                if s[i] > 0.0:
-                    x[i] = flat[b, i] / s[i]
-                else:
-                    x[i] = 0.0
-                    any_stuck = True
-        else:
-            for i in range(S):
-                x[i] = flat[b, i] / legal_count[i]
-        _to_heading_major(x, scaled, H, W, D)
+                any_stuck |= not s[i] > 0.0
+        for r in range(H):
+            for c in range(W):
+                q = (r + 1) * Wp + c + 1
+                for h in range(D):
+                    i = (r * W + c) * D + h
+                    if mode == REWEIGHT:
+                        v = flat[np.uint64(base + i)] / s[i] if s[i] > 0.0 else 0.0
+                    else:
+                        v = flat[np.uint64(base + i)] / legal_count[i]
+                    scaled[np.uint64(h * P + q)] = v
         if any_stuck:
-            for i in range(S):
-                x[i] = flat[b, i] / legal_count[i] if s[i] <= 0.0 else 0.0
-            _to_heading_major(x, uniform, H, W, D)
-        acc[:, :] = 0.0
-        for m in range(M):
-            w = 1.0 if mode == UNIFORM else odometry[ob, m]
-            for h2 in range(D):
-                # a run of the padded grid (indices from a range, so no wrap-around checks)
-                shift = dr[m, h2] * Wp + dc[m, h2]
-                src = scaled[source_heading[m, h2], lo - shift:hi - shift]
-                dst = acc[h2]
-                for k in range(n):
-                    dst[k] += src[k] * w
-                if any_stuck:
-                    src = uniform[source_heading[m, h2], lo - shift:hi - shift]
+            for r in range(H):
+                for c in range(W):
+                    q = (r + 1) * Wp + c + 1
+                    for h in range(D):
+                        i = (r * W + c) * D + h
+                        v = flat[np.uint64(base + i)] / legal_count[i] if s[i] <= 0.0 else 0.0
+                        uniform[np.uint64(h * P + q)] = v
+        for h2 in range(D):
+            d0 = h2 * n
+            for m in range(M):
+                src = start[m, h2]
+                wm = w[m]
+                if m == 0:
                     for k in range(n):
-                        dst[k] += src[k]
+                        acc[np.uint64(d0 + k)] = 0.0 + scaled[np.uint64(src + k)] * wm
+                else:
+                    for k in range(n):
+                        acc[np.uint64(d0 + k)] += scaled[np.uint64(src + k)] * wm
+                if any_stuck:
+                    for k in range(n):
+                        acc[np.uint64(d0 + k)] += uniform[np.uint64(src + k)]
         for r in range(H):
             for c in range(W):
                 for h in range(D):
-                    flat_out[b, (r * W + c) * D + h] = acc[h, r * Wp + c]
+                    flat_out[np.uint64(base + (r * W + c) * D + h)] = acc[np.uint64(h * n + r * Wp + c)]
 
 
 @numba.njit(numba.void(_in(_f8, 3), _in(_f8, 2), _out(_f8, 3)), cache=True, nogil=True)
@@ -201,6 +208,108 @@ def log_shift(log_likelihood, shifted, shift):
     return 0
 
 
+@numba.njit(_i8(_in(_f8, 2), _out(_f8, 2), _out(_f8, 1)), cache=True, nogil=True)
+def log_shift_flat(log_likelihood, shifted, shift):
+    """:func:`log_shift` of a C-contiguous ``log_likelihood`` ``(B, n)``: the
+    same outputs (``shifted`` ``(B, n)``, ``shift`` ``(B,)``, bitwise: a
+    maximum does not depend on the order of the comparisons), with eight
+    running maxima in registers so both passes vectorize.  Returns 1 when a
+    value is NaN or ``+inf`` (the outputs are then incomplete), else 0."""
+    B, n = log_likelihood.shape
+    for b in range(B):
+        x = log_likelihood[b]
+        m0 = m1 = m2 = m3 = m4 = m5 = m6 = m7 = -np.inf
+        nan = 0.0  # stays 0 unless a NaN is added in (NaN != NaN)
+        k = 0
+        while k + 8 <= n:
+            v0, v1, v2, v3 = x[k], x[k + 1], x[k + 2], x[k + 3]
+            v4, v5, v6, v7 = x[k + 4], x[k + 5], x[k + 6], x[k + 7]
+            nan += (v0 - v0) + (v1 - v1) + (v2 - v2) + (v3 - v3) + (v4 - v4) + (v5 - v5) + (v6 - v6) + (v7 - v7)
+            m0 = v0 if v0 > m0 else m0
+            m1 = v1 if v1 > m1 else m1
+            m2 = v2 if v2 > m2 else m2
+            m3 = v3 if v3 > m3 else m3
+            m4 = v4 if v4 > m4 else m4
+            m5 = v5 if v5 > m5 else m5
+            m6 = v6 if v6 > m6 else m6
+            m7 = v7 if v7 > m7 else m7
+            k += 8
+        while k < n:
+            v = x[k]
+            nan += v - v
+            m0 = v if v > m0 else m0
+            k += 1
+        m0 = m1 if m1 > m0 else m0
+        m2 = m3 if m3 > m2 else m2
+        m4 = m5 if m5 > m4 else m4
+        m6 = m7 if m7 > m6 else m6
+        m0 = m2 if m2 > m0 else m0
+        m4 = m6 if m6 > m4 else m4
+        m = m4 if m4 > m0 else m0
+        # v - v is NaN for NaN and for +-inf; -inf is allowed, so only a NaN sum with no +inf
+        # maximum is ambiguous: look again (rare: a -inf in the element)
+        if nan != nan or m == np.inf:
+            if m == np.inf:
+                return 1
+            for i in range(n):
+                if x[i] != x[i]:
+                    return 1
+        if m == -np.inf:
+            m = 0.0
+        shift[b] = m
+        out = shifted[b]
+        for i in range(n):
+            out[i] = x[i] - m
+    return 0
+
+
+@numba.njit(cache=True, nogil=True, inline="always")  # typed by its callers, compiled into them
+def _bayes_one(x, y, tiles, floor, p):
+    """One batch element of :func:`bayes_linear`: ``p = x * y / total``
+    (undivided where ``total < floor`` or not finite); returns ``total``.
+    ``x``, ``p`` ``(n,)``; ``y`` ``(n,)``, or ``(n / 8,)`` with ``tiles`` (8 headings a tile)."""
+    n = x.shape[0]
+    # eight running sums (eight independent chains of additions, as numpy's
+    # pairwise sum keeps), added pairwise at the end, then the remainder
+    t0 = t1 = t2 = t3 = t4 = t5 = t6 = t7 = 0.0
+    k = 0
+    while k + 8 <= n:
+        if tiles:  # D = 8 here: one tile's headings
+            w0 = w1 = w2 = w3 = w4 = w5 = w6 = w7 = y[k // 8]
+        else:
+            w0, w1, w2, w3 = y[k], y[k + 1], y[k + 2], y[k + 3]
+            w4, w5, w6, w7 = y[k + 4], y[k + 5], y[k + 6], y[k + 7]
+        v0 = x[k] * w0
+        v1 = x[k + 1] * w1
+        v2 = x[k + 2] * w2
+        v3 = x[k + 3] * w3
+        v4 = x[k + 4] * w4
+        v5 = x[k + 5] * w5
+        v6 = x[k + 6] * w6
+        v7 = x[k + 7] * w7
+        p[k], p[k + 1], p[k + 2], p[k + 3] = v0, v1, v2, v3
+        p[k + 4], p[k + 5], p[k + 6], p[k + 7] = v4, v5, v6, v7
+        t0 += v0
+        t1 += v1
+        t2 += v2
+        t3 += v3
+        t4 += v4
+        t5 += v5
+        t6 += v6
+        t7 += v7
+        k += 8
+    t = ((t0 + t1) + (t2 + t3)) + ((t4 + t5) + (t6 + t7))
+    while k < n:
+        v = x[k] * y[k // 8 if tiles else k]
+        p[k] = v
+        t += v
+        k += 1
+    if t >= floor and t < np.inf:
+        for k in range(n):
+            p[k] /= t
+    return t
+
+
 @numba.njit(numba.void(_in(_f8, 3), _in(_f8, 3), _f8, _out(_f8, 3), _out(_f8, 1)), cache=True, nogil=True)
 def bayes_linear(belief, likelihood, floor, posterior, total):
     """The linear-scale Bayes product of eq. 3.6, in one pass per batch element.
@@ -227,45 +336,41 @@ def bayes_linear(belief, likelihood, floor, posterior, total):
         y = np.repeat(y, D).reshape(B, n)
         tiles = False
     for b in range(B):
-        # eight running sums (eight independent chains of additions, as numpy's
-        # pairwise sum keeps), added pairwise at the end, then the remainder
-        t0 = t1 = t2 = t3 = t4 = t5 = t6 = t7 = 0.0
-        k = 0
-        while k + 8 <= n:
-            if tiles:  # D = 8 here: one tile's headings
-                w0 = w1 = w2 = w3 = w4 = w5 = w6 = w7 = y[b, k // 8]
-            else:
-                w0, w1, w2, w3 = y[b, k], y[b, k + 1], y[b, k + 2], y[b, k + 3]
-                w4, w5, w6, w7 = y[b, k + 4], y[b, k + 5], y[b, k + 6], y[b, k + 7]
-            v0 = x[b, k] * w0
-            v1 = x[b, k + 1] * w1
-            v2 = x[b, k + 2] * w2
-            v3 = x[b, k + 3] * w3
-            v4 = x[b, k + 4] * w4
-            v5 = x[b, k + 5] * w5
-            v6 = x[b, k + 6] * w6
-            v7 = x[b, k + 7] * w7
-            p[b, k], p[b, k + 1], p[b, k + 2], p[b, k + 3] = v0, v1, v2, v3
-            p[b, k + 4], p[b, k + 5], p[b, k + 6], p[b, k + 7] = v4, v5, v6, v7
-            t0 += v0
-            t1 += v1
-            t2 += v2
-            t3 += v3
-            t4 += v4
-            t5 += v5
-            t6 += v6
-            t7 += v7
-            k += 8
-        t = ((t0 + t1) + (t2 + t3)) + ((t4 + t5) + (t6 + t7))
-        while k < n:
-            v = x[b, k] * y[b, k // 8 if tiles else k]
-            p[b, k] = v
-            t += v
-            k += 1
+        total[b] = _bayes_one(x[b], y[b], tiles, floor, p[b])
+
+
+@numba.njit(numba.void(_in(_f8, 3), _in(_f8, 3), _in(_f8, 3), _f8, _out(_f8, 3), _out(_f8, 1), _out(_f8, 3),
+                       _out(_f8, 1)), cache=True, nogil=True)
+def bayes_linear_pair(belief, first, second, floor, posterior, total, then, then_total):
+    """Two :func:`bayes_linear` updates back to back, the second on the
+    first's posterior, while each batch element is in cache (bitwise the
+    two calls).
+
+    ``belief`` ``(B, S, D)``; ``first``, ``second`` ``(B, S, Dl)`` (``Dl`` is
+    ``D`` or 1, both the same); writes ``posterior`` and ``total`` of the
+    first update and ``then``, ``then_total`` of the second.  An element
+    whose first total is below ``floor`` or not finite gets no second update
+    (``then_total`` NaN): the caller redoes it.
+    """
+    B, S, D = belief.shape
+    n = S * D
+    x = belief.reshape(B, n)
+    p = posterior.reshape(B, n)
+    q = then.reshape(B, n)
+    tiles = first.shape[2] == 1 and D > 1
+    y1 = first.reshape(B, S * first.shape[2])
+    y2 = second.reshape(B, S * second.shape[2])
+    if tiles and D != 8:
+        y1 = np.repeat(y1, D).reshape(B, n)
+        y2 = np.repeat(y2, D).reshape(B, n)
+        tiles = False
+    for b in range(B):
+        t = _bayes_one(x[b], y1[b], tiles, floor, p[b])
         total[b] = t
         if t >= floor and t < np.inf:
-            for k in range(n):
-                p[b, k] /= t
+            then_total[b] = _bayes_one(p[b], y2[b], tiles, floor, q[b])
+        else:
+            then_total[b] = np.nan
 
 
 @numba.njit(numba.void(_in(_f8, 2), _f8, _out(_i8, 1), _out(_i8, 1), _out(_f8, 1)), cache=True, nogil=True)
@@ -312,3 +417,24 @@ def top_two(flat, rtol, top, first_near, second):
         top[b] = k
         second[b] = run
         first_near[b] = j
+
+
+@numba.njit(numba.void(_in(_f8, 2), _out(_f8, 1)), cache=True, nogil=True)
+def heading_sum(states, out):
+    """Sum over the headings of each tile: ``states`` ``(T, D)`` float64, ``out`` ``(T,)`` written.
+
+    The additions of numpy's ``sum(axis=-1)`` in its order (bitwise equal):
+    for ``D = 8`` its pairwise tree ``((x0 + x1) + (x2 + x3)) + ((x4 + x5) +
+    (x6 + x7))``, for ``D < 8`` left to right.  ``D > 8`` is the caller's to
+    refuse (numpy's blocked order is not spelled out here).
+    """
+    T, D = states.shape
+    for i in range(T):
+        if D == 8:
+            out[i] = (((states[i, 0] + states[i, 1]) + (states[i, 2] + states[i, 3]))
+                      + ((states[i, 4] + states[i, 5]) + (states[i, 6] + states[i, 7])))
+        else:
+            t = states[i, 0]
+            for k in range(1, D):
+                t += states[i, k]
+            out[i] = t

@@ -27,7 +27,7 @@ from massol.agent import steps
 from massol.agent.agent import Agent
 from massol.agent.guidance import Heard
 from massol.cooperation.rings import ring_geometry
-from massol.core.filter import uniform_belief
+from massol.core.filter import tile_marginal, uniform_belief
 from massol.sim.flight import Flight, filter_ranging, landing_outcome, misleading_beliefs
 from massol.sim.metrics import LocalizationMetrics
 from massol.sim.scenario import Scenario
@@ -86,12 +86,13 @@ def run_batched(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str
             if len(rr):
                 # every message in one pass each: ring, evidence, trust mixture, product per listener
                 fused_rings = steps.received_rings(q.reshape((R * K,) + q.shape[2:]), distances[rr, kk, hh], ranging,
-                                                   geometry, belief.sum(axis=-1).reshape((R * K,) + q.shape[2:]),
+                                                   geometry, tile_marginal(belief).reshape((R * K,) + q.shape[2:]),
                                                    rr * K + kk, trust[rr, kk, hh], ring_method, source=rr * K + hh)
                 trust[rr, kk, hh] = fused_rings.trust
-                fused = steps.fuse_rings(belief, fused_rings.message.reshape((R, K) + q.shape[2:]), sc.on_conflict)
+                tiles = (R, K) + q.shape[2:]
+                fused, estimate = steps.fuse_rings_and_position(belief, fused_rings.message.reshape(tiles),
+                                                                fused_rings.range.reshape(tiles), sc.on_conflict)
                 belief, conflicts = fused.posterior, conflicts + int(fused.conflict.sum())
-                estimate = steps.position_belief(belief, fused_rings.range.reshape((R, K) + q.shape[2:]))
             trust = steps.forget_trust(trust, sc.trust, sc.trust_forgetting)
         s = fl.state
         metrics.add(t, estimate, s.row, s.col, s.heading, fl.draws(t).tie)
