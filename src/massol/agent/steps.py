@@ -31,7 +31,7 @@ from massol.cooperation.ranging import Ranging
 from massol.cooperation import _kernels
 from massol.cooperation.rings import RING_METHODS, RingGeometry, by_offsets, ring_groups, ring_offset_table
 from massol.core import motion as motion_model
-from massol.core.filter import update, update_linear, update_linear_then
+from massol.core.filter import predict_update, update, update_linear, update_linear_then
 
 
 def predict(belief: np.ndarray, model: motion_model.MotionModel, reported_move: np.ndarray | None = None,
@@ -96,6 +96,21 @@ class SenseResult(NamedTuple):
 def sense(belief: np.ndarray, sensor, observation, on_conflict: str = "reset") -> SenseResult:
     """Measurement update with the sensor's log-likelihood (eq. 3.6)."""
     res = update(belief, sensor.log_likelihood(observation, belief.shape[-1]), on_conflict)
+    return SenseResult(res.posterior, res.likelihood, res.conflict)
+
+
+def predict_and_sense(belief: np.ndarray, model: motion_model.MotionModel, reported_move: np.ndarray | None,
+                      odometry_accuracy: float | None, odometry_model: str, sensor, observation,
+                      on_conflict: str = "reset") -> SenseResult:
+    """:func:`predict` and then :func:`sense`, bitwise the two calls, each
+    batch element's prediction multiplied by its likelihood while it is in
+    cache (:func:`massol.core.filter.predict_update`); the predicted belief is
+    not kept.  ``reported_move`` and ``odometry_accuracy`` as in :func:`predict`."""
+    odometry = None
+    if reported_move is not None and odometry_accuracy is not None:
+        odometry = motion_model.odometry_likelihood(reported_move, model.n_moves, odometry_accuracy)
+    res = predict_update(belief, model, odometry, sensor.log_likelihood(observation, belief.shape[-1]), on_conflict,
+                         exact=odometry_model == "exact")
     return SenseResult(res.posterior, res.likelihood, res.conflict)
 
 

@@ -36,6 +36,78 @@ def _out(dtype, ndim):
 REWEIGHT, EXACT, UNIFORM = 0, 1, 2
 
 
+@numba.njit(cache=True, nogil=True, inline="always")  # typed by its callers, compiled into them
+def _predict_work(H, W, D, M, dr, dc, source_heading):
+    """The scratch arrays of :func:`_predict_one` and where each move's run starts
+    (``start`` ``(M, D)``: move ``m``'s run for arriving heading ``h'`` in the padded grids)."""
+    Wp = W + 2
+    P = (H + 2) * Wp  # one heading's padded grid
+    lo, hi = Wp + 1, (H + 1) * Wp - 1  # the padded grid from the first tile of the map to the last
+    start = np.empty((M, D), np.int64)
+    for m in range(M):
+        for h2 in range(D):
+            start[m, h2] = source_heading[m, h2] * P + lo - (dr[m, h2] * Wp + dc[m, h2])
+    # sources divided by their normaliser, heading-major with a zero border; the stuck sources
+    # (s(x) = 0) spread uniformly over their legal moves; the sums; the normaliser; the move weights
+    return (start, np.zeros(D * P), np.zeros(D * P), np.empty(D * (hi - lo)), np.empty(H * W * D), np.empty(M))
+
+
+@numba.njit(cache=True, nogil=True)  # typed by its callers
+def _predict_one(x, odometry, legal, legal_count, mode, H, W, D, start, scaled, uniform, acc, s, w, out):
+    """One batch element of :func:`predict_moves`: ``x`` ``(S,)`` to ``out`` ``(S,)``, ``odometry`` ``(M,)``."""
+    M = start.shape[0]
+    S = H * W * D
+    Wp = W + 2
+    P = (H + 2) * Wp
+    n = (H + 1) * Wp - 1 - (Wp + 1)
+    any_stuck = False
+    for m in range(M):
+        w[m] = 1.0 if mode == UNIFORM else odometry[m]
+    if mode == REWEIGHT:
+        s[:] = 0.0
+        for m in range(M):
+            wm = odometry[m]
+            for i in range(S):
+                s[i] += wm * legal[m, i]
+        for i in range(S):
+            any_stuck |= not s[i] > 0.0
+    for r in range(H):
+        for c in range(W):
+            q = (r + 1) * Wp + c + 1
+            for h in range(D):
+                i = (r * W + c) * D + h
+                if mode == REWEIGHT:
+                    v = x[i] / s[i] if s[i] > 0.0 else 0.0
+                else:
+                    v = x[i] / legal_count[i]
+                scaled[np.uint64(h * P + q)] = v
+    if any_stuck:
+        for r in range(H):
+            for c in range(W):
+                q = (r + 1) * Wp + c + 1
+                for h in range(D):
+                    i = (r * W + c) * D + h
+                    uniform[np.uint64(h * P + q)] = x[i] / legal_count[i] if s[i] <= 0.0 else 0.0
+    for h2 in range(D):
+        d0 = h2 * n
+        for m in range(M):
+            src = start[m, h2]
+            wm = w[m]
+            if m == 0:
+                for k in range(n):
+                    acc[np.uint64(d0 + k)] = 0.0 + scaled[np.uint64(src + k)] * wm
+            else:
+                for k in range(n):
+                    acc[np.uint64(d0 + k)] += scaled[np.uint64(src + k)] * wm
+            if any_stuck:
+                for k in range(n):
+                    acc[np.uint64(d0 + k)] += uniform[np.uint64(src + k)]
+    for r in range(H):
+        for c in range(W):
+            for h in range(D):
+                out[np.uint64((r * W + c) * D + h)] = acc[np.uint64(h * n + r * Wp + c)]
+
+
 @numba.njit(numba.void(_in(_f8, 4), _in(_f8, 2), _in(_f8, 2), _in(_f8, 1), _in(_i8, 2), _in(_i8, 2), _in(_i8, 2), _i8,
                       _out(_f8, 4)), cache=True, nogil=True)
 def predict_moves(belief, odometry, legal, legal_count, dr, dc, source_heading, mode, out):
@@ -68,71 +140,12 @@ def predict_moves(belief, odometry, legal, legal_count, dr, dc, source_heading, 
     B, H, W, D = belief.shape
     M = dr.shape[0]
     S = H * W * D
-    Wp = W + 2
-    P = (H + 2) * Wp  # one heading's padded grid
-    lo, hi = Wp + 1, (H + 1) * Wp - 1  # the padded grid from the first tile of the map to the last
-    n = hi - lo
-    scaled = np.zeros(D * P)  # sources divided by their normaliser, heading-major, zero border
-    uniform = np.zeros(D * P)  # stuck sources (s(x) = 0), spread uniformly over their legal moves
-    acc = np.empty(D * n)
-    s = np.empty(S)
-    w = np.empty(M)
-    flat = belief.reshape(B * S)
-    flat_out = out.reshape(B * S)
-    start = np.empty((M, D), np.int64)  # where move m's run for arriving heading h' starts in ``scaled``
-    for m in range(M):
-        for h2 in range(D):
-            start[m, h2] = source_heading[m, h2] * P + lo - (dr[m, h2] * Wp + dc[m, h2])
+    start, scaled, uniform, acc, s, w = _predict_work(H, W, D, M, dr, dc, source_heading)
+    flat = belief.reshape(B, S)
+    flat_out = out.reshape(B, S)
     for b in range(B):
-        ob = b if odometry.shape[0] > 1 else 0
-        base = b * S
-        any_stuck = False
-        for m in range(M):
-            w[m] = 1.0 if mode == UNIFORM else odometry[ob, m]
-        if mode == REWEIGHT:
-            s[:] = 0.0
-            for m in range(M):
-                wm = odometry[ob, m]
-                for i in range(S):
-                    s[i] += wm * legal[m, i]
-            for i in range(S):
-                any_stuck |= not s[i] > 0.0
-        for r in range(H):
-            for c in range(W):
-                q = (r + 1) * Wp + c + 1
-                for h in range(D):
-                    i = (r * W + c) * D + h
-                    if mode == REWEIGHT:
-                        v = flat[np.uint64(base + i)] / s[i] if s[i] > 0.0 else 0.0
-                    else:
-                        v = flat[np.uint64(base + i)] / legal_count[i]
-                    scaled[np.uint64(h * P + q)] = v
-        if any_stuck:
-            for r in range(H):
-                for c in range(W):
-                    q = (r + 1) * Wp + c + 1
-                    for h in range(D):
-                        i = (r * W + c) * D + h
-                        v = flat[np.uint64(base + i)] / legal_count[i] if s[i] <= 0.0 else 0.0
-                        uniform[np.uint64(h * P + q)] = v
-        for h2 in range(D):
-            d0 = h2 * n
-            for m in range(M):
-                src = start[m, h2]
-                wm = w[m]
-                if m == 0:
-                    for k in range(n):
-                        acc[np.uint64(d0 + k)] = 0.0 + scaled[np.uint64(src + k)] * wm
-                else:
-                    for k in range(n):
-                        acc[np.uint64(d0 + k)] += scaled[np.uint64(src + k)] * wm
-                if any_stuck:
-                    for k in range(n):
-                        acc[np.uint64(d0 + k)] += uniform[np.uint64(src + k)]
-        for r in range(H):
-            for c in range(W):
-                for h in range(D):
-                    flat_out[np.uint64(base + (r * W + c) * D + h)] = acc[np.uint64(h * n + r * Wp + c)]
+        _predict_one(flat[b], odometry[b if odometry.shape[0] > 1 else 0], legal, legal_count, mode, H, W, D,
+                     start, scaled, uniform, acc, s, w, flat_out[b])
 
 
 @numba.njit(numba.void(_in(_f8, 3), _in(_f8, 2), _out(_f8, 3)), cache=True, nogil=True)
@@ -371,6 +384,37 @@ def bayes_linear_pair(belief, first, second, floor, posterior, total, then, then
             then_total[b] = _bayes_one(p[b], y2[b], tiles, floor, q[b])
         else:
             then_total[b] = np.nan
+
+
+@numba.njit(numba.void(_in(_f8, 4), _in(_f8, 2), _in(_f8, 2), _in(_f8, 1), _in(_i8, 2), _in(_i8, 2), _in(_i8, 2), _i8,
+                       _in(_f8, 3), _f8, _out(_f8, 3), _out(_f8, 1)), cache=True, nogil=True)
+def predict_bayes(belief, odometry, legal, legal_count, dr, dc, source_heading, mode, likelihood, floor, posterior,
+                  total):
+    """:func:`predict_moves` and then :func:`bayes_linear` of the predicted
+    belief, per batch element while it is in cache (bitwise the two calls;
+    the predicted belief itself is not kept).
+
+    ``belief`` ``(B, H, W, D)``, the prediction's arguments as there (``mode``
+    REWEIGHT or UNIFORM or EXACT); ``likelihood`` ``(B, H * W, Dl)`` and
+    ``floor``, ``posterior`` ``(B, H * W, D)``, ``total`` ``(B,)`` as in
+    :func:`bayes_linear`.
+    """
+    B, H, W, D = belief.shape
+    M = dr.shape[0]
+    S = H * W * D
+    start, scaled, uniform, acc, s, w = _predict_work(H, W, D, M, dr, dc, source_heading)
+    flat = belief.reshape(B, S)
+    p = posterior.reshape(B, S)
+    tiles = likelihood.shape[2] == 1 and D > 1
+    y = likelihood.reshape(B, likelihood.shape[1] * likelihood.shape[2])
+    if tiles and D != 8:  # a tile likelihood over another number of headings: repeated first
+        y = np.repeat(y, D).reshape(B, S)
+        tiles = False
+    prior = np.empty(S)
+    for b in range(B):
+        _predict_one(flat[b], odometry[b if odometry.shape[0] > 1 else 0], legal, legal_count, mode, H, W, D,
+                     start, scaled, uniform, acc, s, w, prior)
+        total[b] = _bayes_one(prior, y[b], tiles, floor, p[b])
 
 
 @numba.njit(numba.void(_in(_f8, 2), _f8, _out(_i8, 1), _out(_i8, 1), _out(_f8, 1)), cache=True, nogil=True)

@@ -36,7 +36,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from massol.core import _kernels
+from massol.core import _kernels, motion
 from massol.errors import MassolError
 
 CONFLICT_POLICIES = ("reset", "keep", "raise")
@@ -109,6 +109,20 @@ def update(belief: np.ndarray, log_likelihood: np.ndarray, on_conflict: str = "r
     log_likelihood = np.asarray(log_likelihood, dtype=float)
     if log_likelihood.ndim < 3:
         log_likelihood = log_likelihood.reshape((1,) * (3 - log_likelihood.ndim) + log_likelihood.shape)
+    likelihood, shift = _shifted_likelihood(log_likelihood)
+    b, lik, lead, _ = _batched(belief, likelihood)
+    posterior = np.empty(b.shape)
+    total = np.empty(len(b))
+    _kernels.bayes_linear(b, lik, _LINEAR_FLOOR, posterior, total)  # the product, its total, divided
+    shift = np.broadcast_to(shift.reshape(likelihood.shape[:-3] + (1, 1, 1)), lead + (1, 1, 1)).reshape(-1)
+    return _bayes(belief, posterior, total, shift, likelihood, lambda: log_likelihood, on_conflict, lead)
+
+
+def _shifted_likelihood(log_likelihood: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``exp(log L - shift)`` (``log_likelihood``'s shape, at least 3-D) and the
+    shift ``(B,)``, each batch element's maximum (0 where all is ``-inf``)."""
+    if log_likelihood.ndim < 3:
+        log_likelihood = log_likelihood.reshape((1,) * (3 - log_likelihood.ndim) + log_likelihood.shape)
     lead = log_likelihood.shape[:-3]
     state = log_likelihood.shape[-3:]
     shift = np.empty(int(np.prod(lead)))
@@ -122,12 +136,38 @@ def update(belief: np.ndarray, log_likelihood: np.ndarray, on_conflict: str = "r
     if bad:
         raise ValueError("log-likelihood contains NaN or +inf")
     np.exp(likelihood, out=likelihood)  # max one per batch element
-    b, lik, lead, _ = _batched(belief, likelihood)
-    posterior = np.empty(b.shape)
-    total = np.empty(len(b))
-    _kernels.bayes_linear(b, lik, _LINEAR_FLOOR, posterior, total)  # the product, its total, divided
-    shift = np.broadcast_to(shift.reshape(likelihood.shape[:-3] + (1, 1, 1)), lead + (1, 1, 1)).reshape(-1)
-    return _bayes(belief, posterior, total, shift, likelihood, lambda: log_likelihood, on_conflict, lead)
+    return likelihood, shift
+
+
+def predict_update(belief: np.ndarray, model: motion.MotionModel, odometry: np.ndarray | None,
+                   log_likelihood: np.ndarray, on_conflict: str = "reset", exact: bool = False) -> UpdateResult:
+    """The prediction (eq. 3.7) and then the measurement update (eq. 3.6):
+    ``update(motion.predict(belief, model, odometry, exact), log_likelihood,
+    on_conflict)``, bitwise, with each batch element's prediction multiplied
+    by its likelihood while it is in cache
+    (:func:`massol.core._kernels.predict_bayes`); the predicted belief is not
+    kept.  Where the prediction is not one gather (see
+    :func:`massol.core.motion.gather_prediction`), the batch axes of the
+    likelihood are not the belief's, or some batch element needs the log
+    domain or the conflict policy, it is the two calls (the same results,
+    the same guards).
+    """
+    if on_conflict not in CONFLICT_POLICIES:
+        raise ValueError(f"on_conflict must be one of {CONFLICT_POLICIES}, got {on_conflict!r}")
+    gather = motion.gather_prediction(belief, model, odometry, exact)
+    log_likelihood = np.asarray(log_likelihood, dtype=float)
+    if gather is not None and log_likelihood.shape[:-3] == gather[-1] and log_likelihood.ndim >= 3 \
+            and log_likelihood.shape[-3:-1] == model.shape[:2] and log_likelihood.shape[-1] in (1, model.headings):
+        src, weights, mode, (legal, count, dr, dc, source), lead = gather
+        likelihood, shift = _shifted_likelihood(log_likelihood)
+        B, (H, W, D) = len(src), model.shape
+        posterior, total = np.empty((B, H * W, D)), np.empty(B)
+        _kernels.predict_bayes(src, weights, legal, count, dr, dc, source, mode,
+                               likelihood.reshape(B, H * W, likelihood.shape[-1]), _LINEAR_FLOOR, posterior, total)
+        if (total >= _LINEAR_FLOOR).all() and (total < np.inf).all():  # the usual case: no guard is needed
+            return UpdateResult(posterior.reshape(lead + (H, W, D)), (np.log(total) + shift).reshape(lead),
+                                np.zeros(lead, dtype=bool), likelihood)
+    return update(motion.predict(belief, model, odometry, exact), log_likelihood, on_conflict)
 
 
 def update_linear(belief: np.ndarray, likelihood: np.ndarray, on_conflict: str = "reset") -> UpdateResult:

@@ -233,6 +233,20 @@ def _apply_moves(belief: np.ndarray, model: MotionModel, odometry: np.ndarray | 
     """The moves of ``model`` applied to ``belief`` ``(..., H, W, D)`` with the
     weights of ``mode`` (see :func:`massol.core._kernels.predict_moves`);
     ``odometry`` ``(..., n_moves)`` broadcasts against the belief's batch axes."""
+    src, weights, lead = _move_inputs(belief, model, odometry)
+    out = np.empty(src.shape)
+    if model.kind == "free" and mode == _kernels.UNIFORM:
+        H, W = model.rows, model.cols
+        _kernels.predict_box(src.reshape(-1, H, W), model._gather_tables[1].reshape(H, W), out.reshape(-1, H, W))
+    else:
+        legal, count, dr, dc, source = model._gather_tables
+        _kernels.predict_moves(src, weights, legal, count, dr, dc, source, mode, out)
+    return out.reshape(lead + belief.shape[-3:])
+
+
+def _move_inputs(belief: np.ndarray, model: MotionModel, odometry: np.ndarray | None):
+    """The belief ``(B, H, W, D)`` and the move weights ``(B or 1, n_moves)`` as
+    the kernels take them, contiguous, and the broadcast batch axes ``lead``."""
     state = belief.shape[-3:]
     lead = belief.shape[:-3]
     if odometry is None:
@@ -243,14 +257,29 @@ def _apply_moves(belief: np.ndarray, model: MotionModel, odometry: np.ndarray | 
             np.broadcast_to(odometry, lead + (model.n_moves,)).reshape(-1, model.n_moves)
         weights = np.ascontiguousarray(weights)
     src = np.ascontiguousarray(np.broadcast_to(belief, lead + state)).reshape((-1,) + state)
-    out = np.empty(src.shape)
-    if model.kind == "free" and mode == _kernels.UNIFORM:
-        H, W = model.rows, model.cols
-        _kernels.predict_box(src.reshape(-1, H, W), model._gather_tables[1].reshape(H, W), out.reshape(-1, H, W))
-    else:
-        legal, count, dr, dc, source = model._gather_tables
-        _kernels.predict_moves(src, weights, legal, count, dr, dc, source, mode, out)
-    return out.reshape(lead + state)
+    return src, weights, lead
+
+
+def gather_prediction(belief: np.ndarray, model: MotionModel, odometry: np.ndarray | None = None,
+                      exact: bool = False):
+    """What :func:`predict` hands its gather kernel, for a caller that fuses
+    the prediction with the next step (:func:`massol.core.filter.predict_update`):
+    ``(belief (B, H, W, D), weights (B or 1, n_moves), mode, tables, lead)``,
+    ``tables`` the model's gather tables (``legal, count, dr, dc, source``).
+    None where the prediction is not one gather (the free random walk's box,
+    exact odometry's normalisation over states): call :func:`predict` there.
+    """
+    H, W, D = model.shape
+    belief = np.asarray(belief, dtype=float)
+    if belief.shape[-3:] != (H, W, D) or exact or (odometry is None and model.kind == "free"):
+        return None
+    if odometry is not None:
+        odometry = np.asarray(odometry, dtype=float)
+        if odometry.shape[-1] != model.n_moves:
+            return None  # predict says why
+    src, weights, lead = _move_inputs(belief, model, odometry)
+    mode = _kernels.UNIFORM if odometry is None else _kernels.REWEIGHT
+    return src, weights, mode, model._gather_tables, lead
 
 
 def dense_transition(model: MotionModel, odometry: np.ndarray | None = None) -> np.ndarray:

@@ -67,12 +67,14 @@ def run_batched(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str
     heard = None  # the messages of the previous step, for the cooperative guidance
     for t in range(T):
         moves = fl.move(t, belief, heard)
-        belief = steps.predict(belief, model, fl.odometry(moves, t), sc.odometry_accuracy, sc.odometry_model)
+        reported = fl.odometry(moves, t)
         depth, tr, tc, on_map, u = fl.seen(t)
         observation = runs.observe(tr, tc, on_map, fl.state.heading, u, depth)
         if view_counts is not None:
             observation, view_counts = steps.discount_repeats(observation, view_counts, sc.repeats)
-        sensed = steps.sense(belief, sensor, observation, sc.on_conflict)
+        # the prediction with odometry, then the sensing update (one pass per run and agent)
+        sensed = steps.predict_and_sense(belief, model, reported, sc.odometry_accuracy, sc.odometry_model, sensor,
+                                         observation, sc.on_conflict)
         belief, conflicts = sensed.posterior, conflicts + int(sensed.conflict.sum())
         estimate = belief  # what is scored: the belief and this step's range-alone factors
         if K > 1:
