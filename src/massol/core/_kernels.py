@@ -36,7 +36,7 @@ def _out(dtype, ndim):
 REWEIGHT, EXACT, UNIFORM = 0, 1, 2
 
 
-@numba.njit(cache=True, nogil=True, inline="always")  # typed by its callers, compiled into them
+@numba.njit(cache=True, nogil=True)  # typed by its callers
 def _predict_work(H, W, D, M, dr, dc, source_heading):
     """The scratch arrays of :func:`_predict_one` and where each move's run starts
     (``start`` ``(M, D)``: move ``m``'s run for arriving heading ``h'`` in the padded grids)."""
@@ -276,7 +276,7 @@ def log_shift_flat(log_likelihood, shifted, shift):
     return 0
 
 
-@numba.njit(cache=True, nogil=True, inline="always")  # typed by its callers, compiled into them
+@numba.njit(cache=True, nogil=True)  # typed by its callers
 def _bayes_one(x, y, tiles, floor, p):
     """One batch element of :func:`bayes_linear`: ``p = x * y / total``
     (undivided where ``total < floor`` or not finite); returns ``total``.
