@@ -360,11 +360,6 @@ def ref_bayes(belief: np.ndarray, likelihood: np.ndarray, shift: np.ndarray, log
     return belief_filter.UpdateResult(posterior, log_ev, conflict, likelihood)
 
 
-def ref_update_linear_then(belief, likelihood, then_likelihood, on_conflict="reset", then_on_conflict="keep"):
-    first = ref_update_linear(belief, likelihood, on_conflict)
-    return first, ref_update_linear(first.posterior, then_likelihood, then_on_conflict)
-
-
 def ref_predict_and_sense(belief, model, reported, accuracy, odometry_model, sensor, observation, on_conflict="reset"):
     # the two steps one after the other (their references swapped in below)
     return steps.sense(steps.predict(belief, model, reported, accuracy, odometry_model), sensor, observation,
@@ -380,7 +375,6 @@ def reference(monkeypatch):
     monkeypatch.setattr(motion, "predict", ref_predict)
     monkeypatch.setattr(steps, "update", ref_update)
     monkeypatch.setattr(steps, "update_linear", ref_update_linear)
-    monkeypatch.setattr(steps, "update_linear_then", ref_update_linear_then)
     monkeypatch.setattr(steps, "predict_and_sense", ref_predict_and_sense)
     monkeypatch.setattr(localization, "tile_marginal", lambda b: b.sum(axis=-1))
     monkeypatch.setattr(messages, "tile_marginal", lambda b: np.asarray(b, dtype=float).sum(axis=-1))
@@ -624,67 +618,6 @@ def test_tile_marginal_is_numpys_heading_sum_bitwise(shape):
         np.testing.assert_array_equal(fast, x.sum(axis=-1))
         assert np.array_equal(fast, x.sum(axis=-1), equal_nan=True)
 
-
-def test_log_shift_of_a_view_and_of_a_contiguous_array_are_the_same_update():
-    """The vectorized shift of a contiguous log-likelihood and the strided
-    one of a view give the same update bitwise; -inf, NaN and +inf keep their meaning."""
-    rng = np.random.default_rng(22)
-    b = rng.dirichlet(np.full(4 * 5 * 8, 0.5), size=(6,)).reshape(6, 4, 5, 8)
-    big = rng.normal(0, 3, (6, 4, 5, 16))
-    big[..., ::5] = -np.inf
-    big[2] = -np.inf  # evidence ruling out everything in one element
-    view = big[..., ::2]  # not contiguous: the strided kernel
-    assert not view.flags.c_contiguous
-    for policy in ("reset", "keep"):
-        strided = belief_filter.update(b, view, policy)
-        flat = belief_filter.update(b, np.ascontiguousarray(view), policy)
-        for a, c in zip(strided, flat):
-            assert np.array_equal(a, c)
-        _assert_update_equal(flat, ref_update(b, np.ascontiguousarray(view), policy))
-    for bad in (np.nan, np.inf):
-        for where in ((1, 0, 0, 0), (5, 3, 4, 7), (2, 1, 1, 1)):  # first, last, among -inf
-            case = np.ascontiguousarray(view)
-            case[where] = bad
-            with pytest.raises(ValueError, match="NaN or \\+inf"):
-                belief_filter.update(b, case)
-
-
-@pytest.mark.parametrize("policy", ["reset", "keep"])
-def test_two_linear_updates_in_one_pass_equal_the_two_updates(policy):
-    """update_linear_then against update_linear twice, bitwise: tile and
-    state likelihoods, broadcast factors, an underflowing first or second
-    product, a conflict and evidence that rules out everything (those go the
-    two-call way), and the bad input the single update refuses."""
-    rng = np.random.default_rng(23)
-    shape = (5, 3, 4, 6, 8)
-    b = rng.dirichlet(np.full(4 * 6 * 8, 0.5), size=(5, 3)).reshape(shape)
-    ring, rng_factor = rng.random((5, 3, 4, 6, 1)), rng.random((5, 3, 4, 6, 1))
-    under = ring.copy()
-    under[1, 2] = 1e-300  # the first product underflows in one element
-    under_then = rng_factor.copy()
-    under_then[4, 0] = 1e-300
-    clash = ring.copy()
-    clash[0, 0] = np.where(b[0, 0].sum(axis=-1, keepdims=True) > 0, 0.0, 1.0)
-    clash[3, 1] = 0.0
-    cases = [(ring, rng_factor), (rng.random(shape), rng.random(shape)), (rng.random((4, 6, 1)), rng_factor),
-             (under, rng_factor), (ring, under_then), (clash, rng_factor), (ring, clash)]
-    for first, then in cases:
-        fast = belief_filter.update_linear_then(b, first, then, policy, "keep")
-        one = belief_filter.update_linear(b, first, policy)
-        two = belief_filter.update_linear(one.posterior, then, "keep")
-        for f, s in zip(fast, (one, two)):
-            assert np.array_equal(f.posterior, s.posterior)
-            assert np.array_equal(f.log_evidence, s.log_evidence)
-            assert np.array_equal(f.conflict, s.conflict)
-    fused, position = steps.fuse_rings_and_position(b, ring[..., 0], rng_factor[..., 0], policy)
-    assert np.array_equal(fused.posterior, steps.fuse_rings(b, ring[..., 0], policy).posterior)
-    assert np.array_equal(position, steps.position_belief(fused.posterior, rng_factor[..., 0]))
-    with pytest.raises(ValueError, match="on_conflict"):
-        belief_filter.update_linear_then(b, ring, rng_factor, policy, "ignore")
-    nan = ring.copy()
-    nan[2, 2, 0, 0] = np.nan
-    with pytest.raises(ValueError, match="NaN or infinite"):
-        belief_filter.update_linear_then(b, nan, rng_factor, policy)
 
 @pytest.mark.parametrize("kind,H,W,moves", [("nonholonomic", 10, 10, "unicycle6"), ("nonholonomic", 3, 4, "dissertation8"),
                                             ("nonholonomic", 1, 1, "unicycle6"), ("free", 4, 6, "unicycle6")])

@@ -31,7 +31,7 @@ from massol.cooperation.ranging import Ranging
 from massol.cooperation import _kernels
 from massol.cooperation.rings import RING_METHODS, RingGeometry, by_offsets, ring_groups, ring_offset_table
 from massol.core import motion as motion_model
-from massol.core.filter import predict_update, update, update_linear, update_linear_then
+from massol.core.filter import predict_update, update, update_linear
 
 
 def predict(belief: np.ndarray, model: motion_model.MotionModel, reported_move: np.ndarray | None = None,
@@ -408,16 +408,3 @@ def fuse_rings(belief: np.ndarray, ring_product: np.ndarray, on_conflict: str = 
     """
     return update_linear(belief, ring_product[..., None], on_conflict)
 
-
-def fuse_rings_and_position(belief: np.ndarray, ring_product: np.ndarray, range_product: np.ndarray,
-                            on_conflict: str = "reset"):
-    """:func:`fuse_rings` and then :func:`position_belief` of its posterior
-    (bitwise the two calls), both products in one pass over each batch
-    element (:func:`massol.core.filter.update_linear_then`).
-
-    ``belief`` ``(..., H, W, D)``, ``ring_product`` and ``range_product``
-    ``(..., H, W)``.  Returns the fusion's
-    :class:`~massol.core.filter.UpdateResult` and the position belief ``(..., H, W, D)``.
-    """
-    fused, position = update_linear_then(belief, ring_product[..., None], range_product[..., None], on_conflict, "keep")
-    return fused, position.posterior

@@ -221,61 +221,6 @@ def log_shift(log_likelihood, shifted, shift):
     return 0
 
 
-@numba.njit(_i8(_in(_f8, 2), _out(_f8, 2), _out(_f8, 1)), cache=True, nogil=True)
-def log_shift_flat(log_likelihood, shifted, shift):
-    """:func:`log_shift` of a C-contiguous ``log_likelihood`` ``(B, n)``: the
-    same outputs (``shifted`` ``(B, n)``, ``shift`` ``(B,)``, bitwise: a
-    maximum does not depend on the order of the comparisons), with eight
-    running maxima in registers so both passes vectorize.  Returns 1 when a
-    value is NaN or ``+inf`` (the outputs are then incomplete), else 0."""
-    B, n = log_likelihood.shape
-    for b in range(B):
-        x = log_likelihood[b]
-        m0 = m1 = m2 = m3 = m4 = m5 = m6 = m7 = -np.inf
-        nan = 0.0  # stays 0 unless a NaN is added in (NaN != NaN)
-        k = 0
-        while k + 8 <= n:
-            v0, v1, v2, v3 = x[k], x[k + 1], x[k + 2], x[k + 3]
-            v4, v5, v6, v7 = x[k + 4], x[k + 5], x[k + 6], x[k + 7]
-            nan += (v0 - v0) + (v1 - v1) + (v2 - v2) + (v3 - v3) + (v4 - v4) + (v5 - v5) + (v6 - v6) + (v7 - v7)
-            m0 = v0 if v0 > m0 else m0
-            m1 = v1 if v1 > m1 else m1
-            m2 = v2 if v2 > m2 else m2
-            m3 = v3 if v3 > m3 else m3
-            m4 = v4 if v4 > m4 else m4
-            m5 = v5 if v5 > m5 else m5
-            m6 = v6 if v6 > m6 else m6
-            m7 = v7 if v7 > m7 else m7
-            k += 8
-        while k < n:
-            v = x[k]
-            nan += v - v
-            m0 = v if v > m0 else m0
-            k += 1
-        m0 = m1 if m1 > m0 else m0
-        m2 = m3 if m3 > m2 else m2
-        m4 = m5 if m5 > m4 else m4
-        m6 = m7 if m7 > m6 else m6
-        m0 = m2 if m2 > m0 else m0
-        m4 = m6 if m6 > m4 else m4
-        m = m4 if m4 > m0 else m0
-        # v - v is NaN for NaN and for +-inf; -inf is allowed, so only a NaN sum with no +inf
-        # maximum is ambiguous: look again (rare: a -inf in the element)
-        if nan != nan or m == np.inf:
-            if m == np.inf:
-                return 1
-            for i in range(n):
-                if x[i] != x[i]:
-                    return 1
-        if m == -np.inf:
-            m = 0.0
-        shift[b] = m
-        out = shifted[b]
-        for i in range(n):
-            out[i] = x[i] - m
-    return 0
-
-
 @numba.njit(cache=True, nogil=True)  # typed by its callers
 def _bayes_one(x, y, tiles, floor, p):
     """One batch element of :func:`bayes_linear`: ``p = x * y / total``
@@ -350,40 +295,6 @@ def bayes_linear(belief, likelihood, floor, posterior, total):
         tiles = False
     for b in range(B):
         total[b] = _bayes_one(x[b], y[b], tiles, floor, p[b])
-
-
-@numba.njit(numba.void(_in(_f8, 3), _in(_f8, 3), _in(_f8, 3), _f8, _out(_f8, 3), _out(_f8, 1), _out(_f8, 3),
-                       _out(_f8, 1)), cache=True, nogil=True)
-def bayes_linear_pair(belief, first, second, floor, posterior, total, then, then_total):
-    """Two :func:`bayes_linear` updates back to back, the second on the
-    first's posterior, while each batch element is in cache (bitwise the
-    two calls).
-
-    ``belief`` ``(B, S, D)``; ``first``, ``second`` ``(B, S, Dl)`` (``Dl`` is
-    ``D`` or 1, both the same); writes ``posterior`` and ``total`` of the
-    first update and ``then``, ``then_total`` of the second.  An element
-    whose first total is below ``floor`` or not finite gets no second update
-    (``then_total`` NaN): the caller redoes it.
-    """
-    B, S, D = belief.shape
-    n = S * D
-    x = belief.reshape(B, n)
-    p = posterior.reshape(B, n)
-    q = then.reshape(B, n)
-    tiles = first.shape[2] == 1 and D > 1
-    y1 = first.reshape(B, S * first.shape[2])
-    y2 = second.reshape(B, S * second.shape[2])
-    if tiles and D != 8:
-        y1 = np.repeat(y1, D).reshape(B, n)
-        y2 = np.repeat(y2, D).reshape(B, n)
-        tiles = False
-    for b in range(B):
-        t = _bayes_one(x[b], y1[b], tiles, floor, p[b])
-        total[b] = t
-        if t >= floor and t < np.inf:
-            then_total[b] = _bayes_one(p[b], y2[b], tiles, floor, q[b])
-        else:
-            then_total[b] = np.nan
 
 
 @numba.njit(numba.void(_in(_f8, 4), _in(_f8, 2), _in(_f8, 2), _in(_f8, 1), _in(_i8, 2), _in(_i8, 2), _in(_i8, 2), _i8,

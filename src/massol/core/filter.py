@@ -128,12 +128,7 @@ def _shifted_likelihood(log_likelihood: np.ndarray) -> tuple[np.ndarray, np.ndar
     shift = np.empty(int(np.prod(lead)))
     likelihood = np.empty(lead + state)
     # one pass per batch element: the maximum of log L, and log L minus it
-    if log_likelihood.flags.c_contiguous:  # a sensor's fresh array: both passes vectorized
-        bad = _kernels.log_shift_flat(log_likelihood.reshape(len(shift), -1), likelihood.reshape(len(shift), -1),
-                                      shift)
-    else:  # a view (a slice, a broadcast) read where it lies
-        bad = _kernels.log_shift(log_likelihood.reshape((-1,) + state), likelihood.reshape((-1,) + state), shift)
-    if bad:
+    if _kernels.log_shift(log_likelihood.reshape((-1,) + state), likelihood.reshape((-1,) + state), shift):
         raise ValueError("log-likelihood contains NaN or +inf")
     np.exp(likelihood, out=likelihood)  # max one per batch element
     return likelihood, shift
@@ -196,37 +191,6 @@ def update_linear(belief: np.ndarray, likelihood: np.ndarray, on_conflict: str =
     total = np.empty(len(b))
     _kernels.bayes_linear(b, lik, _LINEAR_FLOOR, posterior, total)
     return _bayes(belief, posterior, total, np.zeros(len(b)), likelihood, log_likelihood, on_conflict, lead)
-
-
-def update_linear_then(belief: np.ndarray, likelihood: np.ndarray, then_likelihood: np.ndarray,
-                       on_conflict: str = "reset", then_on_conflict: str = "keep") -> tuple[UpdateResult, UpdateResult]:
-    """:func:`update_linear` twice, the second on the first's posterior:
-    ``(first, update_linear(first.posterior, then_likelihood, then_on_conflict))``,
-    bitwise, with both products made while each batch element is in cache
-    (:func:`massol.core._kernels.bayes_linear_pair`).  ``likelihood`` and
-    ``then_likelihood`` broadcast to the same shape.  Where any batch element
-    would need the log domain or a conflict policy, the two updates are
-    made one after the other (the same results, the same guards).
-    """
-    for policy in (on_conflict, then_on_conflict):
-        if policy not in CONFLICT_POLICIES:
-            raise ValueError(f"on_conflict must be one of {CONFLICT_POLICIES}, got {policy!r}")
-    belief = np.asarray(belief, dtype=float)
-    likelihood = np.asarray(likelihood, dtype=float)
-    then_likelihood = np.asarray(then_likelihood, dtype=float)
-    b, lik, lead, ll_shape = _batched(belief, likelihood)
-    _, then_lik, then_lead, then_shape = _batched(belief, then_likelihood)
-    if then_shape == ll_shape and then_lead == lead:
-        posterior, then = np.empty(b.shape), np.empty(b.shape)
-        total, then_total = np.empty(len(b)), np.empty(len(b))
-        _kernels.bayes_linear_pair(b, lik, then_lik, _LINEAR_FLOOR, posterior, total, then, then_total)
-        both = np.concatenate([total, then_total])
-        if (both >= _LINEAR_FLOOR).all() and (both < np.inf).all():  # the usual case: no guard is needed
-            shape, no = lead + belief.shape[-3:], np.zeros(lead, dtype=bool)
-            return (UpdateResult(posterior.reshape(shape), np.log(total).reshape(lead), no, likelihood),
-                    UpdateResult(then.reshape(shape), np.log(then_total).reshape(lead), no.copy(), then_likelihood))
-    first = update_linear(belief, likelihood, on_conflict)
-    return first, update_linear(first.posterior, then_likelihood, then_on_conflict)
 
 
 def _batched(belief: np.ndarray, likelihood: np.ndarray):

@@ -91,10 +91,9 @@ def run_batched(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str
                                                    geometry, tile_marginal(belief).reshape((R * K,) + q.shape[2:]),
                                                    rr * K + kk, trust[rr, kk, hh], ring_method, source=rr * K + hh)
                 trust[rr, kk, hh] = fused_rings.trust
-                tiles = (R, K) + q.shape[2:]
-                fused, estimate = steps.fuse_rings_and_position(belief, fused_rings.message.reshape(tiles),
-                                                                fused_rings.range.reshape(tiles), sc.on_conflict)
+                fused = steps.fuse_rings(belief, fused_rings.message.reshape((R, K) + q.shape[2:]), sc.on_conflict)
                 belief, conflicts = fused.posterior, conflicts + int(fused.conflict.sum())
+                estimate = steps.position_belief(belief, fused_rings.range.reshape((R, K) + q.shape[2:]))
             trust = steps.forget_trust(trust, sc.trust, sc.trust_forgetting)
         s = fl.state
         metrics.add(t, estimate, s.row, s.col, s.heading, fl.draws(t).tie)
