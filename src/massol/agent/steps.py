@@ -31,7 +31,7 @@ from massol.cooperation.ranging import Ranging
 from massol.cooperation import _kernels
 from massol.cooperation.rings import RING_METHODS, RingGeometry, by_offsets, ring_groups, ring_offset_table
 from massol.core import motion as motion_model
-from massol.core.filter import update, update_linear
+from massol.core.filter import predict_update, update, update_linear
 
 
 def predict(belief: np.ndarray, model: motion_model.MotionModel, reported_move: np.ndarray | None = None,
@@ -101,16 +101,47 @@ def sense(belief: np.ndarray, sensor, observation, on_conflict: str = "reset") -
     one, or None): the numbers :func:`update` would form from the
     log-likelihood, so it goes straight to :func:`update_linear`, the same
     posterior without a logarithm and an exponential per state."""
-    tile_likelihood = getattr(sensor, "tile_likelihood", None)
-    likelihood = None if tile_likelihood is None else tile_likelihood(observation)
+    likelihood = _linear_likelihood(sensor, observation)
     if likelihood is None:
         res = update(belief, sensor.log_likelihood(observation, belief.shape[-1]), on_conflict)
         return SenseResult(res.posterior, res.likelihood, res.conflict)
+    return _sense_linear(belief, likelihood, on_conflict)
+
+
+def _linear_likelihood(sensor, observation) -> np.ndarray | None:
+    """The sensor's likelihood of ``observation`` on the linear scale where it
+    is a table lookup (``(..., H, W, 1)``, maximum one), else None."""
+    tile_likelihood = getattr(sensor, "tile_likelihood", None)
+    return None if tile_likelihood is None else tile_likelihood(observation)
+
+
+def _sense_linear(belief: np.ndarray, likelihood: np.ndarray, on_conflict: str) -> SenseResult:
     res = update_linear(belief, likelihood, on_conflict)
     D = belief.shape[-1]
     if D > 1:  # the likelihood over states, as update returns it (a raw message sums it over headings)
         likelihood = np.ascontiguousarray(np.broadcast_to(likelihood, likelihood.shape[:-1] + (D,)))
     return SenseResult(res.posterior, likelihood, res.conflict)
+
+
+def predict_and_sense(belief: np.ndarray, model: motion_model.MotionModel, reported_move: np.ndarray | None,
+                      odometry_accuracy: float | None, odometry_model: str, sensor, observation,
+                      on_conflict: str = "reset") -> SenseResult:
+    """:func:`predict` and then :func:`sense`, bitwise the two calls, each
+    batch element's prediction multiplied by its likelihood while it is in
+    cache (:func:`massol.core.filter.predict_update`); the predicted belief is
+    not kept.  A sensor whose likelihood is a table lookup (the set sensor
+    at depth 0) takes :func:`predict` and the linear update of :func:`sense`
+    instead.  ``reported_move`` and ``odometry_accuracy`` as in :func:`predict`."""
+    linear = _linear_likelihood(sensor, observation)
+    if linear is not None:  # a table lookup: the prediction, then the linear update (no log, no exp per state)
+        return _sense_linear(predict(belief, model, reported_move, odometry_accuracy, odometry_model), linear,
+                             on_conflict)
+    odometry = None
+    if reported_move is not None and odometry_accuracy is not None:
+        odometry = motion_model.odometry_likelihood(reported_move, model.n_moves, odometry_accuracy)
+    res = predict_update(belief, model, odometry, sensor.log_likelihood(observation, belief.shape[-1]), on_conflict,
+                         exact=odometry_model == "exact")
+    return SenseResult(res.posterior, res.likelihood, res.conflict)
 
 
 def ring_evidence(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geometry: RingGeometry,
@@ -406,3 +437,4 @@ def fuse_rings(belief: np.ndarray, ring_product: np.ndarray, on_conflict: str = 
     Returns the filter's :class:`~massol.core.filter.UpdateResult`.
     """
     return update_linear(belief, ring_product[..., None], on_conflict)
+

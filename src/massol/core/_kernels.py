@@ -36,14 +36,76 @@ def _out(dtype, ndim):
 REWEIGHT, EXACT, UNIFORM = 0, 1, 2
 
 
-@numba.njit(numba.void(_in(_f8, 1), _out(_f8, 2), _i8, _i8, _i8), cache=True, nogil=True)
-def _to_heading_major(x, padded, H, W, D):
-    """``x`` ``(H * W * D,)`` state-major into the interior of ``padded`` ``(D, (H + 2) * (W + 2))``."""
+@numba.njit(cache=True, nogil=True)  # typed by its callers
+def _predict_work(H, W, D, M, dr, dc, source_heading):
+    """The scratch arrays of :func:`_predict_one` and where each move's run starts
+    (``start`` ``(M, D)``: move ``m``'s run for arriving heading ``h'`` in the padded grids)."""
     Wp = W + 2
+    P = (H + 2) * Wp  # one heading's padded grid
+    lo, hi = Wp + 1, (H + 1) * Wp - 1  # the padded grid from the first tile of the map to the last
+    start = np.empty((M, D), np.int64)
+    for m in range(M):
+        for h2 in range(D):
+            start[m, h2] = source_heading[m, h2] * P + lo - (dr[m, h2] * Wp + dc[m, h2])
+    # sources divided by their normaliser, heading-major with a zero border; the stuck sources
+    # (s(x) = 0) spread uniformly over their legal moves; the sums; the normaliser; the move weights
+    return (start, np.zeros(D * P), np.zeros(D * P), np.empty(D * (hi - lo)), np.empty(H * W * D), np.empty(M))
+
+
+@numba.njit(cache=True, nogil=True)  # typed by its callers
+def _predict_one(x, odometry, legal, legal_count, mode, H, W, D, start, scaled, uniform, acc, s, w, out):
+    """One batch element of :func:`predict_moves`: ``x`` ``(S,)`` to ``out`` ``(S,)``, ``odometry`` ``(M,)``."""
+    M = start.shape[0]
+    S = H * W * D
+    Wp = W + 2
+    P = (H + 2) * Wp
+    n = (H + 1) * Wp - 1 - (Wp + 1)
+    any_stuck = False
+    for m in range(M):
+        w[m] = 1.0 if mode == UNIFORM else odometry[m]
+    if mode == REWEIGHT:
+        s[:] = 0.0
+        for m in range(M):
+            wm = odometry[m]
+            for i in range(S):
+                s[i] += wm * legal[m, i]
+        for i in range(S):
+            any_stuck |= not s[i] > 0.0
+    for r in range(H):
+        for c in range(W):
+            q = (r + 1) * Wp + c + 1
+            for h in range(D):
+                i = (r * W + c) * D + h
+                if mode == REWEIGHT:
+                    v = x[i] / s[i] if s[i] > 0.0 else 0.0
+                else:
+                    v = x[i] / legal_count[i]
+                scaled[np.uint64(h * P + q)] = v
+    if any_stuck:
+        for r in range(H):
+            for c in range(W):
+                q = (r + 1) * Wp + c + 1
+                for h in range(D):
+                    i = (r * W + c) * D + h
+                    uniform[np.uint64(h * P + q)] = x[i] / legal_count[i] if s[i] <= 0.0 else 0.0
+    for h2 in range(D):
+        d0 = h2 * n
+        for m in range(M):
+            src = start[m, h2]
+            wm = w[m]
+            if m == 0:
+                for k in range(n):
+                    acc[np.uint64(d0 + k)] = 0.0 + scaled[np.uint64(src + k)] * wm
+            else:
+                for k in range(n):
+                    acc[np.uint64(d0 + k)] += scaled[np.uint64(src + k)] * wm
+            if any_stuck:
+                for k in range(n):
+                    acc[np.uint64(d0 + k)] += uniform[np.uint64(src + k)]
     for r in range(H):
         for c in range(W):
             for h in range(D):
-                padded[h, (r + 1) * Wp + c + 1] = x[(r * W + c) * D + h]
+                out[np.uint64((r * W + c) * D + h)] = acc[np.uint64(h * n + r * Wp + c)]
 
 
 @numba.njit(numba.void(_in(_f8, 4), _in(_f8, 2), _in(_f8, 2), _in(_f8, 1), _in(_i8, 2), _in(_i8, 2), _in(_i8, 2), _i8,
@@ -70,62 +132,20 @@ def predict_moves(belief, odometry, legal, legal_count, dr, dc, source_heading, 
     The work is heading-major on grids padded by a zero border one tile
     wide: a move leaving the map reads the border, so the legal table is
     needed only for the normaliser, and each move adds one contiguous run
-    of the padded grid per heading.
+    of the padded grid per arriving heading.  Each arriving heading's run is
+    summed over the moves in move order while it is in the first-level cache
+    (the stuck states' uniform share after each move), and the flat unsigned
+    indices let the runs vectorize.
     """
     B, H, W, D = belief.shape
     M = dr.shape[0]
     S = H * W * D
-    Wp = W + 2
-    lo, hi = Wp + 1, (H + 1) * Wp - 1  # the padded grid from the first tile of the map to the last
-    n = hi - lo
-    scaled = np.zeros((D, (H + 2) * Wp))  # sources divided by their normaliser
-    uniform = np.zeros((D, (H + 2) * Wp))  # stuck sources (s(x) = 0), spread uniformly over their legal moves
-    acc = np.zeros((D, n))
-    s = np.empty(S)
-    x = np.empty(S)
+    start, scaled, uniform, acc, s, w = _predict_work(H, W, D, M, dr, dc, source_heading)
     flat = belief.reshape(B, S)
     flat_out = out.reshape(B, S)
     for b in range(B):
-        ob = b if odometry.shape[0] > 1 else 0
-        any_stuck = False
-        if mode == REWEIGHT:
-            s[:] = 0.0
-            for m in range(M):
-                w = odometry[ob, m]
-                for i in range(S):
-                    s[i] += w * legal[m, i]
-            for i in range(S):
-                if s[i] > 0.0:
-                    x[i] = flat[b, i] / s[i]
-                else:
-                    x[i] = 0.0
-                    any_stuck = True
-        else:
-            for i in range(S):
-                x[i] = flat[b, i] / legal_count[i]
-        _to_heading_major(x, scaled, H, W, D)
-        if any_stuck:
-            for i in range(S):
-                x[i] = flat[b, i] / legal_count[i] if s[i] <= 0.0 else 0.0
-            _to_heading_major(x, uniform, H, W, D)
-        acc[:, :] = 0.0
-        for m in range(M):
-            w = 1.0 if mode == UNIFORM else odometry[ob, m]
-            for h2 in range(D):
-                # a run of the padded grid (indices from a range, so no wrap-around checks)
-                shift = dr[m, h2] * Wp + dc[m, h2]
-                src = scaled[source_heading[m, h2], lo - shift:hi - shift]
-                dst = acc[h2]
-                for k in range(n):
-                    dst[k] += src[k] * w
-                if any_stuck:
-                    src = uniform[source_heading[m, h2], lo - shift:hi - shift]
-                    for k in range(n):
-                        dst[k] += src[k]
-        for r in range(H):
-            for c in range(W):
-                for h in range(D):
-                    flat_out[b, (r * W + c) * D + h] = acc[h, r * Wp + c]
+        _predict_one(flat[b], odometry[b if odometry.shape[0] > 1 else 0], legal, legal_count, mode, H, W, D,
+                     start, scaled, uniform, acc, s, w, flat_out[b])
 
 
 @numba.njit(numba.void(_in(_f8, 3), _in(_f8, 2), _out(_f8, 3)), cache=True, nogil=True)
@@ -201,6 +221,53 @@ def log_shift(log_likelihood, shifted, shift):
     return 0
 
 
+@numba.njit(cache=True, nogil=True)  # typed by its callers
+def _bayes_one(x, y, tiles, floor, p):
+    """One batch element of :func:`bayes_linear`: ``p = x * y / total``
+    (undivided where ``total < floor`` or not finite); returns ``total``.
+    ``x``, ``p`` ``(n,)``; ``y`` ``(n,)``, or ``(n / 8,)`` with ``tiles`` (8 headings a tile)."""
+    n = x.shape[0]
+    # eight running sums (eight independent chains of additions, as numpy's
+    # pairwise sum keeps), added pairwise at the end, then the remainder
+    t0 = t1 = t2 = t3 = t4 = t5 = t6 = t7 = 0.0
+    k = 0
+    while k + 8 <= n:
+        if tiles:  # D = 8 here: one tile's headings
+            w0 = w1 = w2 = w3 = w4 = w5 = w6 = w7 = y[k // 8]
+        else:
+            w0, w1, w2, w3 = y[k], y[k + 1], y[k + 2], y[k + 3]
+            w4, w5, w6, w7 = y[k + 4], y[k + 5], y[k + 6], y[k + 7]
+        v0 = x[k] * w0
+        v1 = x[k + 1] * w1
+        v2 = x[k + 2] * w2
+        v3 = x[k + 3] * w3
+        v4 = x[k + 4] * w4
+        v5 = x[k + 5] * w5
+        v6 = x[k + 6] * w6
+        v7 = x[k + 7] * w7
+        p[k], p[k + 1], p[k + 2], p[k + 3] = v0, v1, v2, v3
+        p[k + 4], p[k + 5], p[k + 6], p[k + 7] = v4, v5, v6, v7
+        t0 += v0
+        t1 += v1
+        t2 += v2
+        t3 += v3
+        t4 += v4
+        t5 += v5
+        t6 += v6
+        t7 += v7
+        k += 8
+    t = ((t0 + t1) + (t2 + t3)) + ((t4 + t5) + (t6 + t7))
+    while k < n:
+        v = x[k] * y[k // 8 if tiles else k]
+        p[k] = v
+        t += v
+        k += 1
+    if t >= floor and t < np.inf:
+        for k in range(n):
+            p[k] /= t
+    return t
+
+
 @numba.njit(numba.void(_in(_f8, 3), _in(_f8, 3), _f8, _out(_f8, 3), _out(_f8, 1)), cache=True, nogil=True)
 def bayes_linear(belief, likelihood, floor, posterior, total):
     """The linear-scale Bayes product of eq. 3.6, in one pass per batch element.
@@ -227,45 +294,38 @@ def bayes_linear(belief, likelihood, floor, posterior, total):
         y = np.repeat(y, D).reshape(B, n)
         tiles = False
     for b in range(B):
-        # eight running sums (eight independent chains of additions, as numpy's
-        # pairwise sum keeps), added pairwise at the end, then the remainder
-        t0 = t1 = t2 = t3 = t4 = t5 = t6 = t7 = 0.0
-        k = 0
-        while k + 8 <= n:
-            if tiles:  # D = 8 here: one tile's headings
-                w0 = w1 = w2 = w3 = w4 = w5 = w6 = w7 = y[b, k // 8]
-            else:
-                w0, w1, w2, w3 = y[b, k], y[b, k + 1], y[b, k + 2], y[b, k + 3]
-                w4, w5, w6, w7 = y[b, k + 4], y[b, k + 5], y[b, k + 6], y[b, k + 7]
-            v0 = x[b, k] * w0
-            v1 = x[b, k + 1] * w1
-            v2 = x[b, k + 2] * w2
-            v3 = x[b, k + 3] * w3
-            v4 = x[b, k + 4] * w4
-            v5 = x[b, k + 5] * w5
-            v6 = x[b, k + 6] * w6
-            v7 = x[b, k + 7] * w7
-            p[b, k], p[b, k + 1], p[b, k + 2], p[b, k + 3] = v0, v1, v2, v3
-            p[b, k + 4], p[b, k + 5], p[b, k + 6], p[b, k + 7] = v4, v5, v6, v7
-            t0 += v0
-            t1 += v1
-            t2 += v2
-            t3 += v3
-            t4 += v4
-            t5 += v5
-            t6 += v6
-            t7 += v7
-            k += 8
-        t = ((t0 + t1) + (t2 + t3)) + ((t4 + t5) + (t6 + t7))
-        while k < n:
-            v = x[b, k] * y[b, k // 8 if tiles else k]
-            p[b, k] = v
-            t += v
-            k += 1
-        total[b] = t
-        if t >= floor and t < np.inf:
-            for k in range(n):
-                p[b, k] /= t
+        total[b] = _bayes_one(x[b], y[b], tiles, floor, p[b])
+
+
+@numba.njit(numba.void(_in(_f8, 4), _in(_f8, 2), _in(_f8, 2), _in(_f8, 1), _in(_i8, 2), _in(_i8, 2), _in(_i8, 2), _i8,
+                       _in(_f8, 3), _f8, _out(_f8, 3), _out(_f8, 1)), cache=True, nogil=True)
+def predict_bayes(belief, odometry, legal, legal_count, dr, dc, source_heading, mode, likelihood, floor, posterior,
+                  total):
+    """:func:`predict_moves` and then :func:`bayes_linear` of the predicted
+    belief, per batch element while it is in cache (bitwise the two calls;
+    the predicted belief itself is not kept).
+
+    ``belief`` ``(B, H, W, D)``, the prediction's arguments as there (``mode``
+    REWEIGHT or UNIFORM or EXACT); ``likelihood`` ``(B, H * W, Dl)`` and
+    ``floor``, ``posterior`` ``(B, H * W, D)``, ``total`` ``(B,)`` as in
+    :func:`bayes_linear`.
+    """
+    B, H, W, D = belief.shape
+    M = dr.shape[0]
+    S = H * W * D
+    start, scaled, uniform, acc, s, w = _predict_work(H, W, D, M, dr, dc, source_heading)
+    flat = belief.reshape(B, S)
+    p = posterior.reshape(B, S)
+    tiles = likelihood.shape[2] == 1 and D > 1
+    y = likelihood.reshape(B, likelihood.shape[1] * likelihood.shape[2])
+    if tiles and D != 8:  # a tile likelihood over another number of headings: repeated first
+        y = np.repeat(y, D).reshape(B, S)
+        tiles = False
+    prior = np.empty(S)
+    for b in range(B):
+        _predict_one(flat[b], odometry[b if odometry.shape[0] > 1 else 0], legal, legal_count, mode, H, W, D,
+                     start, scaled, uniform, acc, s, w, prior)
+        total[b] = _bayes_one(prior, y[b], tiles, floor, p[b])
 
 
 @numba.njit(numba.void(_in(_f8, 2), _f8, _out(_i8, 1), _out(_i8, 1), _out(_f8, 1)), cache=True, nogil=True)
@@ -312,3 +372,24 @@ def top_two(flat, rtol, top, first_near, second):
         top[b] = k
         second[b] = run
         first_near[b] = j
+
+
+@numba.njit(numba.void(_in(_f8, 2), _out(_f8, 1)), cache=True, nogil=True)
+def heading_sum(states, out):
+    """Sum over the headings of each tile: ``states`` ``(T, D)`` float64, ``out`` ``(T,)`` written.
+
+    The additions of numpy's ``sum(axis=-1)`` in its order (bitwise equal):
+    for ``D = 8`` its pairwise tree ``((x0 + x1) + (x2 + x3)) + ((x4 + x5) +
+    (x6 + x7))``, for ``D < 8`` left to right.  ``D > 8`` is the caller's to
+    refuse (numpy's blocked order is not spelled out here).
+    """
+    T, D = states.shape
+    for i in range(T):
+        if D == 8:
+            out[i] = (((states[i, 0] + states[i, 1]) + (states[i, 2] + states[i, 3]))
+                      + ((states[i, 4] + states[i, 5]) + (states[i, 6] + states[i, 7])))
+        else:
+            t = states[i, 0]
+            for k in range(1, D):
+                t += states[i, k]
+            out[i] = t

@@ -27,7 +27,7 @@ from massol.agent import steps
 from massol.agent.agent import Agent
 from massol.agent.guidance import Heard
 from massol.cooperation.rings import ring_geometry
-from massol.core.filter import uniform_belief
+from massol.core.filter import tile_marginal, uniform_belief
 from massol.sim.flight import Flight, filter_ranging, landing_outcome, misleading_beliefs
 from massol.sim.metrics import LocalizationMetrics
 from massol.sim.scenario import Scenario
@@ -67,12 +67,14 @@ def run_batched(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str
     heard = None  # the messages of the previous step, for the cooperative guidance
     for t in range(T):
         moves = fl.move(t, belief, heard)
-        belief = steps.predict(belief, model, fl.odometry(moves, t), sc.odometry_accuracy, sc.odometry_model)
+        reported = fl.odometry(moves, t)
         depth, tr, tc, on_map, u = fl.seen(t)
         observation = runs.observe(tr, tc, on_map, fl.state.heading, u, depth)
         if view_counts is not None:
             observation, view_counts = steps.discount_repeats(observation, view_counts, sc.repeats)
-        sensed = steps.sense(belief, sensor, observation, sc.on_conflict)
+        # the prediction with odometry, then the sensing update (one pass per run and agent)
+        sensed = steps.predict_and_sense(belief, model, reported, sc.odometry_accuracy, sc.odometry_model, sensor,
+                                         observation, sc.on_conflict)
         belief, conflicts = sensed.posterior, conflicts + int(sensed.conflict.sum())
         estimate = belief  # what is scored: the belief and this step's range-alone factors
         if K > 1:
@@ -86,7 +88,7 @@ def run_batched(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str
             if len(rr):
                 # every message in one pass each: ring, evidence, trust mixture, product per listener
                 fused_rings = steps.received_rings(q.reshape((R * K,) + q.shape[2:]), distances[rr, kk, hh], ranging,
-                                                   geometry, belief.sum(axis=-1).reshape((R * K,) + q.shape[2:]),
+                                                   geometry, tile_marginal(belief).reshape((R * K,) + q.shape[2:]),
                                                    rr * K + kk, trust[rr, kk, hh], ring_method, source=rr * K + hh)
                 trust[rr, kk, hh] = fused_rings.trust
                 fused = steps.fuse_rings(belief, fused_rings.message.reshape((R, K) + q.shape[2:]), sc.on_conflict)
