@@ -1,4 +1,10 @@
-"""Set messages and the depth-0 set sensor on the linear scale against the numpy code they replaced.
+"""The set sensor's likelihood, set messages and the depth-0 set sensor on the linear scale against the
+numpy code they replaced.
+
+The set sensor combines its table maps by index (``adjacent.combine_indexed``)
+instead of gathering each slot's map and combining the copies: bitwise equal
+to main's route before session 5 (``ref_set_log_likelihood`` of
+``tests/test_speed_equivalence.py``, the frozen reference).
 
 Session 5, round 2 (issue 14): the set messages' one-hot matrix products
 became two compiled passes (cooperation/_kernels.py: ``set_probabilities``,
@@ -24,6 +30,7 @@ from massol.cooperation.messages import SetBroadcast, set_message, spread_set_me
 from massol.core.filter import update
 from massol.sensors.base import SetObservation
 from massol.sensors.sets import SetSensor
+from test_speed_equivalence import ref_set_log_likelihood
 
 
 # ---- frozen reference: main at 4077f89 ----------------------------------------------------------------
@@ -169,3 +176,40 @@ def test_adjacent_sensing_keeps_the_log_domain():
     assert sensor.tile_likelihood(SetObservation(np.zeros(4, dtype=np.int64), 1)) is None
     with pytest.raises(ValueError, match="1 slot"):
         sensor.tile_likelihood(SetObservation(np.zeros(2, dtype=np.int64), 0))
+
+
+# ---- the set sensor's likelihood at any depth -----------------------------------------------------------
+
+@pytest.mark.parametrize("world_lead,obs_lead,H,W,depth,D,p", [
+    ((), (), 7, 11, 3, 8, 0.7),  # one agent on one map (the sparse step, the online Agent)
+    ((), (), 1, 1, 3, 8, 0.7),  # a one-tile map: every adjacent tile off the map
+    ((3, 1), (3, 4), 5, 6, 2, 8, 0.8),  # the simulator: one world per run, K agents
+    ((1, 1), (4, 2), 9, 4, 1, 8, 0.6),  # one world shared by every run
+    ((2, 1), (2, 3), 6, 5, 0, 1, 0.9),  # heading-free, own tile only (fig3_3)
+    ((), (), 6, 5, 0, 8, 0.9),
+    ((), (5,), 8, 8, 3, 8, 1.0),  # p = 1: -inf rules tiles out
+])
+def test_set_kernel_equals_the_numpy_route(world_lead, obs_lead, H, W, depth, D, p):
+    rng = np.random.default_rng(11)
+    sets = 5
+    world = rng.integers(0, sets, size=world_lead + (H, W))
+    sensor = SetSensor(world, sets, p)
+    labels = rng.integers(0, sets, size=obs_lead + (1 + 3 * depth,))
+    labels[rng.random(labels.shape) < 0.3] = -1  # off-map slots, the own tile's included
+    observation = SetObservation(labels, depth)
+    got = sensor.log_likelihood(observation, D)
+    want = ref_set_log_likelihood(sensor, observation, D)
+    assert got.shape == want.shape
+    np.testing.assert_array_equal(got, want)  # the same additions in the same order: the same bits
+
+
+def test_set_kernel_all_unseen_and_bad_input():
+    world = np.zeros((4, 4), dtype=int)
+    sensor = SetSensor(world, 3, 0.7)
+    labels = np.full(10, -1)
+    got = sensor.log_likelihood(SetObservation(labels, 3), 8)
+    np.testing.assert_array_equal(got, ref_set_log_likelihood(sensor, SetObservation(labels, 3), 8))
+    with pytest.raises(ValueError, match="8-heading"):
+        sensor.log_likelihood(SetObservation(np.zeros(4, dtype=int), 1), 1)
+    with pytest.raises(ValueError, match="slots"):
+        sensor.log_likelihood(SetObservation(np.zeros(5, dtype=int), 1), 8)
