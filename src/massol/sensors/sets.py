@@ -48,6 +48,21 @@ def observe_sets(true_sets: np.ndarray, sets: int, p: float, u_ok: np.ndarray, u
     return confusion.draw(true_sets, sets, p, u_ok, u_which)
 
 
+def _per_batch_entry(table: np.ndarray, labels: np.ndarray):
+    """A sensor table ``(..., M, H, W)`` and observed sets ``(..., n)`` over one flat batch axis.
+
+    Returns the distinct worlds' tables ``(T, M, H, W)``, the world of each
+    batch entry ``(B,)`` (the table's and the observations' leading axes
+    broadcast together), the observed sets ``(B, n)`` int64 (negative where
+    unseen) and the broadcast leading shape."""
+    lead = np.broadcast_shapes(table.shape[:-3], labels.shape[:-1])
+    B = int(np.prod(lead, dtype=np.int64))
+    worlds = table.reshape((-1,) + table.shape[-3:])
+    table_of = np.broadcast_to(np.arange(len(worlds)).reshape(table.shape[:-3]), lead).reshape(B)
+    labels_b = np.broadcast_to(labels, lead + labels.shape[-1:]).reshape(B, labels.shape[-1]).astype(np.int64)
+    return worlds, table_of, labels_b, lead
+
+
 @dataclass(frozen=True)
 class SetSensor:
     """The set sensor over a labelled map.
@@ -95,14 +110,8 @@ class SetSensor:
         if depth > 0 and headings != N_HEADINGS:
             raise ValueError("adjacent-tile sensing needs the 8-heading (nonholonomic) state")
         offsets = adjacent_offsets(depth)  # validates the depth
-        table = self.log_table  # (..., M, H, W)
-        H, W = table.shape[-2:]
-        lead = np.broadcast_shapes(table.shape[:-3], labels.shape[:-1])
-        B = int(np.prod(lead, dtype=np.int64))
-        worlds = table.reshape((-1,) + table.shape[-3:])
-        # the world of each batch entry: an index into the distinct tables, broadcast like the observations
-        table_of = np.broadcast_to(np.arange(len(worlds)).reshape(table.shape[:-3]), lead).reshape(B)
-        labels_b = np.broadcast_to(labels, lead + (n,)).reshape(B, n).astype(np.int64)
+        worlds, table_of, labels_b, lead = _per_batch_entry(self.log_table, labels)
+        B, (H, W) = len(table_of), worlds.shape[-2:]
         if depth == 0:  # the own tile's table map alone (one gather), the same for every heading
             own = worlds[table_of, np.maximum(labels_b[:, 0], 0)]  # (B, H, W)
             return np.ascontiguousarray(np.broadcast_to(own[..., None], (B, H, W, headings))).reshape(
@@ -130,14 +139,8 @@ class SetSensor:
         labels = np.asarray(observation.labels)
         if labels.shape[-1] != 1:
             raise ValueError(f"a depth-0 set observation has 1 slot, got {labels.shape[-1]}")
-        table = self.table  # (..., M, H, W)
-        H, W = table.shape[-2:]
-        lead = np.broadcast_shapes(table.shape[:-3], labels.shape[:-1])
-        B = int(np.prod(lead, dtype=np.int64))
-        worlds = table.reshape((-1,) + table.shape[-3:])
-        table_of = np.broadcast_to(np.arange(len(worlds)).reshape(table.shape[:-3]), lead).reshape(B)
-        observed = np.maximum(np.broadcast_to(labels[..., 0], lead).reshape(B).astype(np.int64), 0)
-        return worlds[table_of, observed].reshape(lead + (H, W, 1))
+        worlds, table_of, labels_b, lead = _per_batch_entry(self.table, labels)
+        return worlds[table_of, np.maximum(labels_b[:, 0], 0)].reshape(lead + worlds.shape[-2:] + (1,))
 
     def reading_channel(self) -> ReadingChannel:
         """The set sensor as a channel from the seen tile to the observed set
