@@ -54,6 +54,22 @@ def _pcg_step(hi, lo, inc_hi, inc_lo):
     return new_hi + inc_hi, out_lo
 
 
+@numba.njit(numba.types.UniTuple(_u8, 2)(_u8, _u8, _u8), cache=True, nogil=True)
+def _hashmix(value, hash_const, mult):
+    """SeedSequence's ``hashmix``: the hashed 32-bit word and the next hash constant."""
+    value ^= hash_const
+    hash_const = (hash_const * mult) & M32
+    value = (value * hash_const) & M32
+    return value ^ (value >> _S16), hash_const
+
+
+@numba.njit(_u8(_u8, _u8), cache=True, nogil=True)
+def _mix(x, y):
+    """SeedSequence's ``mix`` of two 32-bit words."""
+    r = (MIX_MULT_L * x - MIX_MULT_R * y) & M32
+    return r ^ (r >> _S16)
+
+
 @numba.njit(numba.void(numba.types.Array(_u8, 1, "C", readonly=True), numba.types.Array(_u8, 2, "C", readonly=True),
                        numba.types.Array(_u8, 2, "C")), cache=True, nogil=True)
 def seed_states(entropy, keys, states):
@@ -79,38 +95,21 @@ def seed_states(entropy, keys, states):
             words[run + i] = keys[row, i]
         hash_const = INIT_A
         for i in range(POOL_SIZE):
-            v = words[i] if i < n else np.uint64(0)
-            # hashmix
-            v ^= hash_const
-            hash_const = (hash_const * MULT_A) & M32
-            v = (v * hash_const) & M32
-            v ^= v >> _S16
-            pool[i] = v
+            pool[i], hash_const = _hashmix(words[i] if i < n else np.uint64(0), hash_const, MULT_A)
         for i_src in range(POOL_SIZE):
             for i_dst in range(POOL_SIZE):
                 if i_src != i_dst:
-                    v = pool[i_src] ^ hash_const
-                    hash_const = (hash_const * MULT_A) & M32
-                    v = (v * hash_const) & M32
-                    v ^= v >> _S16
-                    r = (MIX_MULT_L * pool[i_dst] - MIX_MULT_R * v) & M32
-                    pool[i_dst] = r ^ (r >> _S16)
+                    v, hash_const = _hashmix(pool[i_src], hash_const, MULT_A)
+                    pool[i_dst] = _mix(pool[i_dst], v)
         for i_src in range(POOL_SIZE, n):
             for i_dst in range(POOL_SIZE):
-                v = words[i_src] ^ hash_const
-                hash_const = (hash_const * MULT_A) & M32
-                v = (v * hash_const) & M32
-                v ^= v >> _S16
-                r = (MIX_MULT_L * pool[i_dst] - MIX_MULT_R * v) & M32
-                pool[i_dst] = r ^ (r >> _S16)
+                v, hash_const = _hashmix(words[i_src], hash_const, MULT_A)
+                pool[i_dst] = _mix(pool[i_dst], v)
         # generate_state(4, uint64): eight 32-bit words, paired low word first
         hash_b = INIT_B
         seed = np.zeros(4, dtype=np.uint64)
         for i in range(8):
-            v = pool[i % POOL_SIZE] ^ hash_b
-            hash_b = (hash_b * MULT_B) & M32
-            v = (v * hash_b) & M32
-            v ^= v >> _S16
+            v, hash_b = _hashmix(pool[i % POOL_SIZE], hash_b, MULT_B)
             if i % 2 == 0:
                 seed[i // 2] = v
             else:
