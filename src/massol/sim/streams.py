@@ -34,7 +34,7 @@ from massol.sim import _kernels
 
 STREAMS = {"flight": 1, "radio": 2}
 START_DRAWS = 3
-DEFAULT_BLOCK = 128
+DEFAULT_BLOCK = 16  # steps per draw: a small buffer, reused (fresh pages are dear on some VMs)
 
 
 def world_rng(seed: int, run: int) -> np.random.Generator:
@@ -84,14 +84,15 @@ class BlockStream:
         self._start = 0
         self._values: np.ndarray | None = None
 
-    def _draw(self, shape: tuple[int, ...]) -> np.ndarray:
-        """The next ``shape`` uniforms of every generator, ``(R, K) + shape``."""
-        out = np.empty((len(self._states), int(np.prod(shape))))
-        _kernels.draw_uniforms(self._states, out)
-        return out.reshape(self._shape + shape)
+    def _draw(self, shape: tuple[int, ...], out: np.ndarray | None = None) -> np.ndarray:
+        """The next ``shape`` uniforms of every generator, ``(R, K) + shape``
+        (written into ``out``, an earlier result of the same shape, when given)."""
+        flat = np.empty((len(self._states), int(np.prod(shape)))) if out is None else out.reshape(len(self._states), -1)
+        _kernels.draw_uniforms(self._states, flat)
+        return flat.reshape(self._shape + shape)
 
     def at(self, t: int) -> np.ndarray:
-        """The draws of step ``t``, ``(R, K, width)``."""
+        """The draws of step ``t``, ``(R, K, width)`` (a copy: the caller may keep it)."""
         if self._values is None:
             if t != 0:
                 raise ValueError(f"streams are read step by step from step 0, not {t}")
@@ -100,10 +101,11 @@ class BlockStream:
             if t != self._start + self._block:
                 raise ValueError(f"streams are read step by step: step {t} after block {self._start}")
             self._start += self._block
-            self._values = self._draw((self._block, self._width))
+            # the block's buffer is refilled in place; :meth:`at` hands out copies
+            self._values = self._draw((self._block, self._width), self._values)
         elif t < self._start:
             raise ValueError(f"streams are read step by step: step {t} was already passed")
-        return self._values[:, :, t - self._start]
+        return self._values[:, :, t - self._start].copy()  # the buffer is refilled by the next block
 
 
 def _seed_words(seed: int) -> np.ndarray:
