@@ -121,3 +121,15 @@ def test_chapter5_model_runs_and_cooperation_helps():
     assert 0 <= one["heading_error"] <= 0.5
     assert three["fraction_correct"] > one["fraction_correct"]
     assert three["entropy_remaining"] < one["entropy_remaining"]
+
+
+def test_costliest_calls_first_outputs_in_call_order():
+    """The process executor dispatches by decreasing cost (less idling at the end of a sweep) but
+    yields the outputs in the order of the calls, whatever the costs."""
+    from massol.sim import executors
+
+    calls = [(pow, (i, 2)) for i in range(7)]
+    for costs in ([1, 5, 2, 2, 9, 0, 3], [0] * 7, list(range(7))):
+        assert list(executors.execute(calls, workers=2, costs=costs)) == [i * i for i in range(7)]
+    with pytest.raises(ValueError, match="6 costs for 7 calls"):
+        list(executors.execute(calls, workers=2, costs=[1] * 6))

@@ -68,3 +68,22 @@ def test_bad_stream_arguments_are_refused():
         streams.BlockStream(-1, np.arange(2), 1, "flight", 3)
     with pytest.raises(ValueError, match="read step by step"):
         streams.BlockStream(0, np.arange(2), 1, "flight", 3).at(1)
+
+
+@pytest.mark.parametrize("read", [[1, 0, 0, 1, 1, 0], [0, 0, 1, 0, 1, 1], [1] * 6, [0] * 6, [1, 0, 1, 0, 1, 0]])
+def test_unread_draws_are_jumped_over_not_changed(read):
+    """Draws that nobody reads are skipped by jumping the LCG; the read ones stay
+    bit for bit those of the agent's generator, whatever the block size, and the
+    unread ones come back as NaN."""
+    read = np.array(read, dtype=bool)
+    runs = np.array([7, 2, 1000, 0])
+    for block in (1, 3, 16):
+        full = streams.BlockStream(11, runs, 3, "flight", 6, head=3, block=block)
+        part = streams.BlockStream(11, runs, 3, "flight", 6, head=3, block=block, read=read)
+        assert np.array_equal(full.head, part.head)
+        for t in range(20):
+            a, b = full.at(t), part.at(t)
+            assert np.array_equal(a[..., read], b[..., read])
+            assert np.isnan(b[..., ~read]).all()
+    with pytest.raises(ValueError, match="mask"):
+        streams.BlockStream(11, runs, 3, "flight", 6, read=read[:5])

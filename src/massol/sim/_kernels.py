@@ -152,3 +152,69 @@ def draw_uniforms(states, out):
             x = (x >> rot) | (x << ((_64 - rot) & _63))
             out[i, j] = np.float64(x >> _S11) * scale
         states[i, 0], states[i, 1] = hi, lo
+
+
+@numba.njit(numba.types.UniTuple(_u8, 2)(_u8, _u8, _u8, _u8), cache=True, nogil=True)
+def _mul_128(a_hi, a_lo, b_hi, b_lo):
+    """``a * b`` mod 2**128 of two 128-bit numbers given as (high, low) words."""
+    hi, lo = _mul_64x64(a_lo, b_lo)
+    return hi + a_hi * b_lo + a_lo * b_hi, lo
+
+
+@numba.njit(numba.void(numba.types.Array(_u8, 2, "C"), numba.types.Array(numba.float64, 2, "C"),
+                       numba.types.Array(numba.int64, 1, "C", readonly=True),
+                       numba.types.Array(numba.int64, 1, "C", readonly=True),
+                       numba.types.Array(_u8, 2, "C", readonly=True)), cache=True, nogil=True)
+def draw_uniforms_skipping(states, out, take, skip, jump):
+    """:func:`draw_uniforms` for rows of segments, some of which nobody reads.
+
+    Each generator's ``m`` draws (``out`` ``(N, m)``) are segments ``s = 0,
+    1, ...`` repeated until ``m`` values: ``take[s]`` draws written, then
+    ``skip[s]`` draws passed over in one jump of the LCG (written as NaN,
+    so that reading one shows).  ``jump`` ``(S, 4)``: for segment ``s`` the
+    128-bit ``A = MULT**skip[s]`` and ``C = 1 + MULT + ... + MULT**(skip[s] - 1)``
+    as (A high, A low, C high, C low), so that ``skip[s]`` steps take the state
+    ``x`` to ``A x + C inc`` (mod 2**128).  The written values are those of
+    :func:`draw_uniforms` at the same positions, bit for bit."""
+    N, m = out.shape
+    S = take.shape[0]
+    scale = 1.0 / 9007199254740992.0
+    for i in range(N):
+        hi, lo, inc_hi, inc_lo = states[i, 0], states[i, 1], states[i, 2], states[i, 3]
+        j = 0
+        s = 0
+        while j < m:
+            for _ in range(take[s]):
+                if j >= m:
+                    break
+                a_lo, a_hi = lo & M32, lo >> _S32
+                lo_lo = a_lo * _MULT_LO_LO
+                hi_lo = a_hi * _MULT_LO_LO
+                lo_hi = a_lo * _MULT_LO_HI
+                cross = (lo_lo >> _S32) + (hi_lo & M32) + lo_hi
+                carry = (hi_lo >> _S32) + (cross >> _S32) + a_hi * _MULT_LO_HI
+                new_lo = (cross << _S32) | (lo_lo & M32)
+                hi = carry + hi * PCG_MULT_LO + lo * PCG_MULT_HI + inc_hi
+                lo = new_lo + inc_lo
+                if lo < new_lo:
+                    hi += _ONE
+                x = hi ^ lo
+                rot = hi >> _S58
+                x = (x >> rot) | (x << ((_64 - rot) & _63))
+                out[i, j] = np.float64(x >> _S11) * scale
+                j += 1
+            n_skip = min(skip[s], m - j)
+            if n_skip > 0:
+                for _ in range(n_skip):
+                    out[i, j] = np.nan
+                    j += 1
+                if n_skip == skip[s]:
+                    ax_hi, ax_lo = _mul_128(jump[s, 0], jump[s, 1], hi, lo)
+                    ci_hi, ci_lo = _mul_128(jump[s, 2], jump[s, 3], inc_hi, inc_lo)
+                    lo = ax_lo + ci_lo
+                    hi = ax_hi + ci_hi + (_ONE if lo < ax_lo else np.uint64(0))
+                else:  # the block ends inside a skipped run: step one by one (rare: a block's tail)
+                    for _ in range(n_skip):
+                        hi, lo = _pcg_step(hi, lo, inc_hi, inc_lo)
+            s = s + 1 if s + 1 < S else 0
+        states[i, 0], states[i, 1] = hi, lo

@@ -62,4 +62,24 @@ def execute(calls: list[tuple[Callable, tuple]], workers: int | None = 1, dask: 
         return execute_dask(calls, dask, workers=workers, costs=costs)
     n = (os.cpu_count() or 1) if workers is None else max(1, int(workers))
     n = min(n, len(calls))
-    return serial(calls) if n <= 1 else processes(calls, n)
+    if n <= 1:
+        return serial(calls)
+    if costs is None:
+        return processes(calls, n)
+    return _largest_first(calls, costs, n)
+
+
+def _largest_first(calls: list[tuple[Callable, tuple]], costs: list[float], workers: int) -> Iterator[Any]:
+    """:func:`processes` with the costliest calls dispatched first (longest processing time
+    first: the last call to finish is a small one, so no worker idles long at the end), the
+    outputs still yielded in the order of ``calls``."""
+    if len(costs) != len(calls):
+        raise ValueError(f"{len(costs)} costs for {len(calls)} calls")
+    order = sorted(range(len(calls)), key=lambda i: -costs[i])  # stable: equal costs keep their order
+    done: dict[int, Any] = {}
+    nxt = 0
+    for i, out in zip(order, processes([calls[i] for i in order], workers)):
+        done[i] = out
+        while nxt in done:
+            yield done.pop(nxt)
+            nxt += 1

@@ -19,7 +19,7 @@ from massol.cooperation.ranging import Ranging, ranging_model
 from massol.core import grid, motion
 from massol.sensors import adjacent
 from massol.sim.scenario import Scenario
-from massol.sim.streams import DEFAULT_BLOCK, AgentStreams, StepDraws
+from massol.sim.streams import DEFAULT_BLOCK, AgentStreams, StepDraws, StreamReads
 
 
 def transmit_schedule(sc: Scenario) -> np.ndarray:
@@ -155,8 +155,10 @@ class Flight:
         self.tx = transmit_schedule(sc)
         K = sc.agents
         # a flight shorter than a block draws only its own steps (the draws do not depend on the block)
+        reads = StreamReads(odometry=sc.odometry_accuracy is not None, tiles_seen=1 + 3 * int(self.schedule.max(initial=0)),
+                            outliers=sc.truth_outlier_rate > 0)
         self._streams = AgentStreams(sc.seed, self.run_ids, K, 1 + 3 * adjacent.MAX_ADJACENT_DEPTH,
-                                     block=max(1, min(block, sc.steps)))
+                                     block=max(1, min(block, sc.steps)), read=reads)
         self._step, self._draws = -1, None
         r0, r1, c0, c1 = grid.inner_region(sc.rows, sc.cols, sc.inner)
         u = self._streams.start

@@ -62,7 +62,7 @@ class BlockStream:
     """
 
     def __init__(self, seed: int, run_ids: np.ndarray, agents: int, stream: str, width: int, head: int = 0,
-                 block: int = DEFAULT_BLOCK):
+                 block: int = DEFAULT_BLOCK, read: np.ndarray | None = None):
         if block < 1:
             raise ValueError(f"block must be >= 1 step, got {block}")
         if stream not in STREAMS:
@@ -78,8 +78,9 @@ class BlockStream:
         keys[..., 2] = STREAMS[stream]
         self._states = np.empty((len(run_ids) * int(agents), 4), dtype=np.uint64)
         _kernels.seed_states(_seed_words(seed), keys.reshape(-1, 3), self._states)
-        self.head = self._draw((head,)) if head else None
         self._width = int(width)
+        self._segments = None if read is None else _segments(np.asarray(read, dtype=bool), self._width)
+        self.head = self._draw((head,)) if head else None
         self._block = int(block)
         self._start = 0
         self._values: np.ndarray | None = None
@@ -88,7 +89,10 @@ class BlockStream:
         """The next ``shape`` uniforms of every generator, ``(R, K) + shape``
         (written into ``out``, an earlier result of the same shape, when given)."""
         flat = np.empty((len(self._states), int(np.prod(shape)))) if out is None else out.reshape(len(self._states), -1)
-        _kernels.draw_uniforms(self._states, flat)
+        if self._segments is None or len(shape) == 1:  # the head is read whole
+            _kernels.draw_uniforms(self._states, flat)
+        else:
+            _kernels.draw_uniforms_skipping(self._states, flat, *self._segments)
         return flat.reshape(self._shape + shape)
 
     def at(self, t: int) -> np.ndarray:
@@ -106,6 +110,36 @@ class BlockStream:
         elif t < self._start:
             raise ValueError(f"streams are read step by step: step {t} was already passed")
         return self._values[:, :, t - self._start].copy()  # the buffer is refilled by the next block
+
+
+_PCG_MULT = (0x2360ED051FC65DA4 << 64) | 0x4385DF649FCCF645
+_MASK_128 = (1 << 128) - 1
+
+
+def _segments(read: np.ndarray, width: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The (take, skip, jump) segments of :func:`massol.sim._kernels.draw_uniforms_skipping`
+    for a step of ``width`` draws of which only those with ``read`` ``(width,)`` True are read:
+    runs of read draws, each followed by the run of unread ones it jumps over."""
+    if read.shape != (width,):
+        raise ValueError(f"read must be a ({width},) mask, got shape {read.shape}")
+    take, skip = [], []
+    j = 0
+    while j < width:
+        t0 = j
+        while j < width and read[j]:
+            j += 1
+        s0 = j
+        while j < width and not read[j]:
+            j += 1
+        take.append(s0 - t0)
+        skip.append(j - s0)
+    jump = np.zeros((len(skip), 4), dtype=np.uint64)
+    for k, n in enumerate(skip):
+        a, c = 1, 0  # n LCG steps: x -> MULT**n x + (1 + MULT + ... + MULT**(n-1)) inc
+        for _ in range(n):
+            a, c = (a * _PCG_MULT) & _MASK_128, (c * _PCG_MULT + 1) & _MASK_128
+        jump[k] = (a >> 64, a & 0xFFFFFFFFFFFFFFFF, c >> 64, c & 0xFFFFFFFFFFFFFFFF)
+    return np.array(take, dtype=np.int64), np.array(skip, dtype=np.int64), jump
 
 
 def _seed_words(seed: int) -> np.ndarray:
@@ -137,14 +171,33 @@ class StepDraws(NamedTuple):
     outlier_value: np.ndarray
 
 
+class StreamReads(NamedTuple):
+    """Which of a step's draws a flight reads: ``odometry`` (bool), the sensing draws of the
+    first ``tiles_seen`` tiles, ``outliers`` (bool: the radio's outlier and outlier-value
+    draws).  The unread ones come back as NaN."""
+
+    odometry: bool
+    tiles_seen: int
+    outliers: bool
+
+
 class AgentStreams:
     """The flight and radio streams of a batch of runs x agents (see the module docstring)."""
 
-    def __init__(self, seed: int, run_ids: np.ndarray, agents: int, n_seen: int, block: int = DEFAULT_BLOCK):
+    def __init__(self, seed: int, run_ids: np.ndarray, agents: int, n_seen: int, block: int = DEFAULT_BLOCK,
+                 read: "StreamReads | None" = None):
         self._n_seen = n_seen
         self._agents = agents
-        self._flight = BlockStream(seed, run_ids, agents, "flight", 4 + 2 * n_seen, head=START_DRAWS, block=block)
-        self._radio = BlockStream(seed, run_ids, agents, "radio", 4 * agents, block=block)
+        flight_read = radio_read = None
+        if read is not None:  # draws nobody reads are jumped over, not computed (the others stay the same)
+            flight_read = np.ones(4 + 2 * n_seen, dtype=bool)
+            flight_read[1:3] = read.odometry
+            flight_read[4 + 2 * min(read.tiles_seen, n_seen):] = False
+            radio_read = np.ones(4 * agents, dtype=bool)
+            radio_read[2 * agents:] = read.outliers
+        self._flight = BlockStream(seed, run_ids, agents, "flight", 4 + 2 * n_seen, head=START_DRAWS, block=block,
+                                   read=flight_read)
+        self._radio = BlockStream(seed, run_ids, agents, "radio", 4 * agents, block=block, read=radio_read)
         self.start = self._flight.head  # (R, K, 3): row, column, heading
 
     def at(self, t: int) -> StepDraws:
