@@ -133,3 +133,17 @@ def test_costliest_calls_first_outputs_in_call_order():
         assert list(executors.execute(calls, workers=2, costs=costs)) == [i * i for i in range(7)]
     with pytest.raises(ValueError, match="6 costs for 7 calls"):
         list(executors.execute(calls, workers=2, costs=[1] * 6))
+
+
+def test_a_failing_call_raises_in_the_caller():
+    """A call that raises, whether this process or a worker computes it, raises its error
+    from the executor; the calls before it were yielded."""
+    from massol.sim import executors
+
+    for bad in (0, 3, 6):
+        calls = [(int, ("x",)) if i == bad else (pow, (i, 2)) for i in range(7)]
+        got = []
+        with pytest.raises(ValueError, match="invalid literal"):
+            for out in executors.execute(calls, workers=2):
+                got.append(out)
+        assert got == [i * i for i in range(bad)]

@@ -34,7 +34,6 @@ mean ``P(true) / uniform`` so a user can judge a map before flying.
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import minimize_scalar
 from scipy.special import logsumexp
 
 from massol.core.metrics import calibration_bins, expected_calibration_error, log_score_bits
@@ -149,6 +148,8 @@ def fit_temperature(d: np.ndarray, true_index: np.ndarray, kind: str = "exponent
             return -np.mean(log_p[np.arange(len(t)), t])
         log_post, truth = group_posterior(log_p, t, groups, per_tile)
         return -np.mean(log_post[np.arange(len(truth)), truth])
+
+    from scipy.optimize import minimize_scalar  # here: scipy.optimize costs 0.2 s to import, and only a fit needs it
 
     res = minimize_scalar(loss, bounds=(np.log(spread) - 12, np.log(spread) + 8), method="bounded")
     return float(np.exp(res.x))

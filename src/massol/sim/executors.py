@@ -40,14 +40,76 @@ def _die_with_parent(parent: int) -> None:
     threading.Thread(target=watch, name="massol-parent-watch", daemon=True).start()
 
 
-def processes(calls: list[tuple[Callable, tuple]], workers: int) -> Iterator[Any]:
-    """Spread the calls over ``workers`` processes (joblib/loky), outputs in order.
-    The workers die with this process (:func:`_die_with_parent`)."""
-    from joblib import Parallel, delayed, parallel_config
+WORKER_IDLE_S = 300  # a worker process lives on this long without work (the next sweep reuses it)
 
-    with parallel_config(backend="loky", initializer=_die_with_parent, initargs=(os.getpid(),)):
-        parallel = Parallel(n_jobs=workers, return_as="generator")
-    return parallel(delayed(f)(*args) for f, args in calls)
+
+def processes(calls: list[tuple[Callable, tuple]], workers: int) -> Iterator[Any]:
+    """Spread the calls over ``workers`` processes, outputs in order: this process and
+    ``workers - 1`` worker processes (loky) all take the next call from one queue, so this
+    process computes instead of waiting, and one process start (imports, about a second) is
+    saved.  A feeder thread per worker hands it one call at a time.  The workers die with
+    this process (:func:`_die_with_parent`); every process runs one BLAS thread."""
+    import threading
+    from collections import deque
+
+    from joblib.externals.loky import get_reusable_executor
+    from threadpoolctl import threadpool_limits
+
+    one_thread = {name: "1" for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
+    executor = get_reusable_executor(max_workers=max(1, workers - 1), timeout=WORKER_IDLE_S,
+                                     initializer=_die_with_parent, initargs=(os.getpid(),), env=one_thread)
+    queue = deque(range(len(calls)))
+    lock = threading.Condition()
+    done: dict[int, tuple[bool, Any]] = {}  # call index -> (ok, output or exception)
+
+    def take() -> int | None:
+        with lock:
+            return queue.popleft() if queue else None
+
+    def put(i: int, ok: bool, value: Any) -> None:
+        with lock:
+            done[i] = (ok, value)
+            if not ok:
+                queue.clear()  # no new call after a failure
+            lock.notify_all()
+
+    def feed() -> None:
+        while (i := take()) is not None:
+            f, args = calls[i]
+            try:
+                put(i, True, executor.submit(f, *args).result())
+            except BaseException as exc:  # handed to the caller with the call's output
+                put(i, False, exc)
+
+    feeders = [threading.Thread(target=feed, name=f"massol-feed-{w}", daemon=True) for w in range(workers - 1)]
+    for thread in feeders:
+        thread.start()
+    limits = threadpool_limits(1)  # one BLAS thread here too: every core already runs a call
+    nxt = 0
+    try:
+        while nxt < len(calls):
+            i = take()
+            if i is not None:
+                f, args = calls[i]
+                try:
+                    put(i, True, f(*args))
+                except Exception as exc:  # raised in call order, after the outputs before it
+                    put(i, False, exc)
+            with lock:
+                if i is None:
+                    lock.wait_for(lambda: nxt in done)
+                ready = []
+                while nxt in done:
+                    ready.append(done.pop(nxt))
+                    nxt += 1
+            for ok, value in ready:
+                if not ok:
+                    raise value
+                yield value
+    finally:
+        limits.restore_original_limits()
+        with lock:
+            queue.clear()  # the feeders stop after their current call
 
 
 def execute(calls: list[tuple[Callable, tuple]], workers: int | None = 1, dask: str | None = None,
