@@ -294,3 +294,18 @@ def test_sparse_ring_evidence_refuses_another_maps_geometry():
     sb = sparse.from_dense(uniform_belief((4, 5, 8)))
     with pytest.raises(ValueError, match="geometry"):
         sparse_step.ring_evidence(sb, np.full((4, 5), 1 / 20), 1.0, BoundedRanging(0.5), RingGeometry(5, 4))
+
+
+def test_sparse_predict_workspace_is_zero_again_and_a_dirty_one_is_cleared():
+    """The prediction's map-sized workspace is reused: after a prediction it is all zeros,
+    and one left dirty (a call stopped half-way) is cleared before it is used."""
+    rng = np.random.default_rng(5)
+    model = motion.MotionModel(9, 20, "nonholonomic")
+    b = sparse.from_dense(_random_sparse(rng, model.shape, 80))
+    first = sparse.to_dense(sparse.predict(b, model))
+    ws = sparse._WORKSPACE
+    assert ws.clean and not ws.total.any() and not ws.reached.any()
+    ws.total[:] = 1.0
+    ws.reached[:] = 1
+    ws.clean = False
+    np.testing.assert_array_equal(sparse.to_dense(sparse.predict(b, model)), first)

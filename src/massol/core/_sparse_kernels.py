@@ -87,7 +87,9 @@ def scatter_predict(index: np.ndarray, mass: np.ndarray, rows: int, cols: int, h
 @numba.njit(cache=True, nogil=True)
 def reached_states(total: np.ndarray, reached: np.ndarray):
     """``(index, mass)`` of the states marked in ``reached`` (ascending), their
-    ``total``, and the sum of those masses: the prediction's sparse result."""
+    ``total``, and the sum of those masses: the prediction's sparse result.
+    Each entry read is set back to zero in both arrays, so that they are all
+    zeros again for the next :func:`scatter_predict` (a reused workspace)."""
     n = 0
     for y in range(reached.shape[0]):
         if reached[y]:
@@ -101,6 +103,8 @@ def reached_states(total: np.ndarray, reached: np.ndarray):
             index[j] = y
             mass[j] = total[y]
             s += total[y]
+            total[y] = 0.0
+            reached[y] = 0
             j += 1
     return index, mass, s
 

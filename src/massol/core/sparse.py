@@ -47,6 +47,7 @@ What truncation drops, and the bound (``SparseBelief.bound``)
 
 from __future__ import annotations
 
+import threading
 from typing import NamedTuple
 
 import numpy as np
@@ -143,6 +144,32 @@ def _move_tables(model: MotionModel) -> tuple[np.ndarray, np.ndarray]:
     return off.astype(np.int64), new_h.astype(np.int64)
 
 
+class _Workspace(threading.local):
+    """The prediction's map-sized running total and reached flags, kept between calls (per
+    thread): allocating and zeroing 72 MB per step on a 1000 x 1000 x 8 map cost more than the
+    scatter.  ``clean``: all zeros (:func:`reached_states` zeros what it reads)."""
+
+    size = -1
+    total: np.ndarray
+    reached: np.ndarray
+    clean = False
+
+
+_WORKSPACE = _Workspace()
+
+
+def _workspace(size: int) -> tuple[np.ndarray, np.ndarray]:
+    """A zeroed ``(size,)`` float64 total and uint8 reached flags (the one workspace of this thread)."""
+    ws = _WORKSPACE
+    if ws.size != size:
+        ws.total, ws.reached, ws.size = np.zeros(size), np.zeros(size, dtype=np.uint8), size
+    elif not ws.clean:  # a call that stopped half-way left it dirty
+        ws.total[:] = 0.0
+        ws.reached[:] = 0
+    ws.clean = False
+    return ws.total, ws.reached
+
+
 def predict(sb: SparseBelief, model: MotionModel, odometry: np.ndarray | None = None) -> SparseBelief:
     """Prediction (eq. 3.7, with odometry as in section 5.6) of a sparse belief.
 
@@ -163,12 +190,12 @@ def predict(sb: SparseBelief, model: MotionModel, odometry: np.ndarray | None = 
         if odometry.shape != (model.n_moves,):
             raise ValueError(f"odometry must be ({model.n_moves},), got {odometry.shape}")
     # one scatter into a map-sized total (linear in the map; the same sums, in the order states then moves)
-    total = np.zeros(H * W * D)
-    reached = np.zeros(H * W * D, dtype=np.uint8)
+    total, reached = _workspace(H * W * D)
     scatter_predict(np.ascontiguousarray(sb.index, dtype=np.int64), np.ascontiguousarray(sb.mass, dtype=float),
                     H, W, D, off, new_h, np.ones(model.n_moves) if odometry is None else odometry,
                     odometry is not None, total, reached)
-    index, mass, mass_sum = reached_states(total, reached)
+    index, mass, mass_sum = reached_states(total, reached)  # and zeros the workspace again
+    _WORKSPACE.clean = True
     mass /= mass_sum
     return SparseBelief(index, mass, sb.shape, sb.bound)
 
