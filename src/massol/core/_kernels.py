@@ -36,10 +36,16 @@ def _out(dtype, ndim):
 REWEIGHT, EXACT, UNIFORM = 0, 1, 2
 
 
+# How many distinct odometry rows one call keeps the normaliser of (a report names one of the
+# ``n_moves`` moves, so a batch holds at most that many distinct rows).
+_NORMALISERS = 16
+
+
 @numba.njit(cache=True, nogil=True)  # typed by its callers
-def _predict_work(H, W, D, M, dr, dc, source_heading):
-    """The scratch arrays of :func:`_predict_one` and where each move's run starts
-    (``start`` ``(M, D)``: move ``m``'s run for arriving heading ``h'`` in the padded grids)."""
+def _predict_work(H, W, D, M, dr, dc, source_heading, legal_count):
+    """The scratch arrays of :func:`_predict_one`, where each move's run starts
+    (``start`` ``(M, D)``: move ``m``'s run for arriving heading ``h'`` in the
+    padded grids) and ``1 / n(x)`` ``(S,)``, the reciprocal legal-move count."""
     Wp = W + 2
     P = (H + 2) * Wp  # one heading's padded grid
     lo, hi = Wp + 1, (H + 1) * Wp - 1  # the padded grid from the first tile of the map to the last
@@ -47,47 +53,75 @@ def _predict_work(H, W, D, M, dr, dc, source_heading):
     for m in range(M):
         for h2 in range(D):
             start[m, h2] = source_heading[m, h2] * P + lo - (dr[m, h2] * Wp + dc[m, h2])
-    # sources divided by their normaliser, heading-major with a zero border; the stuck sources
-    # (s(x) = 0) spread uniformly over their legal moves; the sums; the normaliser; the move weights
-    return (start, np.zeros(D * P), np.zeros(D * P), np.empty(D * (hi - lo)), np.empty(H * W * D), np.empty(M))
+    inv_count = np.empty(H * W * D)
+    for i in range(H * W * D):
+        inv_count[i] = 1.0 / legal_count[i]
+    # sources times their reciprocal normaliser, heading-major with a zero border; the stuck
+    # sources (s(x) = 0) spread uniformly over their legal moves; the sums; the move weights;
+    # the scaled sources in state order
+    return (start, inv_count, np.zeros(D * P), np.zeros(D * P), np.empty(D * (hi - lo)), np.empty(M),
+            np.empty(H * W * D))
 
 
 @numba.njit(cache=True, nogil=True)  # typed by its callers
-def _predict_one(x, odometry, legal, legal_count, mode, H, W, D, start, scaled, uniform, acc, s, w, out):
-    """One batch element of :func:`predict_moves`: ``x`` ``(S,)`` to ``out`` ``(S,)``, ``odometry`` ``(M,)``."""
+def _normaliser_cache(M, S):
+    """Room for the reciprocal normalisers ``1 / s(x)`` of up to ``_NORMALISERS`` distinct
+    odometry rows: ``(rows (_NORMALISERS, M), inv_s (_NORMALISERS, S), stuck, used)``."""
+    return (np.empty((_NORMALISERS, M)), np.empty((_NORMALISERS, S)), np.zeros(_NORMALISERS, np.bool_),
+            np.zeros(1, np.int64))
+
+
+@numba.njit(cache=True, nogil=True)  # typed by its callers
+def _normaliser(odometry, legal, rows, inv_s, stuck, used):
+    """The slot of ``rows`` holding ``1 / s(x)``, ``s(x) = sum_m P(m_obs | m) [m legal at x]``
+    (section 5.6; 0 where ``s(x)`` is not positive, ``stuck`` then True) of ``odometry``
+    ``(M,)``: computed (moves in order) the first time the row is seen in this call, the
+    oldest slot reused when all are taken."""
+    M, S = legal.shape
+    for k in range(min(used[0], _NORMALISERS)):
+        same = True
+        for m in range(M):
+            same &= rows[k, m] == odometry[m]
+        if same:
+            return k
+    k = used[0] % _NORMALISERS
+    used[0] += 1
+    v = inv_s[k]
+    v[:] = 0.0
+    for m in range(M):
+        wm = odometry[m]
+        rows[k, m] = wm
+        for i in range(S):
+            v[i] += wm * legal[m, i]
+    any_stuck = False
+    for i in range(S):
+        any_stuck |= not v[i] > 0.0
+        v[i] = 1.0 / v[i] if v[i] > 0.0 else 0.0
+    stuck[k] = any_stuck
+    return k
+
+
+@numba.njit(cache=True, nogil=True)  # typed by its callers
+def _predict_one(x, odometry, inv_s, any_stuck, inv_count, mode, H, W, D, start, scaled, uniform, acc, w, v, out):
+    """One batch element of :func:`predict_moves`: ``x`` ``(S,)`` to ``out`` ``(S,)``,
+    ``odometry`` ``(M,)``; with REWEIGHT ``inv_s`` ``(S,)`` its reciprocal normaliser (0 where
+    ``s(x) = 0``) and ``any_stuck`` whether ``s(x)`` is zero somewhere; ``v`` ``(S,)`` scratch."""
     M = start.shape[0]
     S = H * W * D
     Wp = W + 2
     P = (H + 2) * Wp
     n = (H + 1) * Wp - 1 - (Wp + 1)
-    any_stuck = False
     for m in range(M):
         w[m] = 1.0 if mode == UNIFORM else odometry[m]
-    if mode == REWEIGHT:
-        s[:] = 0.0
-        for m in range(M):
-            wm = odometry[m]
-            for i in range(S):
-                s[i] += wm * legal[m, i]
-        for i in range(S):
-            any_stuck |= not s[i] > 0.0
-    for r in range(H):
-        for c in range(W):
-            q = (r + 1) * Wp + c + 1
-            for h in range(D):
-                i = (r * W + c) * D + h
-                if mode == REWEIGHT:
-                    v = x[i] / s[i] if s[i] > 0.0 else 0.0
-                else:
-                    v = x[i] / legal_count[i]
-                scaled[np.uint64(h * P + q)] = v
+    any_stuck = any_stuck and mode == REWEIGHT
+    scale = inv_s if mode == REWEIGHT else inv_count
+    for i in range(S):  # each source's mass times its reciprocal normaliser, in state order
+        v[i] = x[i] * scale[i]
+    _to_heading_major(v, H, W, D, scaled)
     if any_stuck:
-        for r in range(H):
-            for c in range(W):
-                q = (r + 1) * Wp + c + 1
-                for h in range(D):
-                    i = (r * W + c) * D + h
-                    uniform[np.uint64(h * P + q)] = x[i] / legal_count[i] if s[i] <= 0.0 else 0.0
+        for i in range(S):
+            v[i] = x[i] * inv_count[i] if not inv_s[i] > 0.0 else 0.0
+        _to_heading_major(v, H, W, D, uniform)
     for h2 in range(D):
         d0 = h2 * n
         for m in range(M):
@@ -102,10 +136,40 @@ def _predict_one(x, odometry, legal, legal_count, mode, H, W, D, start, scaled, 
             if any_stuck:
                 for k in range(n):
                     acc[np.uint64(d0 + k)] += uniform[np.uint64(src + k)]
-    for r in range(H):
-        for c in range(W):
-            for h in range(D):
-                out[np.uint64((r * W + c) * D + h)] = acc[np.uint64(h * n + r * Wp + c)]
+    if D == 8:  # a tile's eight headings at once (the general loop does not unroll)
+        for r in range(H):
+            for c in range(W):
+                i = (r * W + c) * 8
+                a = r * Wp + c
+                out[i], out[i + 1], out[i + 2], out[i + 3] = acc[a], acc[n + a], acc[2 * n + a], acc[3 * n + a]
+                out[i + 4], out[i + 5] = acc[4 * n + a], acc[5 * n + a]
+                out[i + 6], out[i + 7] = acc[6 * n + a], acc[7 * n + a]
+    else:
+        for r in range(H):
+            for c in range(W):
+                for h in range(D):
+                    out[np.uint64((r * W + c) * D + h)] = acc[np.uint64(h * n + r * Wp + c)]
+
+
+@numba.njit(cache=True, nogil=True)  # typed by its callers
+def _to_heading_major(v, H, W, D, grid):
+    """``v`` ``(S,)`` in state order into the interior of the heading-major padded ``grid`` ``(D * P,)``."""
+    Wp = W + 2
+    P = (H + 2) * Wp
+    if D == 8:
+        for r in range(H):
+            for c in range(W):
+                q = (r + 1) * Wp + c + 1
+                i = (r * W + c) * 8
+                grid[q], grid[P + q], grid[2 * P + q], grid[3 * P + q] = v[i], v[i + 1], v[i + 2], v[i + 3]
+                grid[4 * P + q], grid[5 * P + q] = v[i + 4], v[i + 5]
+                grid[6 * P + q], grid[7 * P + q] = v[i + 6], v[i + 7]
+    else:
+        for r in range(H):
+            for c in range(W):
+                q = (r + 1) * Wp + c + 1
+                for h in range(D):
+                    grid[np.uint64(h * P + q)] = v[np.uint64((r * W + c) * D + h)]
 
 
 @numba.njit(numba.void(_in(_f8, 4), _in(_f8, 2), _in(_f8, 2), _in(_f8, 1), _in(_i8, 2), _in(_i8, 2), _in(_i8, 2), _i8,
@@ -140,12 +204,17 @@ def predict_moves(belief, odometry, legal, legal_count, dr, dc, source_heading, 
     B, H, W, D = belief.shape
     M = dr.shape[0]
     S = H * W * D
-    start, scaled, uniform, acc, s, w = _predict_work(H, W, D, M, dr, dc, source_heading)
+    start, inv_count, scaled, uniform, acc, w, v = _predict_work(H, W, D, M, dr, dc, source_heading, legal_count)
+    rows, inv_s, stuck, used = _normaliser_cache(M, S)
     flat = belief.reshape(B, S)
     flat_out = out.reshape(B, S)
+    k = 0
     for b in range(B):
-        _predict_one(flat[b], odometry[b if odometry.shape[0] > 1 else 0], legal, legal_count, mode, H, W, D,
-                     start, scaled, uniform, acc, s, w, flat_out[b])
+        o = odometry[b if odometry.shape[0] > 1 else 0]
+        if mode == REWEIGHT:
+            k = _normaliser(o, legal, rows, inv_s, stuck, used)
+        _predict_one(flat[b], o, inv_s[k], stuck[k], inv_count, mode, H, W, D, start, scaled, uniform, acc, w, v,
+                     flat_out[b])
 
 
 @numba.njit(numba.void(_in(_f8, 3), _in(_f8, 2), _out(_f8, 3)), cache=True, nogil=True)
@@ -262,9 +331,10 @@ def _bayes_one(x, y, tiles, floor, p):
         p[k] = v
         t += v
         k += 1
-    if t >= floor and t < np.inf:
+    if t >= floor and t < np.inf:  # times the reciprocal total (a division per state costs ten products)
+        inv = 1.0 / t
         for k in range(n):
-            p[k] /= t
+            p[k] *= inv
     return t
 
 
@@ -313,7 +383,8 @@ def predict_bayes(belief, odometry, legal, legal_count, dr, dc, source_heading, 
     B, H, W, D = belief.shape
     M = dr.shape[0]
     S = H * W * D
-    start, scaled, uniform, acc, s, w = _predict_work(H, W, D, M, dr, dc, source_heading)
+    start, inv_count, scaled, uniform, acc, w, v = _predict_work(H, W, D, M, dr, dc, source_heading, legal_count)
+    rows, inv_s, stuck, used = _normaliser_cache(M, S)
     flat = belief.reshape(B, S)
     p = posterior.reshape(B, S)
     tiles = likelihood.shape[2] == 1 and D > 1
@@ -322,9 +393,13 @@ def predict_bayes(belief, odometry, legal, legal_count, dr, dc, source_heading, 
         y = np.repeat(y, D).reshape(B, S)
         tiles = False
     prior = np.empty(S)
+    k = 0
     for b in range(B):
-        _predict_one(flat[b], odometry[b if odometry.shape[0] > 1 else 0], legal, legal_count, mode, H, W, D,
-                     start, scaled, uniform, acc, s, w, prior)
+        o = odometry[b if odometry.shape[0] > 1 else 0]
+        if mode == REWEIGHT:
+            k = _normaliser(o, legal, rows, inv_s, stuck, used)
+        _predict_one(flat[b], o, inv_s[k], stuck[k], inv_count, mode, H, W, D, start, scaled, uniform, acc, w, v,
+                     prior)
         total[b] = _bayes_one(prior, y[b], tiles, floor, p[b])
 
 
