@@ -242,6 +242,62 @@ def predict_box(belief, legal_count, out):
                 out[b, r, c] = (rows[r, c + 1] + rows[r, c]) + rows[r, c + 2]
 
 
+@numba.njit(cache=True, nogil=True)  # typed by its caller
+def _flat_max(x):
+    """The maximum of ``x`` ``(n,)`` over its values other than NaN (``-inf`` if none): eight
+    running maxima, independent chains (a NaN never wins a comparison)."""
+    n = x.shape[0]
+    m0 = m1 = m2 = m3 = m4 = m5 = m6 = m7 = -np.inf
+    k = 0
+    while k + 8 <= n:
+        v0, v1, v2, v3 = x[k], x[k + 1], x[k + 2], x[k + 3]
+        v4, v5, v6, v7 = x[k + 4], x[k + 5], x[k + 6], x[k + 7]
+        m0 = v0 if v0 > m0 else m0
+        m1 = v1 if v1 > m1 else m1
+        m2 = v2 if v2 > m2 else m2
+        m3 = v3 if v3 > m3 else m3
+        m4 = v4 if v4 > m4 else m4
+        m5 = v5 if v5 > m5 else m5
+        m6 = v6 if v6 > m6 else m6
+        m7 = v7 if v7 > m7 else m7
+        k += 8
+    while k < n:
+        v = x[k]
+        m0 = v if v > m0 else m0
+        k += 1
+    m0 = m0 if m0 > m1 else m1
+    m2 = m2 if m2 > m3 else m3
+    m4 = m4 if m4 > m5 else m5
+    m6 = m6 if m6 > m7 else m7
+    m0 = m0 if m0 > m2 else m2
+    m4 = m4 if m4 > m6 else m6
+    m = m0 if m0 > m4 else m4
+    return m
+
+
+@numba.njit(_i8(_in(_f8, 2), _out(_f8, 2), _out(_f8, 1)), cache=True, nogil=True)
+def log_shift_flat(log_likelihood, shifted, shift):
+    """:func:`log_shift` of contiguous batch elements, each one flat run ``(B, n)``: the same
+    maximum (it is exact in any order), found by eight independent chains, and the same
+    ``shifted`` (``log L - shift``) and ``shift`` ``(B,)``; returns 1 on NaN or ``+inf``, else 0."""
+    B, n = log_likelihood.shape
+    for b in range(B):
+        x, y = log_likelihood[b], shifted[b]
+        m = _flat_max(x)
+        if m == np.inf:
+            return 1
+        if m == -np.inf:
+            m = 0.0
+        shift[b] = m
+        nan = 0
+        for k in range(n):
+            y[k] = x[k] - m
+            nan += x[k] != x[k]
+        if nan:
+            return 1
+    return 0
+
+
 @numba.njit(_i8(numba.types.Array(_f8, 4, "A", readonly=True), _out(_f8, 4), _out(_f8, 1)), cache=True, nogil=True)
 def log_shift(log_likelihood, shifted, shift):
     """The shift of eq. 3.6's linear-scale product, in one pass per batch element.

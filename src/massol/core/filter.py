@@ -127,8 +127,14 @@ def _shifted_likelihood(log_likelihood: np.ndarray) -> tuple[np.ndarray, np.ndar
     state = log_likelihood.shape[-3:]
     shift = np.empty(int(np.prod(lead)))
     likelihood = np.empty(lead + state)
-    # one pass per batch element: the maximum of log L, and log L minus it
-    if _kernels.log_shift(log_likelihood.reshape((-1,) + state), likelihood.reshape((-1,) + state), shift):
+    # one pass per batch element: the maximum of log L, and log L minus it (a contiguous
+    # element as one flat run, a view of a larger array read where it lies)
+    B, n = len(shift), int(np.prod(state))
+    if log_likelihood.flags.c_contiguous:
+        bad = _kernels.log_shift_flat(log_likelihood.reshape(B, n), likelihood.reshape(B, n), shift)
+    else:
+        bad = _kernels.log_shift(log_likelihood.reshape((-1,) + state), likelihood.reshape((-1,) + state), shift)
+    if bad:
         raise ValueError("log-likelihood contains NaN or +inf")
     np.exp(likelihood, out=likelihood)  # max one per batch element
     return likelihood, shift

@@ -44,49 +44,68 @@ def combine_adjacent(maps, index, seen, log_neutral, offsets, out):
         neutral factor where that tile is off the map; the additions in
         ``j`` order (so the same bits whichever way the maps are handed in).
 
-    One map row of every heading at a time (heading-major), so each term is a
-    contiguous add; flat unsigned indices (no negative-index checks), so the
-    row loops vectorize.
+    Heading-major on grids padded by ``pad`` tiles (the largest offset) that
+    hold the neutral factor: each slot's map is copied once into its padded
+    grid, and each (slot, heading) term is then one contiguous run over the
+    padded rows (the padding columns of the sum are computed and dropped),
+    which vectorizes; flat unsigned indices (no negative-index checks).
     """
     S, H, W, Dm = maps.shape
     B, n = index.shape
     D = out.shape[3]
+    J = offsets.shape[1]
+    pad = 0
+    for h in range(D):
+        for j in range(J):
+            pad = max(pad, abs(offsets[h, j, 0]), abs(offsets[h, j, 1]))
+    Wq = W + 2 * pad
+    Q = (H + 2 * pad) * Wq  # one padded grid
+    run = (H - 1) * Wq + W  # from the first tile of the map to the last, in padded rows
     flat = maps.ravel()
     res = out.ravel()
-    acc = np.empty(D * W)
+    grid = np.zeros(Dm * Q)  # one slot's map per heading channel, padded
+    acc = np.empty(D * run)  # the sum per heading, in padded rows
+    shift = np.empty((D, J), np.int64)  # where slot j's run starts for heading h, from the grid's first map tile
+    for h in range(D):
+        for j in range(J):
+            shift[h, j] = offsets[h, j, 0] * Wq + offsets[h, j, 1]
+    first = pad * Wq + pad
     for b in range(B):
-        s0 = index[b, 0]
-        for r in range(H):
+        for j in range(n):
+            if j > 0 and not seen[b, j]:
+                continue
+            sj = index[b, j]
+            if j > 0:
+                grid[:] = log_neutral[b, j]  # off the map: the neutral factor
+            for k in range(Dm):
+                g0 = k * Q + first
+                for r in range(H):
+                    src = ((sj * H + r) * W) * Dm + k
+                    g = g0 + r * Wq
+                    for c in range(W):
+                        grid[np.uint64(g + c)] = flat[np.uint64(src + c * Dm)]
             for h in range(D):
                 k = h if Dm > 1 else 0
-                base = ((s0 * H + r) * W) * Dm + k
-                a0 = h * W
+                a0 = h * run
+                if j == 0:
+                    g0 = k * Q + first
+                    for t in range(run):
+                        acc[np.uint64(a0 + t)] = grid[np.uint64(g0 + t)]
+                else:
+                    g0 = k * Q + first + shift[h, j - 1]
+                    for t in range(run):
+                        acc[np.uint64(a0 + t)] += grid[np.uint64(g0 + t)]
+        o = b * H * W * D
+        if D == 8:  # a tile's eight headings at once (the general loop does not unroll)
+            for r in range(H):
                 for c in range(W):
-                    acc[np.uint64(a0 + c)] = flat[np.uint64(base + c * Dm)]
-            for j in range(1, n):
-                if not seen[b, j]:
-                    continue
-                sj = index[b, j]
-                neutral = log_neutral[b, j]
-                for h in range(D):
-                    k = h if Dm > 1 else 0
-                    a0 = h * W
-                    rr = r + offsets[h, j - 1, 0]
-                    dc = offsets[h, j - 1, 1]
-                    if rr < 0 or rr >= H:
-                        for c in range(W):
-                            acc[np.uint64(a0 + c)] += neutral
-                        continue
-                    lo = min(max(-dc, 0), W)  # columns whose tile c + dc is on the map: [lo, hi)
-                    hi = max(min(W - dc, W), lo)
-                    for c in range(lo):
-                        acc[np.uint64(a0 + c)] += neutral
-                    src = ((sj * H + rr) * W + dc) * Dm + k  # + c * Dm >= 0 for c >= lo
-                    for c in range(lo, hi):
-                        acc[np.uint64(a0 + c)] += flat[np.uint64(src + c * Dm)]
-                    for c in range(hi, W):
-                        acc[np.uint64(a0 + c)] += neutral
-            o = ((b * H + r) * W) * D
-            for c in range(W):
-                for h in range(D):
-                    res[np.uint64(o + c * D + h)] = acc[np.uint64(h * W + c)]
+                    i = o + (r * W + c) * 8
+                    t = r * Wq + c
+                    res[i], res[i + 1], res[i + 2], res[i + 3] = acc[t], acc[run + t], acc[2 * run + t], acc[3 * run + t]
+                    res[i + 4], res[i + 5] = acc[4 * run + t], acc[5 * run + t]
+                    res[i + 6], res[i + 7] = acc[6 * run + t], acc[7 * run + t]
+        else:
+            for r in range(H):
+                for c in range(W):
+                    for h in range(D):
+                        res[np.uint64(o + (r * W + c) * D + h)] = acc[np.uint64(h * run + r * Wq + c)]
