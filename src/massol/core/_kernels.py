@@ -124,18 +124,41 @@ def _predict_one(x, odometry, inv_s, any_stuck, inv_count, mode, H, W, D, start,
         _to_heading_major(v, H, W, D, uniform)
     for h2 in range(D):
         d0 = h2 * n
-        for m in range(M):
-            src = start[m, h2]
-            wm = w[m]
-            if m == 0:
-                for k in range(n):
-                    acc[np.uint64(d0 + k)] = 0.0 + scaled[np.uint64(src + k)] * wm
-            else:
-                for k in range(n):
-                    acc[np.uint64(d0 + k)] += scaled[np.uint64(src + k)] * wm
-            if any_stuck:
+        if any_stuck:  # each move's share, then the stuck sources' uniform share, move by move
+            for m in range(M):
+                src = start[m, h2]
+                wm = w[m]
+                if m == 0:
+                    for k in range(n):
+                        acc[np.uint64(d0 + k)] = 0.0 + scaled[np.uint64(src + k)] * wm
+                else:
+                    for k in range(n):
+                        acc[np.uint64(d0 + k)] += scaled[np.uint64(src + k)] * wm
                 for k in range(n):
                     acc[np.uint64(d0 + k)] += uniform[np.uint64(src + k)]
+            continue
+        # two moves a pass (the same additions in move order, half the passes over the sums)
+        s0, w0 = start[0, h2], w[0]
+        if M == 1:
+            for k in range(n):
+                acc[np.uint64(d0 + k)] = 0.0 + scaled[np.uint64(s0 + k)] * w0
+        else:
+            s1, w1 = start[1, h2], w[1]
+            for k in range(n):
+                acc[np.uint64(d0 + k)] = (0.0 + scaled[np.uint64(s0 + k)] * w0) + scaled[np.uint64(s1 + k)] * w1
+        m = 2
+        while m + 2 <= M:
+            s0, w0, s1, w1 = start[m, h2], w[m], start[m + 1, h2], w[m + 1]
+            for k in range(n):
+                acc[np.uint64(d0 + k)] = ((acc[np.uint64(d0 + k)] + scaled[np.uint64(s0 + k)] * w0)
+                                          + scaled[np.uint64(s1 + k)] * w1)
+            m += 2
+        if m < M:
+            s0, w0 = start[m, h2], w[m]
+            for k in range(n):
+                acc[np.uint64(d0 + k)] += scaled[np.uint64(s0 + k)] * w0
+    if out.shape[0] == 0:  # the caller reads the sums where they lie (predict_bayes)
+        return
     if D == 8:  # a tile's eight headings at once (the general loop does not unroll)
         for r in range(H):
             for c in range(W):
@@ -149,6 +172,49 @@ def _predict_one(x, odometry, inv_s, any_stuck, inv_count, mode, H, W, D, start,
             for c in range(W):
                 for h in range(D):
                     out[np.uint64((r * W + c) * D + h)] = acc[np.uint64(h * n + r * Wp + c)]
+
+
+@numba.njit(cache=True, nogil=True)  # typed by its caller
+def _bayes_heading_major(acc, H, W, y, tiles, floor, p):
+    """:func:`_bayes_one` of the eight-heading prediction held heading-major in ``acc`` (the
+    sums of :func:`_predict_one`), read where it lies: the same products, the same eight
+    chains (a state's chain is its heading), the same total; returns it."""
+    Wp = W + 2
+    n = (H + 1) * Wp - 1 - (Wp + 1)
+    t0 = t1 = t2 = t3 = t4 = t5 = t6 = t7 = 0.0
+    for r in range(H):
+        for c in range(W):
+            i = (r * W + c) * 8
+            a = r * Wp + c
+            if tiles:
+                w0 = w1 = w2 = w3 = w4 = w5 = w6 = w7 = y[r * W + c]
+            else:
+                w0, w1, w2, w3 = y[i], y[i + 1], y[i + 2], y[i + 3]
+                w4, w5, w6, w7 = y[i + 4], y[i + 5], y[i + 6], y[i + 7]
+            v0 = acc[a] * w0
+            v1 = acc[n + a] * w1
+            v2 = acc[2 * n + a] * w2
+            v3 = acc[3 * n + a] * w3
+            v4 = acc[4 * n + a] * w4
+            v5 = acc[5 * n + a] * w5
+            v6 = acc[6 * n + a] * w6
+            v7 = acc[7 * n + a] * w7
+            p[i], p[i + 1], p[i + 2], p[i + 3] = v0, v1, v2, v3
+            p[i + 4], p[i + 5], p[i + 6], p[i + 7] = v4, v5, v6, v7
+            t0 += v0
+            t1 += v1
+            t2 += v2
+            t3 += v3
+            t4 += v4
+            t5 += v5
+            t6 += v6
+            t7 += v7
+    t = ((t0 + t1) + (t2 + t3)) + ((t4 + t5) + (t6 + t7))
+    if t >= floor and t < np.inf:  # times the reciprocal total, as _bayes_one
+        inv = 1.0 / t
+        for k in range(H * W * 8):
+            p[k] *= inv
+    return t
 
 
 @numba.njit(cache=True, nogil=True)  # typed by its callers
@@ -454,9 +520,14 @@ def predict_bayes(belief, odometry, legal, legal_count, dr, dc, source_heading, 
         o = odometry[b if odometry.shape[0] > 1 else 0]
         if mode == REWEIGHT:
             k = _normaliser(o, legal, rows, inv_s, stuck, used)
-        _predict_one(flat[b], o, inv_s[k], stuck[k], inv_count, mode, H, W, D, start, scaled, uniform, acc, w, v,
-                     prior)
-        total[b] = _bayes_one(prior, y[b], tiles, floor, p[b])
+        if D == 8:  # the product read from the prediction's sums where they lie
+            _predict_one(flat[b], o, inv_s[k], stuck[k], inv_count, mode, H, W, D, start, scaled, uniform, acc, w, v,
+                         prior[:0])
+            total[b] = _bayes_heading_major(acc, H, W, y[b], tiles, floor, p[b])
+        else:
+            _predict_one(flat[b], o, inv_s[k], stuck[k], inv_count, mode, H, W, D, start, scaled, uniform, acc, w, v,
+                         prior)
+            total[b] = _bayes_one(prior, y[b], tiles, floor, p[b])
 
 
 @numba.njit(numba.void(_in(_f8, 2), _f8, _out(_i8, 1), _out(_i8, 1), _out(_f8, 1)), cache=True, nogil=True)
