@@ -31,7 +31,7 @@ from massol.cooperation.ranging import Ranging
 from massol.cooperation import _kernels
 from massol.cooperation.rings import RING_METHODS, RingGeometry, by_offsets, ring_groups, ring_offset_table
 from massol.core import motion as motion_model
-from massol.core.filter import predict_update, update, update_linear
+from massol.core.filter import predict_update, predict_update_linear, update, update_linear
 
 
 def predict(belief: np.ndarray, model: motion_model.MotionModel, reported_move: np.ndarray | None = None,
@@ -117,10 +117,17 @@ def _linear_likelihood(sensor, observation) -> np.ndarray | None:
 
 def _sense_linear(belief: np.ndarray, likelihood: np.ndarray, on_conflict: str) -> SenseResult:
     res = update_linear(belief, likelihood, on_conflict)
-    D = belief.shape[-1]
-    if D > 1:  # the likelihood over states, as update returns it (a raw message sums it over headings)
-        likelihood = np.ascontiguousarray(np.broadcast_to(likelihood, likelihood.shape[:-1] + (D,)))
-    return SenseResult(res.posterior, likelihood, res.conflict)
+    return SenseResult(res.posterior, _over_states(likelihood, belief.shape[-1]), res.conflict)
+
+
+def _over_states(likelihood: np.ndarray, D: int) -> np.ndarray:
+    """A likelihood over tiles ``(..., H, W, 1)`` over the states ``(..., H, W, D)``, as
+    :func:`update` returns it (a raw message sums it over headings)."""
+    if D == 1:
+        return likelihood
+    if likelihood.shape[-1] == 1:
+        return np.repeat(likelihood, D, axis=-1)
+    return np.ascontiguousarray(np.broadcast_to(likelihood, likelihood.shape[:-1] + (D,)))
 
 
 def predict_and_sense(belief: np.ndarray, model: motion_model.MotionModel, reported_move: np.ndarray | None,
@@ -130,15 +137,16 @@ def predict_and_sense(belief: np.ndarray, model: motion_model.MotionModel, repor
     batch element's prediction multiplied by its likelihood while it is in
     cache (:func:`massol.core.filter.predict_update`); the predicted belief is
     not kept.  A sensor whose likelihood is a table lookup (the set sensor
-    at depth 0) takes :func:`predict` and the linear update of :func:`sense`
-    instead.  ``reported_move`` and ``odometry_accuracy`` as in :func:`predict`."""
-    linear = _linear_likelihood(sensor, observation)
-    if linear is not None:  # a table lookup: the prediction, then the linear update (no log, no exp per state)
-        return _sense_linear(predict(belief, model, reported_move, odometry_accuracy, odometry_model), linear,
-                             on_conflict)
+    at depth 0) takes the linear update of :func:`sense`, fused the same way
+    (:func:`massol.core.filter.predict_update_linear`).  ``reported_move`` and
+    ``odometry_accuracy`` as in :func:`predict`."""
     odometry = None
     if reported_move is not None and odometry_accuracy is not None:
         odometry = motion_model.odometry_likelihood(reported_move, model.n_moves, odometry_accuracy)
+    linear = _linear_likelihood(sensor, observation)
+    if linear is not None:  # a table lookup: the linear update (no log, no exp per state)
+        res = predict_update_linear(belief, model, odometry, linear, on_conflict, exact=odometry_model == "exact")
+        return SenseResult(res.posterior, _over_states(res.likelihood, belief.shape[-1]), res.conflict)
     res = predict_update(belief, model, odometry, sensor.log_likelihood(observation, belief.shape[-1]), on_conflict,
                          exact=odometry_model == "exact")
     return SenseResult(res.posterior, res.likelihood, res.conflict)

@@ -157,18 +157,53 @@ def predict_update(belief: np.ndarray, model: motion.MotionModel, odometry: np.n
         raise ValueError(f"on_conflict must be one of {CONFLICT_POLICIES}, got {on_conflict!r}")
     gather = motion.gather_prediction(belief, model, odometry, exact)
     log_likelihood = np.asarray(log_likelihood, dtype=float)
-    if gather is not None and log_likelihood.shape[:-3] == gather[-1] and log_likelihood.ndim >= 3 \
-            and log_likelihood.shape[-3:-1] == model.shape[:2] and log_likelihood.shape[-1] in (1, model.headings):
-        src, weights, mode, (legal, count, dr, dc, source), lead = gather
+    if _fits(gather, log_likelihood, model):
         likelihood, shift = _shifted_likelihood(log_likelihood)
-        B, (H, W, D) = len(src), model.shape
-        posterior, total = np.empty((B, H * W, D)), np.empty(B)
-        _kernels.predict_bayes(src, weights, legal, count, dr, dc, source, mode,
-                               likelihood.reshape(B, H * W, likelihood.shape[-1]), _LINEAR_FLOOR, posterior, total)
-        if (total >= _LINEAR_FLOOR).all() and (total < np.inf).all():  # the usual case: no guard is needed
-            return UpdateResult(posterior.reshape(lead + (H, W, D)), (np.log(total) + shift).reshape(lead),
-                                np.zeros(lead, dtype=bool), likelihood)
+        fused = _predict_bayes(gather, likelihood, model)
+        if fused is not None:
+            posterior, total, lead = fused
+            return UpdateResult(posterior, (np.log(total) + shift).reshape(lead), np.zeros(lead, dtype=bool),
+                                likelihood)
     return update(motion.predict(belief, model, odometry, exact), log_likelihood, on_conflict)
+
+
+def predict_update_linear(belief: np.ndarray, model: motion.MotionModel, odometry: np.ndarray | None,
+                          likelihood: np.ndarray, on_conflict: str = "reset", exact: bool = False) -> UpdateResult:
+    """:func:`predict_update` for a likelihood already on a linear scale (as
+    :func:`update_linear` takes it): ``update_linear(motion.predict(belief,
+    model, odometry, exact), likelihood, on_conflict)``, bitwise, one
+    compiled pass per batch element where :func:`predict_update` fuses."""
+    if on_conflict not in CONFLICT_POLICIES:
+        raise ValueError(f"on_conflict must be one of {CONFLICT_POLICIES}, got {on_conflict!r}")
+    gather = motion.gather_prediction(belief, model, odometry, exact)
+    likelihood = np.asarray(likelihood, dtype=float)
+    if _fits(gather, likelihood, model) and likelihood.flags.c_contiguous:
+        fused = _predict_bayes(gather, likelihood, model)
+        if fused is not None:
+            posterior, total, lead = fused
+            return UpdateResult(posterior, np.log(total).reshape(lead), np.zeros(lead, dtype=bool), likelihood)
+    return update_linear(motion.predict(belief, model, odometry, exact), likelihood, on_conflict)
+
+
+def _fits(gather, likelihood: np.ndarray, model: motion.MotionModel) -> bool:
+    """Whether the fused kernel takes ``likelihood``: a gather prediction, the belief's batch
+    axes, and the state axes ``(H, W, D)`` or ``(H, W, 1)``."""
+    return gather is not None and likelihood.ndim >= 3 and likelihood.shape[:-3] == gather[-1] \
+        and likelihood.shape[-3:-1] == model.shape[:2] and likelihood.shape[-1] in (1, model.headings)
+
+
+def _predict_bayes(gather, likelihood: np.ndarray, model: motion.MotionModel):
+    """The fused prediction and product (:func:`massol.core._kernels.predict_bayes`) of a
+    contiguous linear-scale ``likelihood`` (maximum at most one): ``(posterior (lead + (H, W, D)),
+    total (B,), lead)``, or None where some batch element needs :func:`_bayes`'s guards."""
+    src, weights, mode, (legal, count, dr, dc, source), lead = gather
+    B, (H, W, D) = len(src), model.shape
+    posterior, total = np.empty((B, H * W, D)), np.empty(B)
+    _kernels.predict_bayes(src, weights, legal, count, dr, dc, source, mode,
+                           likelihood.reshape(B, H * W, likelihood.shape[-1]), _LINEAR_FLOOR, posterior, total)
+    if (total >= _LINEAR_FLOOR).all() and (total < np.inf).all():  # the usual case: no guard is needed
+        return posterior.reshape(lead + (H, W, D)), total, lead
+    return None
 
 
 def update_linear(belief: np.ndarray, likelihood: np.ndarray, on_conflict: str = "reset") -> UpdateResult:
