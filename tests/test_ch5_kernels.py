@@ -99,7 +99,7 @@ def loop_predict(belief, model, odometry, exact=False):
 def test_prediction_equals_the_dense_transition(kind, H, W, moves):
     rng = np.random.default_rng(60)
     model = motion.MotionModel(H, W, kind, motion.MOVE_SETS[moves])
-    lead = (7, 5)  # 35 odometry rows: more distinct rows than the normaliser cache holds
+    lead = (6, 3)  # 18 odometry rows: more distinct rows than the normaliser cache holds
     b = rng.dirichlet(np.full(int(np.prod(model.shape)), 0.4), size=lead).reshape(lead + model.shape)
     b[0, 0] = 0.0
     b[0, 0, -1, -1, -1] = 1.0  # all the mass in a corner

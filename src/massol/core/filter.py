@@ -249,9 +249,17 @@ def _batched(belief: np.ndarray, likelihood: np.ndarray):
         state = (H, W, D)  # any other broadcastable shape: spelled out
     ll_shape = lead + state
     B = int(np.prod(lead))
-    b = np.ascontiguousarray(np.broadcast_to(belief, lead + (H, W, D))).reshape(B, H * W, D)
-    lik = np.ascontiguousarray(np.broadcast_to(likelihood, ll_shape)).reshape(B, H * W, state[-1])
+    b = _contiguous(belief, lead + (H, W, D)).reshape(B, H * W, D)
+    lik = _contiguous(likelihood, ll_shape).reshape(B, H * W, state[-1])
     return b, lik, lead, ll_shape
+
+
+def _contiguous(a: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """``a`` broadcast to ``shape``, C-contiguous: ``a`` itself when it already is (no
+    broadcast view built), else a copy."""
+    if a.shape == shape and a.flags.c_contiguous:
+        return a
+    return np.ascontiguousarray(np.broadcast_to(a, shape))
 
 
 def _bayes(belief: np.ndarray, posterior: np.ndarray, total: np.ndarray, shift: np.ndarray, likelihood: np.ndarray,

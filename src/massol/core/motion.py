@@ -256,7 +256,9 @@ def _move_inputs(belief: np.ndarray, model: MotionModel, odometry: np.ndarray | 
         weights = odometry.reshape(-1, model.n_moves) if odometry.shape[:-1] == lead else \
             np.broadcast_to(odometry, lead + (model.n_moves,)).reshape(-1, model.n_moves)
         weights = np.ascontiguousarray(weights)
-    src = np.ascontiguousarray(np.broadcast_to(belief, lead + state)).reshape((-1,) + state)
+    src = belief if belief.shape == lead + state and belief.flags.c_contiguous else \
+        np.ascontiguousarray(np.broadcast_to(belief, lead + state))  # no broadcast view where none is needed
+    src = src.reshape((-1,) + state)
     return src, weights, lead
 
 
