@@ -5,20 +5,21 @@ source by its reciprocal normaliser ``1 / s(x)`` (computed once per distinct
 odometry row of a call, a cache that wraps after ``_NORMALISERS`` rows)
 instead of dividing every state, sums two moves a pass, and the fused
 prediction and product (``predict_bayes``) reads the eight-heading prediction
-where it lies; the Bayes product multiplies by the reciprocal total; the log
-shift of contiguous elements is one flat run (``log_shift_flat``).  In
+where it lies (the posterior is still divided by its total, so a posterior of
+exactly 1/2 or 1 stays exact: reliability bins do not flip); the log shift of
+contiguous elements is one flat run (``log_shift_flat``).  In
 ``sensors/_kernels.py`` the adjacent-tile combination works on grids padded
 with the neutral factor.  ``filter.predict_update_linear`` fuses the depth-0
 table likelihood with the prediction.
 
-The references here are loops over states (the transition as a dense matrix
-from :func:`massol.core.motion.dense_transition`, the figure 5-6 sum state by
-state): the reciprocal forms equal them to 1e-12 relative (round-off), the
-combination and the log shift bitwise (the same additions, an exact maximum).
-Edge cases: one-tile and non-square maps, one and eight headings, more
-distinct odometry rows than the cache holds, stuck states (exact odometry),
-no odometry, conflicts and all-zero likelihoods under each policy, NaN and
-``+inf`` refused, read-only inputs.
+The references here are loops over states (the prediction move by move, the
+figure 5-6 sum state by state): the reciprocal normalisers equal them to
+1e-12 relative (round-off), the combination and the log shift bitwise (the
+same additions, an exact maximum), the fused kernels the two-step route
+bitwise.  Edge cases: one-tile and non-square maps, one and eight headings,
+more distinct odometry rows than the cache holds, stuck states (exact
+odometry), no odometry, conflicts and all-zero likelihoods under each
+policy, NaN and ``+inf`` refused, read-only inputs.
 """
 
 from __future__ import annotations

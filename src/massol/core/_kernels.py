@@ -210,10 +210,9 @@ def _bayes_heading_major(acc, H, W, y, tiles, floor, p):
             t6 += v6
             t7 += v7
     t = ((t0 + t1) + (t2 + t3)) + ((t4 + t5) + (t6 + t7))
-    if t >= floor and t < np.inf:  # times the reciprocal total, as _bayes_one
-        inv = 1.0 / t
+    if t >= floor and t < np.inf:  # divided, as _bayes_one
         for k in range(H * W * 8):
-            p[k] *= inv
+            p[k] /= t
     return t
 
 
@@ -453,10 +452,9 @@ def _bayes_one(x, y, tiles, floor, p):
         p[k] = v
         t += v
         k += 1
-    if t >= floor and t < np.inf:  # times the reciprocal total (a division per state costs ten products)
-        inv = 1.0 / t
+    if t >= floor and t < np.inf:  # divided, not times 1 / t: a posterior 1/2 or 1 stays exact (bin edges)
         for k in range(n):
-            p[k] *= inv
+            p[k] /= t
     return t
 
 
