@@ -115,9 +115,19 @@ def _predict_one(x, odometry, inv_s, any_stuck, inv_count, mode, H, W, D, start,
         w[m] = 1.0 if mode == UNIFORM else odometry[m]
     any_stuck = any_stuck and mode == REWEIGHT
     scale = inv_s if mode == REWEIGHT else inv_count
-    for i in range(S):  # each source's mass times its reciprocal normaliser, in state order
-        v[i] = x[i] * scale[i]
-    _to_heading_major(v, H, W, D, scaled)
+    if D == 8:  # each source's mass times its reciprocal normaliser, written heading-major, a tile at a time
+        for r in range(H):
+            for c in range(W):
+                q = (r + 1) * Wp + c + 1
+                i = (r * W + c) * 8
+                scaled[q], scaled[P + q] = x[i] * scale[i], x[i + 1] * scale[i + 1]
+                scaled[2 * P + q], scaled[3 * P + q] = x[i + 2] * scale[i + 2], x[i + 3] * scale[i + 3]
+                scaled[4 * P + q], scaled[5 * P + q] = x[i + 4] * scale[i + 4], x[i + 5] * scale[i + 5]
+                scaled[6 * P + q], scaled[7 * P + q] = x[i + 6] * scale[i + 6], x[i + 7] * scale[i + 7]
+    else:
+        for i in range(S):  # in state order, then spread heading-major
+            v[i] = x[i] * scale[i]
+        _to_heading_major(v, H, W, D, scaled)
     if any_stuck:
         for i in range(S):
             v[i] = x[i] * inv_count[i] if not inv_s[i] > 0.0 else 0.0
@@ -263,8 +273,13 @@ def predict_moves(belief, odometry, legal, legal_count, dr, dc, source_heading, 
     needed only for the normaliser, and each move adds one contiguous run
     of the padded grid per arriving heading.  Each arriving heading's run is
     summed over the moves in move order while it is in the first-level cache
-    (the stuck states' uniform share after each move), and the flat unsigned
-    indices let the runs vectorize.
+    (two moves a pass; the stuck states' uniform share after each move), and
+    the flat unsigned indices let the runs vectorize.  Each source is
+    multiplied by its reciprocal normaliser ``1 / s(x)`` (``1 / n(x)``
+    without odometry), not divided (a division costs about ten products):
+    equal to the division to round-off.  ``1 / s(x)`` is computed once per
+    distinct odometry row of the call (a report names one of the moves, so a
+    batch holds few distinct rows; :func:`_normaliser`).
     """
     B, H, W, D = belief.shape
     M = dr.shape[0]
