@@ -127,8 +127,14 @@ def _shifted_likelihood(log_likelihood: np.ndarray) -> tuple[np.ndarray, np.ndar
     state = log_likelihood.shape[-3:]
     shift = np.empty(int(np.prod(lead)))
     likelihood = np.empty(lead + state)
-    # one pass per batch element: the maximum of log L, and log L minus it
-    if _kernels.log_shift(log_likelihood.reshape((-1,) + state), likelihood.reshape((-1,) + state), shift):
+    # one pass per batch element: the maximum of log L, and log L minus it (a contiguous
+    # element as one flat run, a view of a larger array read where it lies)
+    B, n = len(shift), int(np.prod(state))
+    if log_likelihood.flags.c_contiguous:
+        bad = _kernels.log_shift_flat(log_likelihood.reshape(B, n), likelihood.reshape(B, n), shift)
+    else:
+        bad = _kernels.log_shift(log_likelihood.reshape((-1,) + state), likelihood.reshape((-1,) + state), shift)
+    if bad:
         raise ValueError("log-likelihood contains NaN or +inf")
     np.exp(likelihood, out=likelihood)  # max one per batch element
     return likelihood, shift
@@ -151,18 +157,53 @@ def predict_update(belief: np.ndarray, model: motion.MotionModel, odometry: np.n
         raise ValueError(f"on_conflict must be one of {CONFLICT_POLICIES}, got {on_conflict!r}")
     gather = motion.gather_prediction(belief, model, odometry, exact)
     log_likelihood = np.asarray(log_likelihood, dtype=float)
-    if gather is not None and log_likelihood.shape[:-3] == gather[-1] and log_likelihood.ndim >= 3 \
-            and log_likelihood.shape[-3:-1] == model.shape[:2] and log_likelihood.shape[-1] in (1, model.headings):
-        src, weights, mode, (legal, count, dr, dc, source), lead = gather
+    if _fits(gather, log_likelihood, model):
         likelihood, shift = _shifted_likelihood(log_likelihood)
-        B, (H, W, D) = len(src), model.shape
-        posterior, total = np.empty((B, H * W, D)), np.empty(B)
-        _kernels.predict_bayes(src, weights, legal, count, dr, dc, source, mode,
-                               likelihood.reshape(B, H * W, likelihood.shape[-1]), _LINEAR_FLOOR, posterior, total)
-        if (total >= _LINEAR_FLOOR).all() and (total < np.inf).all():  # the usual case: no guard is needed
-            return UpdateResult(posterior.reshape(lead + (H, W, D)), (np.log(total) + shift).reshape(lead),
-                                np.zeros(lead, dtype=bool), likelihood)
+        fused = _predict_bayes(gather, likelihood, model)
+        if fused is not None:
+            posterior, total, lead = fused
+            return UpdateResult(posterior, (np.log(total) + shift).reshape(lead), np.zeros(lead, dtype=bool),
+                                likelihood)
     return update(motion.predict(belief, model, odometry, exact), log_likelihood, on_conflict)
+
+
+def predict_update_linear(belief: np.ndarray, model: motion.MotionModel, odometry: np.ndarray | None,
+                          likelihood: np.ndarray, on_conflict: str = "reset", exact: bool = False) -> UpdateResult:
+    """:func:`predict_update` for a likelihood already on a linear scale (as
+    :func:`update_linear` takes it): ``update_linear(motion.predict(belief,
+    model, odometry, exact), likelihood, on_conflict)``, bitwise, one
+    compiled pass per batch element where :func:`predict_update` fuses."""
+    if on_conflict not in CONFLICT_POLICIES:
+        raise ValueError(f"on_conflict must be one of {CONFLICT_POLICIES}, got {on_conflict!r}")
+    gather = motion.gather_prediction(belief, model, odometry, exact)
+    likelihood = np.asarray(likelihood, dtype=float)
+    if _fits(gather, likelihood, model) and likelihood.flags.c_contiguous:
+        fused = _predict_bayes(gather, likelihood, model)
+        if fused is not None:
+            posterior, total, lead = fused
+            return UpdateResult(posterior, np.log(total).reshape(lead), np.zeros(lead, dtype=bool), likelihood)
+    return update_linear(motion.predict(belief, model, odometry, exact), likelihood, on_conflict)
+
+
+def _fits(gather, likelihood: np.ndarray, model: motion.MotionModel) -> bool:
+    """Whether the fused kernel takes ``likelihood``: a gather prediction, the belief's batch
+    axes, and the state axes ``(H, W, D)`` or ``(H, W, 1)``."""
+    return gather is not None and likelihood.ndim >= 3 and likelihood.shape[:-3] == gather[-1] \
+        and likelihood.shape[-3:-1] == model.shape[:2] and likelihood.shape[-1] in (1, model.headings)
+
+
+def _predict_bayes(gather, likelihood: np.ndarray, model: motion.MotionModel):
+    """The fused prediction and product (:func:`massol.core._kernels.predict_bayes`) of a
+    contiguous linear-scale ``likelihood`` (maximum at most one): ``(posterior (lead + (H, W, D)),
+    total (B,), lead)``, or None where some batch element needs :func:`_bayes`'s guards."""
+    src, weights, mode, (legal, count, dr, dc, source), lead = gather
+    B, (H, W, D) = len(src), model.shape
+    posterior, total = np.empty((B, H * W, D)), np.empty(B)
+    _kernels.predict_bayes(src, weights, legal, count, dr, dc, source, mode,
+                           likelihood.reshape(B, H * W, likelihood.shape[-1]), _LINEAR_FLOOR, posterior, total)
+    if (total >= _LINEAR_FLOOR).all() and (total < np.inf).all():  # the usual case: no guard is needed
+        return posterior.reshape(lead + (H, W, D)), total, lead
+    return None
 
 
 def update_linear(belief: np.ndarray, likelihood: np.ndarray, on_conflict: str = "reset") -> UpdateResult:
@@ -208,9 +249,17 @@ def _batched(belief: np.ndarray, likelihood: np.ndarray):
         state = (H, W, D)  # any other broadcastable shape: spelled out
     ll_shape = lead + state
     B = int(np.prod(lead))
-    b = np.ascontiguousarray(np.broadcast_to(belief, lead + (H, W, D))).reshape(B, H * W, D)
-    lik = np.ascontiguousarray(np.broadcast_to(likelihood, ll_shape)).reshape(B, H * W, state[-1])
+    b = _contiguous(belief, lead + (H, W, D)).reshape(B, H * W, D)
+    lik = _contiguous(likelihood, ll_shape).reshape(B, H * W, state[-1])
     return b, lik, lead, ll_shape
+
+
+def _contiguous(a: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """``a`` broadcast to ``shape``, C-contiguous: ``a`` itself when it already is (no
+    broadcast view built), else a copy."""
+    if a.shape == shape and a.flags.c_contiguous:
+        return a
+    return np.ascontiguousarray(np.broadcast_to(a, shape))
 
 
 def _bayes(belief: np.ndarray, posterior: np.ndarray, total: np.ndarray, shift: np.ndarray, likelihood: np.ndarray,
