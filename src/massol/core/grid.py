@@ -16,7 +16,6 @@ Worlds are plain ``(H, W)`` integer arrays; the generators here take an explicit
 from __future__ import annotations
 
 import numpy as np
-from scipy import ndimage
 
 N_HEADINGS = 8
 HEADING_NAMES = ("N", "NE", "E", "SE", "S", "SW", "W", "NW")
@@ -131,6 +130,8 @@ def correlated_world(
     if sets == 1:
         return homogeneous_world(rows, cols)
     noise = rng.standard_normal((sets, rows, cols))
+    from scipy import ndimage  # here: importing it costs a worker process 0.1-0.3 s, and only this world needs it
+
     fields = ndimage.gaussian_filter(noise, sigma=(0, correlation_length, correlation_length), mode="reflect")
     return np.argmax(fields, axis=0).astype(np.int64)
 
