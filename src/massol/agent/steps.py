@@ -254,7 +254,7 @@ def received_rings(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geomet
                          f"listeners of shape {listener.shape}, trust of shape {trust.shape}")
     if B and not (0 <= listener.min() and listener.max() < L):
         raise ValueError(f"listeners must index the {L} tile beliefs")
-    message, ring_range = np.ones((L, N)), np.ones((L, N))
+    message, ring_range = np.empty((L, N)), np.empty((L, N))  # written by the kernel (ones where nothing was heard)
     ranges = np.empty((B if keep_ranges else 0, N))
     posterior = np.empty(B)
     _kernels.message_rings(*plan.kernel_args(geometry, ranging), tile_belief, listener, trust, _kernels.TRUSTED,

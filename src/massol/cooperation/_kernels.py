@@ -79,7 +79,8 @@ def message_rings(q, source, ring, rows, cols, off_start, off_dr, off_dc, w_give
     ``(t x + 1 - t) / (t max(x) + 1 - t)`` (as ``x * (t / peak) + (1 - t) /
     peak``; peak one where it is not positive), multiplied into
     ``ring_product[listener[b]]`` and ``range_product[listener[b]]``
-    (``(L, N)``, which the caller fills with ones), in message order; the
+    (``(L, N)``, written: a listener's first message writes its factors, as
+    ``1 * x`` is ``x`` bitwise, and a listener that heard nothing gets ones), in message order; the
     range mixture also into ``range_out[b]`` when ``range_out`` has ``B``
     rows.  A NaN anywhere in ``l`` makes its peak NaN (as numpy's max).
     Nothing is returned.
@@ -88,6 +89,8 @@ def message_rings(q, source, ring, rows, cols, off_start, off_dr, off_dc, w_give
     N = rows * cols
     acc = np.empty(N)
     keep_range = range_out.shape[0] == B
+    L = ring_product.shape[0] if mode == TRUSTED else 0
+    started = np.zeros(L, dtype=np.bool_)  # listeners whose products hold a factor already
     for b in range(B):
         u = ring[b]
         g_row = given_row[b]
@@ -117,10 +120,8 @@ def message_rings(q, source, ring, rows, cols, off_start, off_dr, off_dc, w_give
             s_i = scale_u[i]
             lv = acc[i] * s_i + (outlier if s_i > 0.0 else 1.0)
             acc[i] = lv
-            if lv > peak_l:
-                peak_l = lv
-            elif lv != lv:
-                nan = True
+            peak_l = lv if lv > peak_l else peak_l  # branch-free; a NaN is flagged, as np.max returns it
+            nan |= lv != lv
             agreement += belief_k[i] * lv * range_u[i]
         if nan:
             peak_l = np.nan
@@ -137,17 +138,25 @@ def message_rings(q, source, ring, rows, cols, off_start, off_dr, off_dc, w_give
         w_g, r_g = t / p_g, rest / p_g
         ring_k, range_k = ring_product[k], range_product[k]
         # eq. 3.14: each listener's product of its scaled mixtures, in message order
-        for i in range(N):
-            ring_k[i] *= acc[i] * w_l + r_l
+        if started[k]:
+            for i in range(N):
+                ring_k[i] *= acc[i] * w_l + r_l
+            for i in range(N):
+                range_k[i] *= range_u[i] * w_g + r_g
+        else:
+            started[k] = True
+            for i in range(N):
+                ring_k[i] = acc[i] * w_l + r_l
+            for i in range(N):
+                range_k[i] = range_u[i] * w_g + r_g
         if keep_range:
             out_b = range_out[b]
             for i in range(N):
-                gm = range_u[i] * w_g + r_g
-                range_k[i] *= gm
-                out_b[i] = gm
-        else:
-            for i in range(N):
-                range_k[i] *= range_u[i] * w_g + r_g
+                out_b[i] = range_u[i] * w_g + r_g
+    for k in range(L):  # a listener that heard nothing: the product of no factor
+        if not started[k]:
+            ring_product[k] = 1.0
+            range_product[k] = 1.0
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
