@@ -88,6 +88,7 @@ def message_rings(q, source, ring, rows, cols, off_start, off_dr, off_dc, w_give
     B = source.shape[0]
     N = rows * cols
     acc = np.empty(N)
+    term = np.empty(N)
     keep_range = range_out.shape[0] == B
     L = ring_product.shape[0] if mode == TRUSTED else 0
     started = np.zeros(L, dtype=np.bool_)  # listeners whose products hold a factor already
@@ -109,22 +110,20 @@ def message_rings(q, source, ring, rows, cols, off_start, off_dr, off_dc, w_give
             range_out[b] = range_u
             continue
         k = listener[b]
-        # one pass: the message factor, its peak and the agreement (a running sum in index order:
-        # four interleaved partial sums were faster, but their round-off, carried through the trust
-        # posterior, moved a Gaussian-ranging sweep's JSON by 1.1e-9, past the engines' 1e-9)
+        # the message factor and the agreement's terms in a loop that carries nothing (vectorised),
+        # then the peak and the agreement: a running sum in index order (four interleaved partial sums
+        # were faster, but their round-off, carried through the trust posterior, moved a
+        # Gaussian-ranging sweep's JSON by 1.1e-9, past the engines' 1e-9)
         belief_k = tile_belief[k]
-        peak_l = -np.inf
-        nan = False
-        agreement = 0.0
         for i in range(N):
             s_i = scale_u[i]
             lv = acc[i] * s_i + (outlier if s_i > 0.0 else 1.0)
             acc[i] = lv
-            peak_l = lv if lv > peak_l else peak_l  # branch-free; a NaN is flagged, as np.max returns it
-            nan |= lv != lv
-            agreement += belief_k[i] * lv * range_u[i]
-        if nan:
-            peak_l = np.nan
+            term[i] = belief_k[i] * lv * range_u[i]
+        peak_l = _peak4(acc)
+        agreement = 0.0
+        for i in range(N):
+            agreement += term[i]
         t = trust[b]
         rest = 1.0 - t
         posterior[b] = t * agreement / (t * agreement + rest)
@@ -180,6 +179,33 @@ def _ring_sum(q, rows, cols, off_dr, off_dc, acc):
             src = q[(r + dr) * cols + dc + c_a:(r + dr) * cols + dc + c_a + n]
             for c in range(n):
                 dst[c] += src[c]
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _peak4(x):
+    """``max(x)`` of a non-empty row, NaN if any value is NaN (as ``np.max``): four running maxima
+    (a maximum rounds nothing, so any order gives the same value) and a NaN flag, branch-free."""
+    n = x.shape[0]
+    m0 = m1 = m2 = m3 = -np.inf
+    nan = False
+    k = 0
+    while k + 4 <= n:
+        v0, v1, v2, v3 = x[k], x[k + 1], x[k + 2], x[k + 3]
+        m0 = v0 if v0 > m0 else m0
+        m1 = v1 if v1 > m1 else m1
+        m2 = v2 if v2 > m2 else m2
+        m3 = v3 if v3 > m3 else m3
+        nan |= (v0 != v0) | (v1 != v1) | (v2 != v2) | (v3 != v3)
+        k += 4
+    while k < n:
+        v0 = x[k]
+        m0 = v0 if v0 > m0 else m0
+        nan |= v0 != v0
+        k += 1
+    m0 = m1 if m1 > m0 else m0
+    m2 = m3 if m3 > m2 else m2
+    m0 = m2 if m2 > m0 else m0
+    return np.nan if nan else m0
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
