@@ -254,3 +254,44 @@ def test_read_only_and_strided_inputs_use_the_compiled_kernel_as_is():
         if x is not None:
             np.testing.assert_array_equal(x, y)
     assert len(_kernels.message_rings.signatures) == 1
+
+
+def test_listeners_in_any_order_and_silent_listeners_get_ones():
+    """The kernel writes each listener's products (its first message's factors, then the running
+    product in message order) and ones for a listener that heard nothing, whatever the order of
+    the listeners (the caller hands it uninitialised buffers)."""
+    rng = np.random.default_rng(21)
+    H, W = 5, 7
+    g = RingGeometry(H, W)
+    q = _messages(rng, 4, H, W)
+    d = rng.uniform(0, 7, 9)
+    listener = np.array([3, 0, 3, 1, 0, 3, 1, 0, 3])  # listener 2 and 4 hear nothing
+    tile = _messages(rng, 5, H, W)
+    trust = rng.uniform(0.1, 1.0, 9)
+    source = rng.integers(0, 4, 9)
+    for ranging in (BoundedRanging(0.05), GaussianRanging(0.5)):
+        fast = steps.received_rings(q, d, ranging, g, tile, listener, trust, source=source, keep_ranges=True)
+        slow = ref_received_rings(q, d, ranging, g, tile, listener, trust, "auto", source, keep_ranges=True)
+        _close(fast, slow)
+        for k in (2, 4):
+            assert np.array_equal(fast.message[k], np.ones((H, W))) and np.array_equal(fast.range[k], np.ones((H, W)))
+        # the same messages sorted by listener (stably): the same products bitwise
+        order = np.argsort(listener, kind="stable")
+        sorted_ = steps.received_rings(q, d[order], ranging, g, tile, listener[order], trust[order],
+                                       source=source[order], keep_ranges=True)
+        assert np.array_equal(sorted_.message, fast.message) and np.array_equal(sorted_.range, fast.range)
+        assert np.array_equal(sorted_.trust, fast.trust[order])
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 5, 8, 9, 100])
+def test_four_lane_peak_is_numpys_max(n):
+    rng = np.random.default_rng(n)
+    x = rng.uniform(-1, 1, n)
+    assert _kernels._peak4(x) == np.max(x)
+    x[rng.integers(0, n)] = np.inf
+    assert _kernels._peak4(x) == np.inf
+    assert _kernels._peak4(np.full(n, -np.inf)) == -np.inf
+    for at in {0, n // 2, n - 1}:
+        y = x.copy()
+        y[at] = np.nan
+        assert np.isnan(_kernels._peak4(y)) and np.isnan(np.max(y))
