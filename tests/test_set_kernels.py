@@ -213,3 +213,43 @@ def test_set_kernel_all_unseen_and_bad_input():
         sensor.log_likelihood(SetObservation(np.zeros(4, dtype=int), 1), 1)
     with pytest.raises(ValueError, match="slots"):
         sensor.log_likelihood(SetObservation(np.zeros(5, dtype=int), 1), 8)
+
+
+@pytest.mark.parametrize("headings", [1, 8])
+@pytest.mark.parametrize("rows, cols", [(10, 10), (3, 7), (1, 1), (30, 30), (13, 40)])
+def test_built_tiles_are_bitwise_build_then_tile_distribution(rows, cols, headings):
+    """``SetBroadcast.built_tiles`` (one compiled pass, ``set_tiles``) is bitwise ``build`` and then
+    ``tile_distribution`` (two passes), also with empty sets, zero and point beliefs, NaN, labels outside
+    the sets, one map for every belief and read-only beliefs."""
+    rng = np.random.default_rng(rows * 7 + cols + headings)
+    R, K, M = 4, 3, 5
+    world = _worlds(rng, R, rows, cols, M)
+    world[1, 0, 0] = -1  # a tile outside every set
+    belief = rng.dirichlet(np.ones(rows * cols * headings), size=(R, K)).reshape(R, K, rows, cols, headings)
+    belief[0, 0] = 0.0
+    belief[0, 0, 0, 0, 0] = 1.0  # a point belief
+    belief[0, 1] = 0.0  # all zero
+    belief[2, 2, 0, 0, 0] = np.nan
+    for maps in (world[:, None], world[0]):
+        kind = SetBroadcast(maps, M)
+        frozen = belief.copy()
+        frozen.flags.writeable = False
+        message, q = kind.built_tiles(frozen, None)
+        slow = kind.build(belief)
+        np.testing.assert_array_equal(message.set_probs, slow.set_probs)
+        np.testing.assert_array_equal(q, kind.tile_distribution(slow))
+        assert np.isnan(q[2, 2]).any() and not np.isnan(q[:2]).any()  # a NaN is not hidden, nor spread to others
+    # one belief, no batch axes
+    kind = SetBroadcast(world[3], M)
+    message, q = kind.built_tiles(belief[3, 1])
+    np.testing.assert_array_equal(q, kind.tile_distribution(kind.build(belief[3, 1])))
+    assert q.shape == (rows, cols) and message.set_probs.shape == (M,)
+
+
+def test_raw_built_tiles_are_its_message():
+    from massol.cooperation.messages import RawBroadcast
+    rng = np.random.default_rng(4)
+    lik = rng.uniform(0, 1, size=(2, 3, 4, 5, 8))
+    message, q = RawBroadcast().built_tiles(None, lik)
+    np.testing.assert_array_equal(q, RawBroadcast().build(None, lik).tile_probs)
+    assert q is message.tile_probs

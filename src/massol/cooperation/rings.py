@@ -163,19 +163,15 @@ class RingGeometry:
         cd, table = self.class_distance, self._squares_at_most
         if table is None or not np.isfinite(x).all():
             return np.searchsorted(cd, x, side=side)
-        n, top = len(cd), len(table) - 1
-        sq = np.square(np.maximum(x, 0.0))
-        if side == "left":  # #{class_distance < x} ~ #{class square <= ceil(x^2) - 1}
-            s = np.minimum(np.ceil(sq), top + 1).astype(np.int64) - 1
-            rank = np.where((s >= 0) & (x > 0), table[np.maximum(s, 0)], 0)
-            rank += (rank < n) & (cd[np.minimum(rank, n - 1)] < x)
-            rank -= (rank > 0) & (cd[np.maximum(rank - 1, 0)] >= x)
-        else:  # #{class_distance <= x} ~ #{class square <= floor(x^2)}
-            s = np.minimum(np.floor(sq), top).astype(np.int64)
-            rank = np.where(x >= 0, table[s], 0)
-            rank += (rank < n) & (cd[np.minimum(rank, n - 1)] <= x)
-            rank -= (rank > 0) & (cd[np.maximum(rank - 1, 0)] > x)
-        return rank
+        out = np.empty(x.shape, dtype=np.int64)
+        _kernels.class_ranks(_kernels.kernel_array(x.reshape(-1)), side == "left", self._class_distance_array, table,
+                             out.reshape(-1))
+        return out
+
+    @cached_property
+    def _class_distance_array(self) -> np.ndarray:
+        """:attr:`class_distance` as the kernels' contiguous float64 array."""
+        return _kernels.kernel_array(self.class_distance)
 
     @cached_property
     def _squares_at_most(self) -> np.ndarray | None:
@@ -185,7 +181,7 @@ class RingGeometry:
         sq = self.class_squares
         if sq[-1] + 1 > RANK_TABLE_MAX_ENTRIES:
             return None
-        return np.cumsum(np.bincount(sq, minlength=int(sq[-1]) + 1))
+        return _kernels.kernel_array(np.cumsum(np.bincount(sq, minlength=int(sq[-1]) + 1)), np.int64)
 
     @cached_property
     def _offsets_by_class(self) -> tuple[np.ndarray, np.ndarray]:

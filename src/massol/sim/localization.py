@@ -78,17 +78,19 @@ def run_batched(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str
         belief, conflicts = sensed.posterior, conflicts + int(sensed.conflict.sum())
         estimate = belief  # what is scored: the belief and this step's range-alone factors
         if K > 1:
-            q = broadcast.tile_distribution(broadcast.build(belief, sensed.likelihood))  # (R, K, H, W)
+            q = broadcast.built_tiles(belief, sensed.likelihood)[1]  # (R, K, H, W)
             if fl.misleading.any():
                 lies = misleading_beliefs(sc, fl.state)
-                q[:, fl.misleading] = broadcast.tile_distribution(broadcast.build(lies, lies))[:, fl.misleading]
+                q[:, fl.misleading] = broadcast.built_tiles(lies, lies)[1][:, fl.misleading]
             distances = fl.ranges(t)
             heard = Heard(q, fl.received(t))
             rr, kk, hh = np.nonzero(heard.received)
             if len(rr):
                 # every message in one pass each: ring, evidence, trust mixture, product per listener
+                # the listeners' tile beliefs (with one heading the belief itself, no copy)
+                tiles = belief[..., 0] if D == 1 else tile_marginal(belief)
                 fused_rings = steps.received_rings(q.reshape((R * K,) + q.shape[2:]), distances[rr, kk, hh], ranging,
-                                                   geometry, tile_marginal(belief).reshape((R * K,) + q.shape[2:]),
+                                                   geometry, tiles.reshape((R * K,) + q.shape[2:]),
                                                    rr * K + kk, trust[rr, kk, hh], ring_method, source=rr * K + hh)
                 trust[rr, kk, hh] = fused_rings.trust
                 fused = steps.fuse_rings(belief, fused_rings.message.reshape((R, K) + q.shape[2:]), sc.on_conflict)
