@@ -295,3 +295,39 @@ def test_four_lane_peak_is_numpys_max(n):
         y = x.copy()
         y[at] = np.nan
         assert np.isnan(_kernels._peak4(y)) and np.isnan(np.max(y))
+
+
+@pytest.mark.parametrize("H,W", [(10, 10), (30, 30), (3, 8)])
+def test_sparse_listener_beliefs_equal_the_numpy_pipeline(H, W):
+    """The agreement skips the tiles a listener's belief leaves at zero (what a sharp sensor does to
+    most of them): the same trust bitwise as the full running sum while the factors are finite, and
+    a NaN or infinite factor on a zero-belief tile still reaches the trust (the full sum is used)."""
+    rng = np.random.default_rng(H * W)
+    g = RingGeometry(H, W)
+    q = _messages(rng, 4, H, W)
+    tile = _messages(rng, 3, H, W)
+    tile[0][rng.uniform(size=(H, W)) < 0.85] = 0.0  # mostly zero
+    tile[1] = 0.0
+    tile[1, 0, 0] = 1.0  # a point belief
+    tile[2][::2] = -0.0  # signed zeros
+    d = rng.choice(g.class_distance[1:], 12)  # on a distance class: no ring is empty
+    listener = np.repeat(np.arange(3), 4)
+    source = np.tile(np.arange(4), 3)
+    trust = rng.uniform(0.1, 1.0, 12)
+    ranging = BoundedRanging(0.02)
+    dense = tile.copy()
+    dense[dense == 0] = 1e-300  # no zero left: the full sum
+    for beliefs in (tile, dense):
+        fast = steps.received_rings(q, d, ranging, g, beliefs, listener, trust, source=source, keep_ranges=True)
+        slow = ref_received_rings(q, d, ranging, g, beliefs, listener, trust, "auto", source, keep_ranges=True)
+        _close(fast, slow)
+    # bitwise: the skipped tiles add zeros only
+    one = [steps.received_rings(q, d[b:b + 1], ranging, g, tile, listener[b:b + 1], trust[b:b + 1],
+                                source=source[b:b + 1]).trust[0] for b in range(12)]
+    assert np.array_equal(np.array(one), steps.received_rings(q, d, ranging, g, tile, listener, trust,
+                                                              source=source).trust)
+    bad = q.copy()
+    bad[0] = np.nan  # every ring of sender 0 is NaN, also on tiles no listener believes in
+    fast = steps.received_rings(bad, d, ranging, g, tile, listener, trust, source=source)
+    slow = ref_received_rings(bad, d, ranging, g, tile, listener, trust, "auto", source)
+    assert np.array_equal(np.isnan(fast.trust), np.isnan(slow.trust)) and np.isnan(fast.trust[source == 0]).all()

@@ -88,7 +88,9 @@ def message_rings(q, source, ring, rows, cols, off_start, off_dr, off_dc, w_give
     B = source.shape[0]
     N = rows * cols
     acc = np.empty(N)
-    term = np.empty(N)
+    held = np.empty(N, dtype=np.int64)  # the tiles where the current listener's belief is not zero
+    n_held = 0
+    held_by = -1  # whose they are
     keep_range = range_out.shape[0] == B
     L = ring_product.shape[0] if mode == TRUSTED else 0
     started = np.zeros(L, dtype=np.bool_)  # listeners whose products hold a factor already
@@ -110,20 +112,34 @@ def message_rings(q, source, ring, rows, cols, off_start, off_dr, off_dc, w_give
             range_out[b] = range_u
             continue
         k = listener[b]
-        # the message factor and the agreement's terms in a loop that carries nothing (vectorised),
-        # then the peak and the agreement: a running sum in index order (four interleaved partial sums
-        # were faster, but their round-off, carried through the trust posterior, moved a
-        # Gaussian-ranging sweep's JSON by 1.1e-9, past the engines' 1e-9)
+        # the message factor in a loop that carries nothing (vectorised), its peak, then the agreement:
+        # a running sum in index order (four interleaved partial sums were faster, but their round-off,
+        # carried through the trust posterior, moved a Gaussian-ranging sweep's JSON by 1.1e-9, past the
+        # engines' 1e-9) over the tiles the listener's belief holds: a tile of zero belief adds +-0.0,
+        # which changes no sum, while the factors are finite (a sharp sensor leaves most tiles at zero)
         belief_k = tile_belief[k]
         for i in range(N):
             s_i = scale_u[i]
-            lv = acc[i] * s_i + (outlier if s_i > 0.0 else 1.0)
-            acc[i] = lv
-            term[i] = belief_k[i] * lv * range_u[i]
+            acc[i] = acc[i] * s_i + (outlier if s_i > 0.0 else 1.0)
         peak_l = _peak4(acc)
         agreement = 0.0
-        for i in range(N):
-            agreement += term[i]
+        if np.isfinite(peak_l) and np.isfinite(range_peak[u]):
+            if held_by != k:  # once per listener (its messages come together), branch-free
+                n_held = 0
+                for i in range(N):
+                    held[n_held] = i
+                    n_held += belief_k[i] != 0.0
+                held_by = k
+            if n_held < N:
+                for j in range(n_held):
+                    i = held[j]
+                    agreement += belief_k[i] * acc[i] * range_u[i]
+            else:
+                for i in range(N):
+                    agreement += belief_k[i] * acc[i] * range_u[i]
+        else:
+            for i in range(N):
+                agreement += belief_k[i] * acc[i] * range_u[i]
         t = trust[b]
         rest = 1.0 - t
         posterior[b] = t * agreement / (t * agreement + rest)
