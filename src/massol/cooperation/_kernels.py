@@ -376,23 +376,19 @@ def set_probabilities(belief, world, labels, out):
     (int64 set labels) each belief's map is, ``out`` ``(B, M)`` written; a
     label outside ``0..M-1`` belongs to no set.  Each set's mass is a running
     sum over its tiles in index order."""
-    for b in range(belief.shape[0]):
-        _set_probs_row(belief[b], labels[world[b]], out[b])
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _set_probs_row(belief, label, probs):
-    """:func:`set_probabilities` of one belief ``(N, D)`` on the map ``label`` ``(N,)``, into ``probs`` ``(M,)``."""
-    N, D = belief.shape
-    M = probs.shape[0]
-    probs[:] = 0.0
-    for j in range(N):
-        m = label[j]
-        if 0 <= m < M:
-            tile = belief[j, 0]
-            for d in range(1, D):
-                tile += belief[j, d]
-            probs[m] += tile
+    B, N, D = belief.shape
+    M = out.shape[1]
+    for b in range(B):
+        label = labels[world[b]]
+        probs = out[b]
+        probs[:] = 0.0
+        for j in range(N):
+            m = label[j]
+            if 0 <= m < M:
+                tile = belief[b, j, 0]
+                for d in range(1, D):
+                    tile += belief[b, j, d]
+                probs[m] += tile
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -405,39 +401,22 @@ def spread_sets(set_probs, world, labels, sizes, out):
     probability is dropped (its tiles: none), a tile outside every set gets
     zero; the row is divided by its total (numpy's pairwise sum, so the same
     bits as ``q.sum(axis=-1)``) where that is positive."""
-    per_tile = np.empty(set_probs.shape[1])
-    for b in range(set_probs.shape[0]):
+    B, M = set_probs.shape
+    per_tile = np.empty(M)
+    for b in range(B):
         w = world[b]
-        _spread_row(set_probs[b], sizes[w], labels[w], per_tile, out[b])
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _spread_row(probs, size, label, per_tile, q):
-    """:func:`spread_sets` of one message ``probs`` ``(M,)`` on the map ``label`` ``(N,)`` with set
-    sizes ``size`` ``(M,)``, into ``q`` ``(N,)``; ``per_tile`` ``(M,)`` scratch."""
-    M = probs.shape[0]
-    for m in range(M):
-        per_tile[m] = probs[m] / size[m] if size[m] > 0 else 0.0
-    for j in range(q.shape[0]):
-        m = label[j]
-        q[j] = per_tile[m] if 0 <= m < M else 0.0
-    total = _pairwise_sum(q, 0, q.shape[0])
-    if total > 0:
+        for m in range(M):
+            size = sizes[w, m]
+            per_tile[m] = set_probs[b, m] / size if size > 0 else 0.0
+        label = labels[w]
+        q = out[b]
         for j in range(q.shape[0]):
-            q[j] /= total
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def set_tiles(belief, world, labels, sizes, set_probs, out):
-    """:func:`set_probabilities` and then :func:`spread_sets` of each belief while it is in cache
-    (eqs. 3.12, 3.13; bitwise the two calls): ``belief`` ``(B, N, D)``, ``world`` ``(B,)``,
-    ``labels`` ``(Wn, N)`` int64, ``sizes`` ``(Wn, M)``; ``set_probs`` ``(B, M)`` and the tile
-    distributions ``out`` ``(B, N)`` written."""
-    per_tile = np.empty(set_probs.shape[1])
-    for b in range(belief.shape[0]):
-        w = world[b]
-        _set_probs_row(belief[b], labels[w], set_probs[b])
-        _spread_row(set_probs[b], sizes[w], labels[w], per_tile, out[b])
+            m = label[j]
+            q[j] = per_tile[m] if 0 <= m < M else 0.0
+        total = _pairwise_sum(q, 0, q.shape[0])
+        if total > 0:
+            for j in range(q.shape[0]):
+                q[j] /= total
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")

@@ -96,23 +96,6 @@ def spread_set_message(set_probs: np.ndarray, world: np.ndarray, sets: int, labe
     return q.reshape(lead + (H, W))
 
 
-def set_message_tiles(belief: np.ndarray, world: np.ndarray, sets: int, labels: np.ndarray,
-                      sizes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`set_message` and :func:`spread_set_message` of it (eqs. 3.12, 3.13), bitwise, in one
-    compiled pass per belief (:func:`massol.cooperation._kernels.set_tiles`): the set probabilities
-    ``(..., sets)`` and the tile distribution ``(..., H, W)``.  ``labels`` ``(n_maps, H * W)`` int64
-    and ``sizes`` ``(n_maps, sets)`` as :class:`SetBroadcast` keeps them."""
-    belief = np.asarray(belief, dtype=float)
-    world = np.asarray(world)
-    H, W, D = belief.shape[-3:]
-    lead = np.broadcast_shapes(belief.shape[:-3], world.shape[:-2])
-    rows = _world_rows(world, lead)
-    b = _kernels.kernel_array(np.broadcast_to(belief, lead + (H, W, D))).reshape(len(rows), H * W, D)
-    probs, q = np.empty((len(rows), sets)), np.empty((len(rows), H * W))
-    _kernels.set_tiles(b, rows, labels, sizes, probs, q)
-    return probs.reshape(lead + (sets,)), q.reshape(lead + (H, W))
-
-
 def set_sizes(labels: np.ndarray, sets: int) -> np.ndarray:
     """``(n_maps, sets)`` float: how many tiles of each map ``labels`` ``(n_maps, H * W)`` each set holds."""
     return _kernels.kernel_array((labels[..., None] == np.arange(sets)).sum(axis=-2), float)
@@ -165,10 +148,6 @@ class MessageKind(Protocol):
         """``q_h`` ``(..., H, W)``, the broadcaster's distribution over tiles (eq. 3.13)."""
         ...
 
-    def built_tiles(self, belief: np.ndarray, likelihood: np.ndarray) -> tuple[Message, np.ndarray]:
-        """``build(belief, likelihood)`` and its :meth:`tile_distribution`, bitwise, in one go."""
-        ...
-
 
 @dataclass(frozen=True)
 class SetBroadcast:
@@ -190,10 +169,6 @@ class SetBroadcast:
     def tile_distribution(self, message: SetMessage) -> np.ndarray:
         return spread_set_message(message.set_probs, self.labels, self.sets, self._labels, self._sizes)
 
-    def built_tiles(self, belief: np.ndarray, likelihood: np.ndarray | None = None) -> tuple[SetMessage, np.ndarray]:
-        probs, q = set_message_tiles(belief, self.labels, self.sets, self._labels, self._sizes)
-        return SetMessage(probs), q
-
 
 @dataclass(frozen=True)
 class RawBroadcast:
@@ -206,7 +181,3 @@ class RawBroadcast:
 
     def tile_distribution(self, message: RawMessage) -> np.ndarray:
         return message.tile_probs
-
-    def built_tiles(self, belief: np.ndarray | None, likelihood: np.ndarray) -> tuple[RawMessage, np.ndarray]:
-        message = self.build(belief, likelihood)
-        return message, message.tile_probs

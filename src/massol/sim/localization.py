@@ -78,10 +78,10 @@ def run_batched(sc: Scenario, run_ids: np.ndarray, world_model, ring_method: str
         belief, conflicts = sensed.posterior, conflicts + int(sensed.conflict.sum())
         estimate = belief  # what is scored: the belief and this step's range-alone factors
         if K > 1:
-            q = broadcast.built_tiles(belief, sensed.likelihood)[1]  # (R, K, H, W)
+            q = broadcast.tile_distribution(broadcast.build(belief, sensed.likelihood))  # (R, K, H, W)
             if fl.misleading.any():
                 lies = misleading_beliefs(sc, fl.state)
-                q[:, fl.misleading] = broadcast.built_tiles(lies, lies)[1][:, fl.misleading]
+                q[:, fl.misleading] = broadcast.tile_distribution(broadcast.build(lies, lies))[:, fl.misleading]
             distances = fl.ranges(t)
             heard = Heard(q, fl.received(t))
             rr, kk, hh = np.nonzero(heard.received)
