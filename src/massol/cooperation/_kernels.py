@@ -13,6 +13,10 @@ read once into a scratch row of ``N`` values and finished there.
 messages (eqs. 3.12, 3.13) in one pass per message each, in place of
 products with a one-hot ``(N, M)`` matrix of the map's sets.
 
+:func:`class_ranks` gives the distance class of every measured range (the
+ring's class interval) from a table over integer squared distances, the
+numpy steps of ``RingGeometry.class_rank`` one value at a time.
+
 Imports only numpy and numba (the cooperation layer wraps it:
 :func:`massol.agent.steps.received_rings`).  float64, no fastmath: every
 value is the same sequence of IEEE operations as the numpy code it
