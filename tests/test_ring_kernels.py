@@ -254,3 +254,80 @@ def test_read_only_and_strided_inputs_use_the_compiled_kernel_as_is():
         if x is not None:
             np.testing.assert_array_equal(x, y)
     assert len(_kernels.message_rings.signatures) == 1
+
+
+def test_listeners_in_any_order_and_silent_listeners_get_ones():
+    """The kernel writes each listener's products (its first message's factors, then the running
+    product in message order) and ones for a listener that heard nothing, whatever the order of
+    the listeners (the caller hands it uninitialised buffers)."""
+    rng = np.random.default_rng(21)
+    H, W = 5, 7
+    g = RingGeometry(H, W)
+    q = _messages(rng, 4, H, W)
+    d = rng.uniform(0, 7, 9)
+    listener = np.array([3, 0, 3, 1, 0, 3, 1, 0, 3])  # listener 2 and 4 hear nothing
+    tile = _messages(rng, 5, H, W)
+    trust = rng.uniform(0.1, 1.0, 9)
+    source = rng.integers(0, 4, 9)
+    for ranging in (BoundedRanging(0.05), GaussianRanging(0.5)):
+        fast = steps.received_rings(q, d, ranging, g, tile, listener, trust, source=source, keep_ranges=True)
+        slow = ref_received_rings(q, d, ranging, g, tile, listener, trust, "auto", source, keep_ranges=True)
+        _close(fast, slow)
+        for k in (2, 4):
+            assert np.array_equal(fast.message[k], np.ones((H, W))) and np.array_equal(fast.range[k], np.ones((H, W)))
+        # the same messages sorted by listener (stably): the same products bitwise
+        order = np.argsort(listener, kind="stable")
+        sorted_ = steps.received_rings(q, d[order], ranging, g, tile, listener[order], trust[order],
+                                       source=source[order], keep_ranges=True)
+        assert np.array_equal(sorted_.message, fast.message) and np.array_equal(sorted_.range, fast.range)
+        assert np.array_equal(sorted_.trust, fast.trust[order])
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 5, 8, 9, 100])
+def test_four_lane_peak_is_numpys_max(n):
+    rng = np.random.default_rng(n)
+    x = rng.uniform(-1, 1, n)
+    assert _kernels._peak4(x) == np.max(x)
+    x[rng.integers(0, n)] = np.inf
+    assert _kernels._peak4(x) == np.inf
+    assert _kernels._peak4(np.full(n, -np.inf)) == -np.inf
+    for at in {0, n // 2, n - 1}:
+        y = x.copy()
+        y[at] = np.nan
+        assert np.isnan(_kernels._peak4(y)) and np.isnan(np.max(y))
+
+
+@pytest.mark.parametrize("H,W", [(10, 10), (30, 30), (3, 8)])
+def test_sparse_listener_beliefs_equal_the_numpy_pipeline(H, W):
+    """The agreement skips the tiles a listener's belief leaves at zero (what a sharp sensor does to
+    most of them): the same trust bitwise as the full running sum while the factors are finite, and
+    a NaN or infinite factor on a zero-belief tile still reaches the trust (the full sum is used)."""
+    rng = np.random.default_rng(H * W)
+    g = RingGeometry(H, W)
+    q = _messages(rng, 4, H, W)
+    tile = _messages(rng, 3, H, W)
+    tile[0][rng.uniform(size=(H, W)) < 0.85] = 0.0  # mostly zero
+    tile[1] = 0.0
+    tile[1, 0, 0] = 1.0  # a point belief
+    tile[2][::2] = -0.0  # signed zeros
+    d = rng.choice(g.class_distance[1:], 12)  # on a distance class: no ring is empty
+    listener = np.repeat(np.arange(3), 4)
+    source = np.tile(np.arange(4), 3)
+    trust = rng.uniform(0.1, 1.0, 12)
+    ranging = BoundedRanging(0.02)
+    dense = tile.copy()
+    dense[dense == 0] = 1e-300  # no zero left: the full sum
+    for beliefs in (tile, dense):
+        fast = steps.received_rings(q, d, ranging, g, beliefs, listener, trust, source=source, keep_ranges=True)
+        slow = ref_received_rings(q, d, ranging, g, beliefs, listener, trust, "auto", source, keep_ranges=True)
+        _close(fast, slow)
+    # bitwise: the skipped tiles add zeros only
+    one = [steps.received_rings(q, d[b:b + 1], ranging, g, tile, listener[b:b + 1], trust[b:b + 1],
+                                source=source[b:b + 1]).trust[0] for b in range(12)]
+    assert np.array_equal(np.array(one), steps.received_rings(q, d, ranging, g, tile, listener, trust,
+                                                              source=source).trust)
+    bad = q.copy()
+    bad[0] = np.nan  # every ring of sender 0 is NaN, also on tiles no listener believes in
+    fast = steps.received_rings(bad, d, ranging, g, tile, listener, trust, source=source)
+    slow = ref_received_rings(bad, d, ranging, g, tile, listener, trust, "auto", source)
+    assert np.array_equal(np.isnan(fast.trust), np.isnan(slow.trust)) and np.isnan(fast.trust[source == 0]).all()

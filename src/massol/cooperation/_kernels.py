@@ -13,6 +13,10 @@ read once into a scratch row of ``N`` values and finished there.
 messages (eqs. 3.12, 3.13) in one pass per message each, in place of
 products with a one-hot ``(N, M)`` matrix of the map's sets.
 
+:func:`class_ranks` gives the distance class of every measured range (the
+ring's class interval) from a table over integer squared distances, the
+numpy steps of ``RingGeometry.class_rank`` one value at a time.
+
 Imports only numpy and numba (the cooperation layer wraps it:
 :func:`massol.agent.steps.received_rings`).  float64, no fastmath: every
 value is the same sequence of IEEE operations as the numpy code it
@@ -79,7 +83,8 @@ def message_rings(q, source, ring, rows, cols, off_start, off_dr, off_dc, w_give
     ``(t x + 1 - t) / (t max(x) + 1 - t)`` (as ``x * (t / peak) + (1 - t) /
     peak``; peak one where it is not positive), multiplied into
     ``ring_product[listener[b]]`` and ``range_product[listener[b]]``
-    (``(L, N)``, which the caller fills with ones), in message order; the
+    (``(L, N)``, written: a listener's first message writes its factors, as
+    ``1 * x`` is ``x`` bitwise, and a listener that heard nothing gets ones), in message order; the
     range mixture also into ``range_out[b]`` when ``range_out`` has ``B``
     rows.  A NaN anywhere in ``l`` makes its peak NaN (as numpy's max).
     Nothing is returned.
@@ -87,7 +92,12 @@ def message_rings(q, source, ring, rows, cols, off_start, off_dr, off_dc, w_give
     B = source.shape[0]
     N = rows * cols
     acc = np.empty(N)
+    held = np.empty(N, dtype=np.int64)  # the tiles where the current listener's belief is not zero
+    n_held = 0
+    held_by = -1  # whose they are
     keep_range = range_out.shape[0] == B
+    L = ring_product.shape[0] if mode == TRUSTED else 0
+    started = np.zeros(L, dtype=np.bool_)  # listeners whose products hold a factor already
     for b in range(B):
         u = ring[b]
         g_row = given_row[b]
@@ -106,24 +116,34 @@ def message_rings(q, source, ring, rows, cols, off_start, off_dr, off_dc, w_give
             range_out[b] = range_u
             continue
         k = listener[b]
-        # one pass: the message factor, its peak and the agreement (a running sum in index order:
-        # four interleaved partial sums were faster, but their round-off, carried through the trust
-        # posterior, moved a Gaussian-ranging sweep's JSON by 1.1e-9, past the engines' 1e-9)
+        # the message factor in a loop that carries nothing (vectorised), its peak, then the agreement:
+        # a running sum in index order (four interleaved partial sums were faster, but their round-off,
+        # carried through the trust posterior, moved a Gaussian-ranging sweep's JSON by 1.1e-9, past the
+        # engines' 1e-9) over the tiles the listener's belief holds: a tile of zero belief adds +-0.0,
+        # which changes no sum, while the factors are finite (a sharp sensor leaves most tiles at zero)
         belief_k = tile_belief[k]
-        peak_l = -np.inf
-        nan = False
-        agreement = 0.0
         for i in range(N):
             s_i = scale_u[i]
-            lv = acc[i] * s_i + (outlier if s_i > 0.0 else 1.0)
-            acc[i] = lv
-            if lv > peak_l:
-                peak_l = lv
-            elif lv != lv:
-                nan = True
-            agreement += belief_k[i] * lv * range_u[i]
-        if nan:
-            peak_l = np.nan
+            acc[i] = acc[i] * s_i + (outlier if s_i > 0.0 else 1.0)
+        peak_l = _peak4(acc)
+        agreement = 0.0
+        if np.isfinite(peak_l) and np.isfinite(range_peak[u]):
+            if held_by != k:  # once per listener (its messages come together), branch-free
+                n_held = 0
+                for i in range(N):
+                    held[n_held] = i
+                    n_held += belief_k[i] != 0.0
+                held_by = k
+            if n_held < N:
+                for j in range(n_held):
+                    i = held[j]
+                    agreement += belief_k[i] * acc[i] * range_u[i]
+            else:
+                for i in range(N):
+                    agreement += belief_k[i] * acc[i] * range_u[i]
+        else:
+            for i in range(N):
+                agreement += belief_k[i] * acc[i] * range_u[i]
         t = trust[b]
         rest = 1.0 - t
         posterior[b] = t * agreement / (t * agreement + rest)
@@ -137,17 +157,25 @@ def message_rings(q, source, ring, rows, cols, off_start, off_dr, off_dc, w_give
         w_g, r_g = t / p_g, rest / p_g
         ring_k, range_k = ring_product[k], range_product[k]
         # eq. 3.14: each listener's product of its scaled mixtures, in message order
-        for i in range(N):
-            ring_k[i] *= acc[i] * w_l + r_l
+        if started[k]:
+            for i in range(N):
+                ring_k[i] *= acc[i] * w_l + r_l
+            for i in range(N):
+                range_k[i] *= range_u[i] * w_g + r_g
+        else:
+            started[k] = True
+            for i in range(N):
+                ring_k[i] = acc[i] * w_l + r_l
+            for i in range(N):
+                range_k[i] = range_u[i] * w_g + r_g
         if keep_range:
             out_b = range_out[b]
             for i in range(N):
-                gm = range_u[i] * w_g + r_g
-                range_k[i] *= gm
-                out_b[i] = gm
-        else:
-            for i in range(N):
-                range_k[i] *= range_u[i] * w_g + r_g
+                out_b[i] = range_u[i] * w_g + r_g
+    for k in range(L):  # a listener that heard nothing: the product of no factor
+        if not started[k]:
+            ring_product[k] = 1.0
+            range_product[k] = 1.0
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
@@ -174,6 +202,33 @@ def _ring_sum(q, rows, cols, off_dr, off_dc, acc):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _peak4(x):
+    """``max(x)`` of a non-empty row, NaN if any value is NaN (as ``np.max``): four running maxima
+    (a maximum rounds nothing, so any order gives the same value) and a NaN flag, branch-free."""
+    n = x.shape[0]
+    m0 = m1 = m2 = m3 = -np.inf
+    nan = False
+    k = 0
+    while k + 4 <= n:
+        v0, v1, v2, v3 = x[k], x[k + 1], x[k + 2], x[k + 3]
+        m0 = v0 if v0 > m0 else m0
+        m1 = v1 if v1 > m1 else m1
+        m2 = v2 if v2 > m2 else m2
+        m3 = v3 if v3 > m3 else m3
+        nan |= (v0 != v0) | (v1 != v1) | (v2 != v2) | (v3 != v3)
+        k += 4
+    while k < n:
+        v0 = x[k]
+        m0 = v0 if v0 > m0 else m0
+        nan |= v0 != v0
+        k += 1
+    m0 = m1 if m1 > m0 else m0
+    m2 = m3 if m3 > m2 else m2
+    m0 = m2 if m2 > m0 else m0
+    return np.nan if nan else m0
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _peak(x):
     """``max(x)`` of a non-empty row; NaN if any value is NaN (as ``np.max``)."""
     peak = x[0]
@@ -185,6 +240,45 @@ def _peak(x):
         elif v != v:
             nan = True
     return np.nan if nan else peak
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def class_ranks(x, left, class_distance, table, out):
+    """``np.searchsorted(class_distance, x, "left" if left else "right")`` of finite ``x`` ``(B,)``,
+    exactly, in O(1) each: ``out`` ``(B,)`` int64 written.
+
+    ``class_distance`` ``(n,)`` the map's sorted distances (square roots of integers), ``table``
+    ``(s_max + 1,)`` int64 how many classes have a squared distance at most ``s``.  The table's rank
+    of ``x**2`` is off by at most one class where ``x**2`` rounds across an integer; one comparison
+    each way against ``class_distance`` makes it exact (the numpy steps of
+    :meth:`massol.cooperation.rings.RingGeometry.class_rank`, one value at a time)."""
+    n = class_distance.shape[0]
+    top = table.shape[0] - 1
+    for i in range(x.shape[0]):
+        xi = x[i]
+        pos = xi if xi > 0.0 else 0.0
+        sq = pos * pos
+        if left:  # #{class_distance < x} ~ #{class square <= ceil(x^2) - 1}
+            c = np.ceil(sq)
+            if c > top + 1:
+                c = top + 1
+            s = np.int64(c) - 1
+            rank = table[s] if s >= 0 and xi > 0 else 0
+            if rank < n and class_distance[min(rank, n - 1)] < xi:
+                rank += 1
+            if rank > 0 and class_distance[max(rank - 1, 0)] >= xi:
+                rank -= 1
+        else:  # #{class_distance <= x} ~ #{class square <= floor(x^2)}
+            f = np.floor(sq)
+            if f > top:
+                f = top
+            s = np.int64(f)
+            rank = table[s] if xi >= 0 else 0
+            if rank < n and class_distance[min(rank, n - 1)] <= xi:
+                rank += 1
+            if rank > 0 and class_distance[max(rank - 1, 0)] > xi:
+                rank -= 1
+        out[i] = rank
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
