@@ -34,6 +34,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from massol.core import _metric_kernels
+from massol.core.filter import MAP_TIE_RTOL
+
 METRIC_NAMES = (
     "fraction_correct",
     "fraction_correct_tile",
@@ -52,6 +55,7 @@ LOG_SCORE_CAP = 1074.0
 CONFIDENT = 0.9
 CALIBRATION_BINS = 10
 # SPEC's required keys, in table order.
+_NO_TIES = np.zeros(1)  # the tie uniforms passed when there are none (never read)
 TABLE_METRICS = (
     "fraction_correct",
     "distance_error",
@@ -92,3 +96,37 @@ def expected_calibration_error(count: np.ndarray, confidence_sum: np.ndarray, co
     n = count.sum(axis=-1)
     gap = np.abs(confidence_sum - correct_sum)  # n_b |conf_b - acc_b|
     return np.divide(gap.sum(axis=-1), n, out=np.full(np.shape(n), np.nan), where=n > 0)
+
+
+def score_step(sums: np.ndarray, bins: np.ndarray, first: np.ndarray, step: int, belief: np.ndarray,
+               row: np.ndarray, col: np.ndarray, heading: np.ndarray, u_tie: np.ndarray | None,
+               dmax: float) -> np.ndarray:
+    """Add the metrics of one step to running sums, in one pass over the belief; returns the
+    step's batch means ``(3,)``: fraction correct, distance error, MAP confidence (margin).
+
+    ``belief`` ``(R, K, H, W, D)``; true states ``row``, ``col``, ``heading``
+    ``(R, K)``; MAP ties (within :data:`massol.core.filter.MAP_TIE_RTOL`) broken
+    by the uniforms ``u_tie`` ``(R, K)`` as :func:`massol.core.filter.map_state_and_margin`
+    does (lowest index when None); ``dmax``: the map's largest tile distance.
+    Updated in place (C-contiguous float64): ``sums`` ``(8, R, K)``, the summed
+    correctness, tile correctness, distance error / ``dmax``, heading error / ``D``
+    (only when ``D > 1``), margin, margin where correct, :func:`log_score_bits`,
+    confident-and-wrong (rows as ``_metric_kernels.CORRECT .. CONFIDENT_WRONG``);
+    ``bins`` ``(R, 3, CALIBRATION_BINS)``, the :func:`calibration_bins` of the MAP
+    probability with the agents of a run pooled; ``first`` ``(R, K)``, set to
+    ``step + 1`` where still NaN and the MAP state is correct.
+    """
+    R, K, H, W, D = belief.shape
+    flat = np.ascontiguousarray(belief, dtype=float).reshape(R * K, H * W * D)
+    state = [np.ascontiguousarray(np.broadcast_to(a, (R, K)), dtype=np.int64).reshape(-1) for a in (row, col, heading)]
+    use_u = u_tie is not None
+    u = np.ascontiguousarray(np.broadcast_to(u_tie, (R, K)), dtype=float).reshape(-1) if use_u else _NO_TIES
+    if not (sums.shape == (_metric_kernels.N_SUMS, R, K) and bins.shape == (R, 3, CALIBRATION_BINS)
+            and first.shape == (R, K) and all(a.dtype == float and a.flags.c_contiguous for a in (sums, bins, first))):
+        raise ValueError(f"running sums must be C-contiguous float64 arrays fitting a belief of shape {belief.shape}, "
+                         f"got {sums.shape}, {bins.shape}, {first.shape}")
+    series = np.empty(3)
+    _metric_kernels.score_step(flat, *state, u, use_u, K, W, D, MAP_TIE_RTOL, float(dmax), LOG_SCORE_CAP,
+                               CONFIDENT, float(step + 1), sums.reshape(_metric_kernels.N_SUMS, R * K), bins,
+                               first.reshape(-1), np.empty((2, R * K)), series)
+    return series

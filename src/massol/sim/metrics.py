@@ -11,9 +11,10 @@ from __future__ import annotations
 import numpy as np
 
 from massol.core import grid
-from massol.core.filter import map_state_and_margin
-from massol.core.metrics import (CALIBRATION_BINS, CONFIDENT, calibration_bins, entropy_bits,
-                                 expected_calibration_error, log_score_bits)
+from massol.core.metrics import CALIBRATION_BINS, entropy_bits, expected_calibration_error, score_step
+
+# the running sums of massol.core.metrics.score_step, in its row order
+_SUMS = ("correct", "correct_tile", "distance", "heading", "margin", "margin_correct", "log_score", "confident_wrong")
 
 
 class LocalizationMetrics:
@@ -23,9 +24,9 @@ class LocalizationMetrics:
         self.shape = (runs, agents)
         self.T, self.H, self.W, self.D = steps, rows, cols, headings
         self._dmax = grid.max_tile_distance(rows, cols)
-        self._acc = {name: np.zeros(self.shape) for name in
-                     ("correct", "correct_tile", "distance", "heading", "margin", "margin_correct", "log_score",
-                      "confident_wrong")}
+        # running sums over steps, one row per metric (rows in score_step's order)
+        self._sums = np.zeros((len(_SUMS),) + self.shape)
+        self._acc = dict(zip(_SUMS, self._sums))
         # per-run reliability bins of the MAP probability: count, summed confidence, summed correctness
         self.bins = np.zeros((runs, 3, CALIBRATION_BINS))
         self._first = np.full(self.shape, np.nan)
@@ -36,32 +37,11 @@ class LocalizationMetrics:
             u_tie: np.ndarray | None = None) -> None:
         """Score step ``t``: ``belief`` ``(R, K, H, W, D)``, true state ``(R, K)``;
         MAP ties are broken by the uniforms ``u_tie`` ``(R, K)`` (lowest index when None)."""
-        D, W = self.D, self.W
-        flat = belief.reshape(belief.shape[:-3] + (-1,))
-        est, margin = map_state_and_margin(belief, u_tie)
-        est_tile, est_head = np.divmod(est, D)
-        est_r, est_c = np.divmod(est_tile, W)
-        tile_ok = (est_r == row) & (est_c == col)
-        ok = tile_ok & (est_head == heading)
-        dist = np.hypot(est_r - row, est_c - col) / self._dmax
-        acc = self._acc
-        acc["correct"] += ok
-        acc["correct_tile"] += tile_ok
-        acc["distance"] += dist
-        if D > 1:
-            acc["heading"] += grid.heading_error(est_head, heading) / D
-        acc["margin"] += margin
-        acc["margin_correct"] += np.where(ok, margin, 0.0)
-        true_state = (row * W + col) * D + heading
-        p_true = np.take_along_axis(flat, true_state[..., None], axis=-1)[..., 0]
-        p_map = np.take_along_axis(flat, est[..., None], axis=-1)[..., 0]
-        acc["log_score"] += log_score_bits(p_true)
-        acc["confident_wrong"] += (p_map >= CONFIDENT) & ~ok
-        self.bins += np.stack(calibration_bins(p_map, ok), axis=1)  # agents pooled within a run
-        self._first = np.where(np.isnan(self._first) & ok, t + 1, self._first)
-        self.series["fraction_correct"][t] = ok.mean()
-        self.series["distance_error"][t] = dist.mean()
-        self.series["map_confidence"][t] = margin.mean()
+        fraction_correct, distance_error, margin = score_step(self._sums, self.bins, self._first, t, belief, row,
+                                                              col, heading, u_tie, self._dmax)
+        self.series["fraction_correct"][t] = fraction_correct
+        self.series["distance_error"][t] = distance_error
+        self.series["map_confidence"][t] = margin
         self._final = belief
 
     def pooled(self) -> dict[str, np.ndarray]:

@@ -1,0 +1,192 @@
+"""The compiled step scoring (core/_metric_kernels.py) against the numpy code it replaced.
+
+``_ReferenceMetrics.add`` is :meth:`massol.sim.metrics.LocalizationMetrics.add`
+as it was before the kernel (main at 2e18732), frozen here; the kernel must
+give the same running sums, bins, first-correct steps and series.
+"""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from massol.core import _metric_kernels, grid
+from massol.core.filter import MAP_TIE_RTOL, map_state_and_margin
+from massol.core.metrics import CALIBRATION_BINS, CONFIDENT, calibration_bins, log_score_bits, score_step
+from massol.sim.metrics import LocalizationMetrics
+
+# Running sums and bins are sums of the same values in the same order as the reference: bitwise equal
+# but for log2 and hypot, which numba and numpy may take from different libraries (ulp-level).
+RTOL = 1e-12
+
+
+class _ReferenceMetrics:
+    """The numpy step scoring of LocalizationMetrics.add before the kernel."""
+
+    def __init__(self, R, K, T, H, W, D):
+        self.shape, self.T, self.H, self.W, self.D = (R, K), T, H, W, D
+        self._dmax = grid.max_tile_distance(H, W)
+        self._acc = {name: np.zeros(self.shape) for name in
+                     ("correct", "correct_tile", "distance", "heading", "margin", "margin_correct", "log_score",
+                      "confident_wrong")}
+        self.bins = np.zeros((R, 3, CALIBRATION_BINS))
+        self._first = np.full(self.shape, np.nan)
+        self.series = {name: np.zeros(T) for name in ("fraction_correct", "distance_error", "map_confidence")}
+
+    def add(self, t, belief, row, col, heading, u_tie=None):
+        D, W = self.D, self.W
+        flat = belief.reshape(belief.shape[:-3] + (-1,))
+        est, margin = map_state_and_margin(belief, u_tie)
+        est_tile, est_head = np.divmod(est, D)
+        est_r, est_c = np.divmod(est_tile, W)
+        tile_ok = (est_r == row) & (est_c == col)
+        ok = tile_ok & (est_head == heading)
+        dist = np.hypot(est_r - row, est_c - col) / self._dmax
+        acc = self._acc
+        acc["correct"] += ok
+        acc["correct_tile"] += tile_ok
+        acc["distance"] += dist
+        if D > 1:
+            acc["heading"] += grid.heading_error(est_head, heading) / D
+        acc["margin"] += margin
+        acc["margin_correct"] += np.where(ok, margin, 0.0)
+        true_state = (row * W + col) * D + heading
+        p_true = np.take_along_axis(flat, true_state[..., None], axis=-1)[..., 0]
+        p_map = np.take_along_axis(flat, est[..., None], axis=-1)[..., 0]
+        acc["log_score"] += log_score_bits(p_true)
+        acc["confident_wrong"] += (p_map >= CONFIDENT) & ~ok
+        self.bins += np.stack(calibration_bins(p_map, ok), axis=1)
+        self._first = np.where(np.isnan(self._first) & ok, t + 1, self._first)
+        self.series["fraction_correct"][t] = ok.mean()
+        self.series["distance_error"][t] = dist.mean()
+        self.series["map_confidence"][t] = margin.mean()
+
+
+def _beliefs(rng, shape, ties):
+    """Random normalised beliefs ``shape = (T, R, K, H, W, D)``: peaked, flat and, with ``ties``,
+    exact ties at the peak, near ties within MAP_TIE_RTOL, just-outside ties, zeros and certain beliefs."""
+    T, R, K, H, W, D = shape
+    S = H * W * D
+    b = np.exp(rng.normal(size=(T, R, K, S)) * rng.choice([0.1, 3.0, 30.0], size=(T, R, K, 1)))
+    if ties and S > 1:
+        for idx in np.ndindex(T, R, K):
+            kind = rng.integers(0, 7)
+            row = b[idx]
+            peak = row.max()
+            others = rng.choice(S, size=rng.integers(1, S + 1), replace=False)
+            if kind == 1:
+                row[others] = peak  # exact ties
+            elif kind == 2:
+                row[others] = peak * (1.0 - rng.uniform(0.0, MAP_TIE_RTOL, len(others)))  # near ties
+            elif kind == 3:
+                row[others] = peak * (1.0 - 3 * MAP_TIE_RTOL)  # just outside the tie tolerance
+            elif kind == 4:
+                row[:] = 1.0  # uniform
+            elif kind == 5:
+                row[:] = 0.0
+                row[others[0]] = 1.0  # certain
+            elif kind == 6:
+                row[others] = 0.0  # probability zero (the true state may be one of them)
+                if not row.any():
+                    row[0] = 1.0
+    b /= b.sum(axis=-1, keepdims=True)
+    return b.reshape(shape)
+
+
+def _truth(rng, shape):
+    T, R, K, H, W, D = shape
+    return rng.integers(0, H, (T, R, K)), rng.integers(0, W, (T, R, K)), rng.integers(0, D, (T, R, K))
+
+
+def _score_both(beliefs, truth, u):
+    T, R, K, H, W, D = beliefs.shape
+    new, ref = LocalizationMetrics(R, K, T, H, W, D), _ReferenceMetrics(R, K, T, H, W, D)
+    for t in range(T):
+        args = (t, beliefs[t], truth[0][t], truth[1][t], truth[2][t], None if u is None else u[t])
+        new.add(*args)
+        ref.add(*args)
+    return new, ref
+
+
+def _assert_same(new, ref):
+    for name, value in ref._acc.items():
+        np.testing.assert_allclose(new._acc[name], value, rtol=RTOL, atol=0, err_msg=name)
+    np.testing.assert_array_equal(new.bins[:, 0], ref.bins[:, 0])  # counts
+    np.testing.assert_allclose(new.bins, ref.bins, rtol=RTOL, atol=0)
+    np.testing.assert_array_equal(new._first, ref._first)
+    for name, value in ref.series.items():
+        np.testing.assert_allclose(new.series[name], value, rtol=RTOL, atol=0, err_msg=name)
+    # everything but log2/hypot-derived sums is bitwise the reference's
+    for name in ("correct", "correct_tile", "heading", "margin", "margin_correct", "confident_wrong"):
+        np.testing.assert_array_equal(new._acc[name], ref._acc[name], err_msg=name)
+    np.testing.assert_array_equal(new.series["fraction_correct"], ref.series["fraction_correct"])
+    np.testing.assert_array_equal(new.series["map_confidence"], ref.series["map_confidence"])
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), T=st.integers(1, 4), R=st.integers(1, 5), K=st.integers(1, 4),
+       H=st.integers(1, 5), W=st.integers(1, 5), D=st.sampled_from([1, 8]), tie_break=st.booleans(),
+       ties=st.booleans())
+def test_step_scoring_equals_the_numpy_reference(seed, T, R, K, H, W, D, tie_break, ties):
+    rng = np.random.default_rng(seed)
+    shape = (T, R, K, H, W, D)
+    beliefs, truth = _beliefs(rng, shape, ties), _truth(rng, shape)
+    u = rng.uniform(0.0, 1.0, (T, R, K)) if tie_break else None
+    _assert_same(*_score_both(beliefs, truth, u))
+
+
+@pytest.mark.parametrize("shape", [(3, 2, 4, 1, 1, 1), (3, 2, 3, 1, 1, 8), (3, 1, 1, 10, 10, 8), (2, 40, 4, 10, 10, 8),
+                                   (2, 7, 20, 3, 5, 1), (2, 625, 4, 10, 10, 1)])
+@pytest.mark.parametrize("tie_break", [False, True])
+def test_step_scoring_edge_shapes(shape, tie_break):
+    """1x1 maps, a single state, K = 1, many agents per run (bins pooled over 20), and batches past
+    numpy's pairwise block (2500 agent-steps)."""
+    rng = np.random.default_rng(sum(shape) + tie_break)
+    beliefs, truth = _beliefs(rng, shape, ties=True), _truth(rng, shape)
+    u = rng.uniform(0.0, 1.0, shape[:3]) if tie_break else None
+    _assert_same(*_score_both(beliefs, truth, u))
+
+
+@settings(max_examples=80, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), S=st.integers(2, 40), n_tied=st.integers(1, 40), near=st.booleans(),
+       tie_break=st.booleans())
+def test_map_state_rule_equals_map_state_and_margin(seed, S, n_tied, near, tie_break):
+    """The kernel's MAP rule (ties within MAP_TIE_RTOL, broken by u or to the lowest index) equals
+    massol.core.filter.map_state_and_margin, read back through the correct/margin sums."""
+    rng = np.random.default_rng(seed)
+    B = 16
+    flat = rng.random((B, S))
+    for b in range(B):
+        tied = rng.choice(S, size=min(n_tied, S), replace=False)
+        peak = flat[b].max()
+        flat[b, tied] = peak * (1.0 - rng.uniform(0, MAP_TIE_RTOL, len(tied))) if near else peak
+    flat /= flat.sum(axis=-1, keepdims=True)
+    u = rng.uniform(0.0, 1.0, B) if tie_break else None
+    est, margin = map_state_and_margin(flat.reshape(B, 1, S, 1, 1)[:, 0], u)
+    # score every state as the truth: the kernel's MAP state is the one it calls correct
+    got = np.full(B, -1)
+    for s in range(S):
+        sums, bins, first = np.zeros((8, B, 1)), np.zeros((B, 3, CALIBRATION_BINS)), np.full((B, 1), np.nan)
+        series = score_step(sums, bins, first, 0, flat.reshape(B, 1, 1, S, 1), np.zeros((B, 1), int),
+                            np.full((B, 1), s), np.zeros((B, 1), int), None if u is None else u[:, None], 1.0)
+        got[sums[_metric_kernels.CORRECT, :, 0] == 1.0] = s
+        np.testing.assert_array_equal(sums[_metric_kernels.MARGIN, :, 0], margin)
+        assert series[_metric_kernels.MAP_CONFIDENCE] == margin.mean()
+    np.testing.assert_array_equal(got, est)
+
+
+@pytest.mark.parametrize("n", [0, 1, 7, 8, 9, 15, 16, 127, 128, 129, 135, 255, 256, 257, 1000, 2500, 4097, 100003])
+def test_pairwise_sum_is_numpys_sum_bitwise(n):
+    a = np.random.default_rng(n).normal(size=n) * 10.0 ** np.random.default_rng(n + 1).integers(-8, 8, n)
+    assert _metric_kernels.pairwise_sum(a) == a.sum()
+    if n % 4 == 0 and n:  # the series: the mean of an (R, K) array
+        assert _metric_kernels.pairwise_sum(a) / n == a.reshape(-1, 4).mean()
+
+
+def test_score_step_refuses_running_sums_that_do_not_fit():
+    belief = np.full((2, 1, 1, 1, 1), 1.0)
+    args = (0, belief, np.zeros((2, 1), int), np.zeros((2, 1), int), np.zeros((2, 1), int), None, 1.0)
+    with pytest.raises(ValueError, match="running sums"):
+        score_step(np.zeros((8, 3, 1)), np.zeros((2, 3, CALIBRATION_BINS)), np.full((2, 1), np.nan), *args)
+    with pytest.raises(ValueError, match="running sums"):
+        score_step(np.zeros((8, 2, 1))[:, ::-1], np.zeros((2, 3, CALIBRATION_BINS)), np.full((2, 1), np.nan), *args)
