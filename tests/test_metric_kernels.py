@@ -1,8 +1,9 @@
 """The compiled step scoring (core/_metric_kernels.py) against the numpy code it replaced.
 
-``_ReferenceMetrics.add`` is :meth:`massol.sim.metrics.LocalizationMetrics.add`
-as it was before the kernel (main at 2e18732), frozen here; the kernel must
-give the same running sums, bins, first-correct steps and series.
+``test_speed_equivalence.ref_metrics_add`` is :meth:`massol.sim.metrics.LocalizationMetrics.add`
+as it was before the kernel (main at 2e18732), frozen; fed the MAP rule of
+:func:`massol.core.filter.map_state_and_margin`, it must give the kernel's
+running sums, bins, first-correct steps and series.
 """
 
 import numpy as np
@@ -10,56 +11,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from massol.core import _metric_kernels, grid
+from massol.core import _metric_kernels
 from massol.core.filter import MAP_TIE_RTOL, map_state_and_margin
-from massol.core.metrics import CALIBRATION_BINS, CONFIDENT, calibration_bins, log_score_bits, score_step
+from massol.core.metrics import CALIBRATION_BINS, score_step
 from massol.sim.metrics import LocalizationMetrics
+from test_speed_equivalence import ref_metrics_add
 
 # Running sums and bins are sums of the same values in the same order as the reference: bitwise equal
 # but for log2 and hypot, which numba and numpy may take from different libraries (ulp-level).
 RTOL = 1e-12
-
-
-class _ReferenceMetrics:
-    """The numpy step scoring of LocalizationMetrics.add before the kernel."""
-
-    def __init__(self, R, K, T, H, W, D):
-        self.shape, self.T, self.H, self.W, self.D = (R, K), T, H, W, D
-        self._dmax = grid.max_tile_distance(H, W)
-        self._acc = {name: np.zeros(self.shape) for name in
-                     ("correct", "correct_tile", "distance", "heading", "margin", "margin_correct", "log_score",
-                      "confident_wrong")}
-        self.bins = np.zeros((R, 3, CALIBRATION_BINS))
-        self._first = np.full(self.shape, np.nan)
-        self.series = {name: np.zeros(T) for name in ("fraction_correct", "distance_error", "map_confidence")}
-
-    def add(self, t, belief, row, col, heading, u_tie=None):
-        D, W = self.D, self.W
-        flat = belief.reshape(belief.shape[:-3] + (-1,))
-        est, margin = map_state_and_margin(belief, u_tie)
-        est_tile, est_head = np.divmod(est, D)
-        est_r, est_c = np.divmod(est_tile, W)
-        tile_ok = (est_r == row) & (est_c == col)
-        ok = tile_ok & (est_head == heading)
-        dist = np.hypot(est_r - row, est_c - col) / self._dmax
-        acc = self._acc
-        acc["correct"] += ok
-        acc["correct_tile"] += tile_ok
-        acc["distance"] += dist
-        if D > 1:
-            acc["heading"] += grid.heading_error(est_head, heading) / D
-        acc["margin"] += margin
-        acc["margin_correct"] += np.where(ok, margin, 0.0)
-        true_state = (row * W + col) * D + heading
-        p_true = np.take_along_axis(flat, true_state[..., None], axis=-1)[..., 0]
-        p_map = np.take_along_axis(flat, est[..., None], axis=-1)[..., 0]
-        acc["log_score"] += log_score_bits(p_true)
-        acc["confident_wrong"] += (p_map >= CONFIDENT) & ~ok
-        self.bins += np.stack(calibration_bins(p_map, ok), axis=1)
-        self._first = np.where(np.isnan(self._first) & ok, t + 1, self._first)
-        self.series["fraction_correct"][t] = ok.mean()
-        self.series["distance_error"][t] = dist.mean()
-        self.series["map_confidence"][t] = margin.mean()
 
 
 def _beliefs(rng, shape, ties):
@@ -100,11 +60,11 @@ def _truth(rng, shape):
 
 def _score_both(beliefs, truth, u):
     T, R, K, H, W, D = beliefs.shape
-    new, ref = LocalizationMetrics(R, K, T, H, W, D), _ReferenceMetrics(R, K, T, H, W, D)
+    new, ref = LocalizationMetrics(R, K, T, H, W, D), LocalizationMetrics(R, K, T, H, W, D)
     for t in range(T):
         args = (t, beliefs[t], truth[0][t], truth[1][t], truth[2][t], None if u is None else u[t])
         new.add(*args)
-        ref.add(*args)
+        ref_metrics_add(ref, *args, decode=map_state_and_margin)
     return new, ref
 
 

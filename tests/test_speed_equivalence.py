@@ -27,7 +27,8 @@ from massol.cooperation import BoundedRanging, GaussianRanging, RingGeometry
 from massol.cooperation import rings
 from massol.core import filter as belief_filter
 from massol.core import motion
-from massol.core.grid import HEADING_STEPS, add_shifted
+from massol.core.grid import HEADING_STEPS, add_shifted, heading_error
+from massol.core.metrics import CONFIDENT, calibration_bins, log_score_bits
 from massol.sensors import adjacent, sets
 from massol.cooperation import messages
 from massol.sim import localization, metrics
@@ -137,6 +138,39 @@ def ref_map_state(belief, u=None, rtol=belief_filter.MAP_TIE_RTOL):
     out[tied] = np.argmax(rank > pick[..., None], axis=-1)
     return out
 
+
+
+def ref_metrics_add(m, t, belief, row, col, heading, u_tie=None,
+                    decode=lambda b, u=None: (ref_map_state(b, u), ref_map_margin(b))):
+    """LocalizationMetrics.add before the compiled scoring (main at 2e18732) on ``m``'s running sums;
+    ``decode`` gives the MAP state and margin."""
+    D, W = m.D, m.W
+    flat = belief.reshape(belief.shape[:-3] + (-1,))
+    est, margin = decode(belief, u_tie)
+    est_tile, est_head = np.divmod(est, D)
+    est_r, est_c = np.divmod(est_tile, W)
+    tile_ok = (est_r == row) & (est_c == col)
+    ok = tile_ok & (est_head == heading)
+    dist = np.hypot(est_r - row, est_c - col) / m._dmax
+    acc = m._acc
+    acc["correct"] += ok
+    acc["correct_tile"] += tile_ok
+    acc["distance"] += dist
+    if D > 1:
+        acc["heading"] += heading_error(est_head, heading) / D
+    acc["margin"] += margin
+    acc["margin_correct"] += np.where(ok, margin, 0.0)
+    true_state = (row * W + col) * D + heading
+    p_true = np.take_along_axis(flat, true_state[..., None], axis=-1)[..., 0]
+    p_map = np.take_along_axis(flat, est[..., None], axis=-1)[..., 0]
+    acc["log_score"] += log_score_bits(p_true)
+    acc["confident_wrong"] += (p_map >= CONFIDENT) & ~ok
+    m.bins += np.stack(calibration_bins(p_map, ok), axis=1)  # agents pooled within a run
+    m._first[...] = np.where(np.isnan(m._first) & ok, t + 1, m._first)
+    m.series["fraction_correct"][t] = ok.mean()
+    m.series["distance_error"][t] = dist.mean()
+    m.series["map_confidence"][t] = margin.mean()
+    m._final = belief
 
 def ref_apply_moves(scaled, model, odometry):
     H, W, D = model.shape
@@ -371,7 +405,7 @@ def reference(monkeypatch):
     """Swap every fast path for its frozen reference."""
     monkeypatch.setattr(steps, "ring_factors", ref_ring_factors)
     monkeypatch.setattr(steps, "received_rings", ref_received_rings)
-    monkeypatch.setattr(metrics, "map_state_and_margin", lambda b, u=None: (ref_map_state(b, u), ref_map_margin(b)))
+    monkeypatch.setattr(metrics.LocalizationMetrics, "add", ref_metrics_add)
     monkeypatch.setattr(motion, "predict", ref_predict)
     monkeypatch.setattr(steps, "update", ref_update)
     monkeypatch.setattr(steps, "update_linear", ref_update_linear)
