@@ -150,3 +150,21 @@ def test_score_step_refuses_running_sums_that_do_not_fit():
         score_step(np.zeros((8, 3, 1)), np.zeros((2, 3, CALIBRATION_BINS)), np.full((2, 1), np.nan), *args)
     with pytest.raises(ValueError, match="running sums"):
         score_step(np.zeros((8, 2, 1))[:, ::-1], np.zeros((2, 3, CALIBRATION_BINS)), np.full((2, 1), np.nan), *args)
+
+
+@pytest.mark.parametrize("tie_break", [False, True])
+def test_nan_and_infinite_beliefs_score_as_the_reference(tie_break):
+    """Not reachable from the filters (they never let a belief become NaN), but the rule is numpy's:
+    a NaN is the MAP state for np.argmax (index 0 without tie uniforms), the margin NaN; +inf beside
+    -inf is no NaN."""
+    rng = np.random.default_rng(7)
+    shape = (2, 3, 4, 3, 3, 8)
+    beliefs, truth = _beliefs(rng, shape, ties=True), _truth(rng, shape)
+    beliefs[0, 0, 0, 1, 2, 3] = np.nan
+    beliefs[0, 1, 2, 0, 0, 0] = np.nan
+    beliefs[1, 2, 3, 2, 2, 7] = np.nan
+    beliefs[1, 0, 1, 0, 1, 0], beliefs[1, 0, 1, 2, 1, 5] = np.inf, -np.inf
+    beliefs[1, 1, 1, 0, 1, 0] = np.inf
+    u = rng.uniform(0.0, 1.0, shape[:3]) if tie_break else None
+    with np.errstate(invalid="ignore"):
+        _assert_same(*_score_both(beliefs, truth, u))

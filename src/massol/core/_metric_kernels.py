@@ -104,52 +104,121 @@ def pairwise_sum(a):
     return res
 
 
-@numba.njit(cache=True, nogil=True)
-def _map_state(flat, b, u, use_u, rtol):
-    """MAP state and margin of belief ``flat[b]`` ``(S,)``, S >= 2: the rule of
+@numba.njit(cache=True, nogil=True)  # typed by its callers
+def _top_two(row):
+    """The best value of ``row`` ``(S,)``, S >= 1, and the runner-up (the best value
+    at any other index; equal to the best when it is tied), and whether ``row``
+    holds a NaN (the two values are then meaningless).
+
+    Eight interleaved lanes of compare-and-select, each keeping its best and
+    runner-up, merged at the end: no branch and no dependency from one value to
+    the next, so the pass runs at about the speed of a read.  The lanes' plain
+    sums reveal a NaN (a NaN never wins a comparison)."""
+    S = row.shape[0]
+    n8 = S - S % 8
+    inf = np.inf
+    b0 = b1 = b2 = b3 = b4 = b5 = b6 = b7 = -inf
+    r0 = r1 = r2 = r3 = r4 = r5 = r6 = r7 = -inf
+    s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = 0.0
+    for i in range(0, n8, 8):
+        v = row[i + 0]
+        lo = v if v < b0 else b0
+        r0 = lo if lo > r0 else r0
+        b0 = v if v > b0 else b0
+        s0 += v
+        v = row[i + 1]
+        lo = v if v < b1 else b1
+        r1 = lo if lo > r1 else r1
+        b1 = v if v > b1 else b1
+        s1 += v
+        v = row[i + 2]
+        lo = v if v < b2 else b2
+        r2 = lo if lo > r2 else r2
+        b2 = v if v > b2 else b2
+        s2 += v
+        v = row[i + 3]
+        lo = v if v < b3 else b3
+        r3 = lo if lo > r3 else r3
+        b3 = v if v > b3 else b3
+        s3 += v
+        v = row[i + 4]
+        lo = v if v < b4 else b4
+        r4 = lo if lo > r4 else r4
+        b4 = v if v > b4 else b4
+        s4 += v
+        v = row[i + 5]
+        lo = v if v < b5 else b5
+        r5 = lo if lo > r5 else r5
+        b5 = v if v > b5 else b5
+        s5 += v
+        v = row[i + 6]
+        lo = v if v < b6 else b6
+        r6 = lo if lo > r6 else r6
+        b6 = v if v > b6 else b6
+        s6 += v
+        v = row[i + 7]
+        lo = v if v < b7 else b7
+        r7 = lo if lo > r7 else r7
+        b7 = v if v > b7 else b7
+        s7 += v
+    for i in range(n8, S):
+        v = row[i]
+        lo = v if v < b0 else b0
+        r0 = lo if lo > r0 else r0
+        b0 = v if v > b0 else b0
+        s0 += v
+    # merge: the runner-up is the best of the lanes' runners-up and of the lanes' bests but one at the top
+    best = b0
+    for x in (b1, b2, b3, b4, b5, b6, b7):
+        best = x if x > best else best
+    run = r0
+    for x in (r1, r2, r3, r4, r5, r6, r7):
+        run = x if x > run else run
+    seen = False
+    for x in (b0, b1, b2, b3, b4, b5, b6, b7):
+        if x == best and not seen:
+            seen = True
+        elif x > run:
+            run = x
+    total = ((s0 + s1) + (s2 + s3)) + ((s4 + s5) + (s6 + s7))
+    return best, run, total != total
+
+
+@numba.njit(cache=True, nogil=True)  # typed by its callers
+def _map_state(row, u, use_u, rtol):
+    """MAP state and margin of one belief ``row`` ``(S,)``, S >= 2: the rule of
     ``massol.core.filter.map_state_and_margin`` (with ``_kernels.top_two``).
 
     The best state is the first maximum (a NaN counts as the maximum, as for
-    ``np.argmax``); states within ``rtol`` of it are ties, broken by the uniform
-    ``u`` in [0, 1) when ``use_u`` (uniformly among them, in index order), else
-    given to the lowest index.  Returns (state, margin = best - runner-up)."""
-    S = flat.shape[1]
-    best = flat[b, 0]
-    run = -np.inf
+    ``np.argmax``; the margin is then NaN and the lowest tie index 0); states
+    within ``rtol`` of it are ties, broken by the uniform ``u`` in [0, 1) when
+    ``use_u`` (uniformly among them, in index order), else given to the lowest
+    index.  Returns (state, margin = best - runner-up)."""
+    S = row.shape[0]
+    best, run, maybe_nan = _top_two(row)
+    if maybe_nan:  # a NaN, or +inf beside -inf
+        for i in range(S):
+            if row[i] != row[i]:
+                return (i, np.nan) if use_u else (0, np.nan)
     k = 0
-    nan = best != best
-    for i in range(1, S):
-        v = flat[b, i]
-        if v > best:
-            run = best
-            best = v
-            k = i
-        elif v > run:
-            run = v
-        nan |= v != v
-    if nan:  # as top_two: the first NaN is the best, the runner-up NaN, the lowest tie index 0
-        k = 0
-        while flat[b, k] == flat[b, k]:
-            k += 1
-        best = flat[b, k]
-        margin = best - np.nan
-        return (k, margin) if use_u else (0, margin)
+    while row[k] != best:  # the first maximum, as np.argmax
+        k += 1
     margin = best - run
     near = best * (1.0 - rtol)
     if run < near:  # the usual case: one state at the peak
         return k, margin
     if not use_u:  # the lowest index within rtol of the best
         for i in range(k):
-            if flat[b, i] >= near:
+            if row[i] >= near:
                 return i, margin
         return k, margin
     n_ties = 0
     for i in range(S):
-        if flat[b, i] >= near:
+        if row[i] >= near:
             n_ties += 1
     pick = min(np.int64(u * n_ties), n_ties - 1)
     for i in range(S):
-        if flat[b, i] >= near:
+        if row[i] >= near:
             if pick <= 0:
                 return i, margin
             pick -= 1
@@ -185,7 +254,7 @@ def score_step(flat, row, col, heading, u, use_u, agents, cols, headings, rtol, 
             if S < 2:
                 est, margin = 0, 1.0
             else:
-                est, margin = _map_state(flat, b, u[b] if use_u else 0.0, use_u, rtol)
+                est, margin = _map_state(flat[b], u[b] if use_u else 0.0, use_u, rtol)
             est_tile, est_head = divmod(est, headings)
             est_r, est_c = divmod(est_tile, cols)
             tile_ok = est_r == row[b] and est_c == col[b]
@@ -207,8 +276,12 @@ def score_step(flat, row, col, heading, u, use_u, agents, cols, headings, rtol, 
             score = -np.log2(p_true)
             acc[LOG_SCORE, b] += cap if score > cap else score  # NaN stays NaN, as np.minimum
             acc[CONFIDENT_WRONG, b] += 1.0 if p_map >= confident and not ok else 0.0
-            if p_map == p_map:
-                j = min(np.int64(p_map * n_bins), n_bins - 1)
+            x = p_map * n_bins  # the bin as numpy's calibration_bins finds it, for any p_map
+            if not np.isfinite(x):  # no bin; 0 * p_map is NaN in every bin's summed confidence
+                for j in range(n_bins):
+                    pooled[1, j] += np.nan
+            elif -1.0 < x < 9.2e18:  # else int64 conversion gives no bin
+                j = min(np.int64(x), n_bins - 1)
                 pooled[0, j] += 1.0
                 pooled[1, j] += p_map
                 pooled[2, j] += 1.0 if ok else 0.0
