@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 from massol.core import _metric_kernels
 from massol.core.filter import MAP_TIE_RTOL, map_state_and_margin
-from massol.core.metrics import CALIBRATION_BINS, score_step
+from massol.core.metrics import CALIBRATION_BINS, SCORE_SUMS, score_step
 from massol.sim.metrics import LocalizationMetrics
 from test_speed_equivalence import ref_metrics_add
 
@@ -168,3 +168,9 @@ def test_nan_and_infinite_beliefs_score_as_the_reference(tie_break):
     u = rng.uniform(0.0, 1.0, shape[:3]) if tie_break else None
     with np.errstate(invalid="ignore"):
         _assert_same(*_score_both(beliefs, truth, u))
+
+
+def test_the_running_sums_are_named_in_the_kernels_row_order():
+    assert len(SCORE_SUMS) == _metric_kernels.N_SUMS
+    for name in SCORE_SUMS:
+        assert SCORE_SUMS.index(name) == getattr(_metric_kernels, name.upper())

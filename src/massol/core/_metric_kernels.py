@@ -19,7 +19,7 @@ import numpy as np
 
 _f8, _i8, _b1 = numba.float64, numba.int64, numba.boolean
 
-# rows of the running sums ``acc`` ``(N_SUMS, B)`` written by :func:`score_step`
+# rows of the running sums ``acc`` ``(N_SUMS, B)`` written by :func:`score_step` (massol.core.metrics.SCORE_SUMS)
 CORRECT, CORRECT_TILE, DISTANCE, HEADING, MARGIN, MARGIN_CORRECT, LOG_SCORE, CONFIDENT_WRONG = range(8)
 N_SUMS = 8
 # entries of the step's ``series`` ``(3,)``: the batch means of correctness, distance error, margin
@@ -259,7 +259,7 @@ def score_step(flat, row, col, heading, u, use_u, agents, cols, headings, rtol, 
             est_r, est_c = divmod(est_tile, cols)
             tile_ok = est_r == row[b] and est_c == col[b]
             ok = tile_ok and est_head == heading[b]
-            dist = np.hypot(np.float64(est_r - row[b]), np.float64(est_c - col[b])) / dmax
+            dist = np.hypot(np.float64(est_r - row[b]), np.float64(est_c - col[b])) / dmax  # figure 3-4
             true_state = (row[b] * cols + col[b]) * headings + heading[b]
             if true_state < 0 or true_state >= S:
                 raise IndexError("true state outside the map")

@@ -55,6 +55,9 @@ LOG_SCORE_CAP = 1074.0
 CONFIDENT = 0.9
 CALIBRATION_BINS = 10
 # SPEC's required keys, in table order.
+# the running sums score_step adds to, in the row order of its ``sums`` (massol.core._metric_kernels.CORRECT ..)
+SCORE_SUMS = ("correct", "correct_tile", "distance", "heading", "margin", "margin_correct", "log_score",
+              "confident_wrong")
 _NO_TIES = np.zeros(1)  # the tie uniforms passed when there are none (never read)
 TABLE_METRICS = (
     "fraction_correct",
@@ -108,10 +111,11 @@ def score_step(sums: np.ndarray, bins: np.ndarray, first: np.ndarray, step: int,
     ``(R, K)``; MAP ties (within :data:`massol.core.filter.MAP_TIE_RTOL`) broken
     by the uniforms ``u_tie`` ``(R, K)`` as :func:`massol.core.filter.map_state_and_margin`
     does (lowest index when None); ``dmax``: the map's largest tile distance.
-    Updated in place (C-contiguous float64): ``sums`` ``(8, R, K)``, the summed
-    correctness, tile correctness, distance error / ``dmax``, heading error / ``D``
-    (only when ``D > 1``), margin, margin where correct, :func:`log_score_bits`,
-    confident-and-wrong (rows as ``_metric_kernels.CORRECT .. CONFIDENT_WRONG``);
+    Updated in place (C-contiguous float64): ``sums`` ``(8, R, K)``, rows
+    :data:`SCORE_SUMS`: the summed correctness, tile correctness, distance error /
+    ``dmax`` (figure 3-4), heading error / ``D`` (only when ``D > 1``; figure 5-10),
+    margin (figure 5-11), margin where correct, :func:`log_score_bits`,
+    confident-and-wrong;
     ``bins`` ``(R, 3, CALIBRATION_BINS)``, the :func:`calibration_bins` of the MAP
     probability with the agents of a run pooled; ``first`` ``(R, K)``, set to
     ``step + 1`` where still NaN and the MAP state is correct.

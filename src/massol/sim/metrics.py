@@ -11,10 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from massol.core import grid
-from massol.core.metrics import CALIBRATION_BINS, entropy_bits, expected_calibration_error, score_step
-
-# the running sums of massol.core.metrics.score_step, in its row order
-_SUMS = ("correct", "correct_tile", "distance", "heading", "margin", "margin_correct", "log_score", "confident_wrong")
+from massol.core.metrics import CALIBRATION_BINS, SCORE_SUMS, entropy_bits, expected_calibration_error, score_step
 
 
 class LocalizationMetrics:
@@ -24,9 +21,9 @@ class LocalizationMetrics:
         self.shape = (runs, agents)
         self.T, self.H, self.W, self.D = steps, rows, cols, headings
         self._dmax = grid.max_tile_distance(rows, cols)
-        # running sums over steps, one row per metric (rows in score_step's order)
-        self._sums = np.zeros((len(_SUMS),) + self.shape)
-        self._acc = dict(zip(_SUMS, self._sums))
+        # running sums over steps, one row per metric (massol.core.metrics.SCORE_SUMS)
+        self._sums = np.zeros((len(SCORE_SUMS),) + self.shape)
+        self._acc = dict(zip(SCORE_SUMS, self._sums))
         # per-run reliability bins of the MAP probability: count, summed confidence, summed correctness
         self.bins = np.zeros((runs, 3, CALIBRATION_BINS))
         self._first = np.full(self.shape, np.nan)
