@@ -18,7 +18,8 @@ from massol.sim.metrics import LocalizationMetrics
 from test_speed_equivalence import ref_metrics_add
 
 # Running sums and bins are sums of the same values in the same order as the reference: bitwise equal
-# but for log2 and hypot, which numba and numpy may take from different libraries (ulp-level).
+# (the log score is numpy's own); the distance error within RTOL, as libm's hypot may differ from numpy's
+# on other platforms (it is bitwise equal here).
 RTOL = 1e-12
 
 
@@ -76,8 +77,8 @@ def _assert_same(new, ref):
     np.testing.assert_array_equal(new._first, ref._first)
     for name, value in ref.series.items():
         np.testing.assert_allclose(new.series[name], value, rtol=RTOL, atol=0, err_msg=name)
-    # everything but log2/hypot-derived sums is bitwise the reference's
-    for name in ("correct", "correct_tile", "heading", "margin", "margin_correct", "confident_wrong"):
+    # everything but the hypot-derived sums is bitwise the reference's
+    for name in ("correct", "correct_tile", "heading", "margin", "margin_correct", "log_score", "confident_wrong"):
         np.testing.assert_array_equal(new._acc[name], ref._acc[name], err_msg=name)
     np.testing.assert_array_equal(new.series["fraction_correct"], ref.series["fraction_correct"])
     np.testing.assert_array_equal(new.series["map_confidence"], ref.series["map_confidence"])

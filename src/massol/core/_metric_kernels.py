@@ -6,9 +6,12 @@ to one batch axis ``B = R K``.  One pass per batch element over its states
 finds the MAP state and the runner-up (the rule of
 :func:`massol.core.filter.map_state_and_margin`, written out again here so the
 scoring reads the belief once), then every per-agent metric of the step is
-added to its running sum.  Each sum adds the same values in the same order as
-the numpy code it replaced (the series means in numpy's pairwise order), so
-the results are bitwise equal where ``log2`` and ``hypot`` are.
+added to its running sum (but the log score: numba's ``log2`` and numpy's
+differ in the last bit on some machines, so the caller takes it with numpy
+from the probabilities of the true states the kernel hands back).  Each sum
+adds the same values in the same order as the numpy code it replaced (the
+series means in numpy's pairwise order), so the results are bitwise equal
+where ``hypot`` is (libm's in both).
 Imports only numpy and numba; no ``parallel`` (a sweep runs one worker per core).
 """
 
@@ -226,23 +229,23 @@ def _map_state(row, u, use_u, rtol):
 
 
 @numba.njit(numba.void(_in(_f8, 2), _in(_i8, 1), _in(_i8, 1), _in(_i8, 1), _in(_f8, 1), _b1, _i8, _i8, _i8,
-                       _f8, _f8, _f8, _f8, _f8, _out(_f8, 2), _out(_f8, 3), _out(_f8, 1), _out(_f8, 2),
+                       _f8, _f8, _f8, _f8, _out(_f8, 2), _out(_f8, 3), _out(_f8, 1), _out(_f8, 2),
                        _out(_f8, 1)), cache=True, nogil=True)
-def score_step(flat, row, col, heading, u, use_u, agents, cols, headings, rtol, dmax, cap, confident, step,
+def score_step(flat, row, col, heading, u, use_u, agents, cols, headings, rtol, dmax, confident, step,
                acc, bins, first, scratch, series):
     """Add one step's metrics of beliefs ``flat`` ``(B, S)``, ``B = R K`` (run-major),
     ``S = H W D`` states in ``(row * W + col) * D + heading`` order, to the running sums.
 
     ``row``, ``col``, ``heading`` ``(B,)`` int64: the true states; ``u`` ``(B,)``:
     MAP tie uniforms (read only when ``use_u``); ``rtol``: the MAP tie tolerance;
-    ``dmax``: the map's largest tile distance; ``cap``: the log score of a true
-    state of probability zero (bits); ``confident``: the MAP probability called
-    confident; ``step``: the 1-based step number written into ``first``.
-    Updated in place: ``acc`` ``(N_SUMS, B)`` (rows CORRECT..CONFIDENT_WRONG;
-    HEADING only when ``headings > 1``), ``bins`` ``(R, 3, n_bins)`` per-run count,
+    ``dmax``: the map's largest tile distance; ``confident``: the MAP probability
+    called confident; ``step``: the 1-based step number written into ``first``.
+    Updated in place: ``acc`` ``(N_SUMS, B)`` (rows CORRECT..CONFIDENT_WRONG but
+    LOG_SCORE, left to the caller; HEADING only when ``headings > 1``), ``bins`` ``(R, 3, n_bins)`` per-run count,
     summed MAP probability and summed correctness (agents pooled within a run),
     ``first`` ``(B,)`` (NaN until the first correct step).  Written: ``scratch``
-    ``(2, B)`` (distance error, margin) and ``series`` ``(3,)`` (batch means).
+    ``(3, B)`` (distance error, margin, probability of the true state) and
+    ``series`` ``(3,)`` (batch means).
     """
     B, S = flat.shape
     R, n_bins = bins.shape[0], bins.shape[2]
@@ -273,8 +276,6 @@ def score_step(flat, row, col, heading, u, use_u, agents, cols, headings, rtol, 
             acc[MARGIN, b] += margin
             if ok:
                 acc[MARGIN_CORRECT, b] += margin
-            score = -np.log2(p_true)
-            acc[LOG_SCORE, b] += cap if score > cap else score  # NaN stays NaN, as np.minimum
             acc[CONFIDENT_WRONG, b] += 1.0 if p_map >= confident and not ok else 0.0
             x = p_map * n_bins  # the bin as numpy's calibration_bins finds it, for any p_map
             if not np.isfinite(x):  # no bin; 0 * p_map is NaN in every bin's summed confidence
@@ -291,6 +292,7 @@ def score_step(flat, row, col, heading, u, use_u, agents, cols, headings, rtol, 
                     first[b] = step
             scratch[0, b] = dist
             scratch[1, b] = margin
+            scratch[2, b] = p_true
         for i in range(3):
             for j in range(n_bins):
                 bins[r, i, j] += pooled[i, j]

@@ -129,8 +129,9 @@ def score_step(sums: np.ndarray, bins: np.ndarray, first: np.ndarray, step: int,
             and first.shape == (R, K) and all(a.dtype == float and a.flags.c_contiguous for a in (sums, bins, first))):
         raise ValueError(f"running sums must be C-contiguous float64 arrays fitting a belief of shape {belief.shape}, "
                          f"got {sums.shape}, {bins.shape}, {first.shape}")
-    series = np.empty(3)
-    _metric_kernels.score_step(flat, *state, u, use_u, K, W, D, MAP_TIE_RTOL, float(dmax), LOG_SCORE_CAP,
-                               CONFIDENT, float(step + 1), sums.reshape(_metric_kernels.N_SUMS, R * K), bins,
-                               first.reshape(-1), np.empty((2, R * K)), series)
+    series, scratch = np.empty(3), np.empty((3, R * K))
+    _metric_kernels.score_step(flat, *state, u, use_u, K, W, D, MAP_TIE_RTOL, float(dmax), CONFIDENT,
+                               float(step + 1), sums.reshape(_metric_kernels.N_SUMS, R * K), bins,
+                               first.reshape(-1), scratch, series)
+    sums[_metric_kernels.LOG_SCORE] += log_score_bits(scratch[2]).reshape(R, K)  # numpy's log2, bitwise
     return series
