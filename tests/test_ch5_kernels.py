@@ -244,6 +244,23 @@ def test_adjacent_combination_equals_the_state_loop_bitwise(H, W, depth, Dm, D):
     assert np.array_equal(adjacent.combine_indexed(maps, index, seen, neutral, depth, D), out)
 
 
+@pytest.mark.parametrize("H,W,depth,Dm,D", [(11, 700, 3, 1, 8), (9, 1500, 2, 8, 8), (13, 4100, 1, 1, 1)])
+def test_adjacent_combination_in_bands_equals_the_state_loop_bitwise(H, W, depth, Dm, D):
+    """A map wide enough that the kernel sums it a band of rows at a time (several bands, the
+    last one short), against figure 5-6 state by state."""
+    assert sensor_kernels.BAND_VALUES // (D * (W + 2 * depth)) < H  # more than one band
+    rng = np.random.default_rng(67)
+    n, B = 1 + 3 * depth, 2
+    maps = np.log(rng.random((4, H, W, Dm)))
+    index = rng.integers(0, 4, (B, n))
+    seen = rng.random((B, n)) > 0.2
+    neutral = np.log(rng.random((B, n)))
+    offsets = adjacent._offset_table(depth, D)
+    out = np.empty((B, H, W, D))
+    sensor_kernels.combine_adjacent(maps, index, seen, neutral, offsets, out)
+    assert np.array_equal(out, loop_combine(maps, index, seen, neutral, offsets, D))
+
+
 def test_set_sensor_likelihood_equals_the_state_loop():
     """The set sensor's adjacent likelihood (its table maps by index) against figure 5-6 state by state."""
     rng = np.random.default_rng(65)

@@ -19,6 +19,9 @@ def _in(dtype, ndim):
     return numba.types.Array(dtype, ndim, "C", readonly=True)
 
 
+BAND_VALUES = 32768  # a band's sums, all headings: 256 KB, in cache
+
+
 @numba.njit(numba.void(_in(numba.float64, 4), _in(numba.int64, 2), _in(numba.boolean, 2), _in(numba.float64, 2),
                        _in(numba.int64, 3), numba.types.Array(numba.float64, 4, "C")), cache=True, nogil=True)
 def combine_adjacent(maps, index, seen, log_neutral, offsets, out):
@@ -45,10 +48,12 @@ def combine_adjacent(maps, index, seen, log_neutral, offsets, out):
         ``j`` order (so the same bits whichever way the maps are handed in).
 
     Heading-major on grids padded by ``pad`` tiles (the largest offset) that
-    hold the neutral factor: each slot's map is copied once into its padded
-    grid, and each (slot, heading) term is then one contiguous run over the
-    padded rows (the padding columns of the sum are computed and dropped),
-    which vectorizes; flat unsigned indices (no negative-index checks).
+    hold the neutral factor, a band of rows at a time (the band's sums stay in
+    cache: a 1000-column map is four rows a band): each slot's rows of the band
+    (and ``pad`` more each side) are copied once into a padded grid, and each
+    (slot, heading) term is then one contiguous run over the band's padded rows
+    (the padding columns of the sum are computed and dropped), which
+    vectorizes; flat unsigned indices (no negative-index checks).
     """
     S, H, W, Dm = maps.shape
     B, n = index.shape
@@ -59,53 +64,59 @@ def combine_adjacent(maps, index, seen, log_neutral, offsets, out):
         for j in range(J):
             pad = max(pad, abs(offsets[h, j, 0]), abs(offsets[h, j, 1]))
     Wq = W + 2 * pad
-    Q = (H + 2 * pad) * Wq  # one padded grid
-    run = (H - 1) * Wq + W  # from the first tile of the map to the last, in padded rows
+    band = max(1, min(H, BAND_VALUES // (D * Wq)))  # rows a band
+    Q = (band + 2 * pad) * Wq  # one padded grid of a band
+    band_run = (band - 1) * Wq + W  # from a band's first tile to its last, in padded rows
     flat = maps.ravel()
     res = out.ravel()
-    grid = np.zeros(Dm * Q)  # one slot's map per heading channel, padded
-    acc = np.empty(D * run)  # the sum per heading, in padded rows
-    shift = np.empty((D, J), np.int64)  # where slot j's run starts for heading h, from the grid's first map tile
+    grid = np.zeros(Dm * Q)  # one slot's band per heading channel, padded
+    acc = np.empty(D * band_run)  # the band's sum per heading, in padded rows
+    shift = np.empty((D, J), np.int64)  # where slot j's run starts for heading h, from the grid's first band tile
     for h in range(D):
         for j in range(J):
             shift[h, j] = offsets[h, j, 0] * Wq + offsets[h, j, 1]
     first = pad * Wq + pad
     for b in range(B):
-        for j in range(n):
-            if j > 0 and not seen[b, j]:
-                continue
-            sj = index[b, j]
-            if j > 0:
-                grid[:] = log_neutral[b, j]  # off the map: the neutral factor
-            for k in range(Dm):
-                g0 = k * Q + first
-                for r in range(H):
-                    src = ((sj * H + r) * W) * Dm + k
-                    g = g0 + r * Wq
-                    for c in range(W):
-                        grid[np.uint64(g + c)] = flat[np.uint64(src + c * Dm)]
-            for h in range(D):
-                k = h if Dm > 1 else 0
-                a0 = h * run
-                if j == 0:
-                    g0 = k * Q + first
-                    for t in range(run):
-                        acc[np.uint64(a0 + t)] = grid[np.uint64(g0 + t)]
-                else:
-                    g0 = k * Q + first + shift[h, j - 1]
-                    for t in range(run):
-                        acc[np.uint64(a0 + t)] += grid[np.uint64(g0 + t)]
         o = b * H * W * D
-        if D == 8:  # a tile's eight headings at once (the general loop does not unroll)
-            for r in range(H):
-                for c in range(W):
-                    i = o + (r * W + c) * 8
-                    t = r * Wq + c
-                    res[i], res[i + 1], res[i + 2], res[i + 3] = acc[t], acc[run + t], acc[2 * run + t], acc[3 * run + t]
-                    res[i + 4], res[i + 5] = acc[4 * run + t], acc[5 * run + t]
-                    res[i + 6], res[i + 7] = acc[6 * run + t], acc[7 * run + t]
-        else:
-            for r in range(H):
-                for c in range(W):
-                    for h in range(D):
-                        res[np.uint64(o + (r * W + c) * D + h)] = acc[np.uint64(h * run + r * Wq + c)]
+        for r0 in range(0, H, band):
+            rows = min(band, H - r0)
+            run = (rows - 1) * Wq + W
+            for j in range(n):
+                if j > 0 and not seen[b, j]:
+                    continue
+                sj = index[b, j]
+                lo, hi = r0, r0 + rows  # the own tile reads the band's rows only
+                if j > 0:
+                    grid[:] = log_neutral[b, j]  # off the map: the neutral factor
+                    lo, hi = max(0, r0 - pad), min(H, r0 + rows + pad)
+                for k in range(Dm):
+                    for r in range(lo, hi):
+                        src = ((sj * H + r) * W) * Dm + k
+                        g = k * Q + (r - r0 + pad) * Wq + pad
+                        for c in range(W):
+                            grid[np.uint64(g + c)] = flat[np.uint64(src + c * Dm)]
+                for h in range(D):
+                    k = h if Dm > 1 else 0
+                    a0 = h * band_run
+                    if j == 0:
+                        g0 = k * Q + first
+                        for t in range(run):
+                            acc[np.uint64(a0 + t)] = grid[np.uint64(g0 + t)]
+                    else:
+                        g0 = k * Q + first + shift[h, j - 1]
+                        for t in range(run):
+                            acc[np.uint64(a0 + t)] += grid[np.uint64(g0 + t)]
+            if D == 8:  # a tile's eight headings at once (the general loop does not unroll)
+                for r in range(rows):
+                    for c in range(W):
+                        i = o + ((r0 + r) * W + c) * 8
+                        t = r * Wq + c
+                        res[i], res[i + 1] = acc[t], acc[band_run + t]
+                        res[i + 2], res[i + 3] = acc[2 * band_run + t], acc[3 * band_run + t]
+                        res[i + 4], res[i + 5] = acc[4 * band_run + t], acc[5 * band_run + t]
+                        res[i + 6], res[i + 7] = acc[6 * band_run + t], acc[7 * band_run + t]
+            else:
+                for r in range(rows):
+                    for c in range(W):
+                        for h in range(D):
+                            res[np.uint64(o + ((r0 + r) * W + c) * D + h)] = acc[np.uint64(h * band_run + r * Wq + c)]
