@@ -194,11 +194,11 @@ def _ring_sum(q, rows, cols, off_dr, off_dc, acc):
         if r_b <= r_a or c_b <= c_a:
             continue
         n = c_b - c_a
+        shift = dr * cols + dc
         for r in range(r_a, r_b):
-            dst = acc[r * cols + c_a:r * cols + c_a + n]
-            src = q[(r + dr) * cols + dc + c_a:(r + dr) * cols + dc + c_a + n]
+            d0 = r * cols + c_a  # flat unsigned indices: no slice views, no negative-index checks
             for c in range(n):
-                dst[c] += src[c]
+                acc[np.uint64(d0 + c)] += q[np.uint64(d0 + c + shift)]
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
