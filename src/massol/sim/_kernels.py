@@ -124,36 +124,6 @@ def seed_states(entropy, keys, states):
         states[row, 0], states[row, 1], states[row, 2], states[row, 3] = hi, lo, inc_hi, inc_lo
 
 
-@numba.njit(numba.void(numba.types.Array(_u8, 2, "C"), numba.types.Array(numba.float64, 2, "C")),
-            cache=True, nogil=True)
-def draw_uniforms(states, out):
-    """``Generator.random`` of each PCG64 state: row ``i`` of ``out`` ``(N, m)``
-    gets the next ``m`` uniforms on [0, 1) of ``states[i]`` ``(N, 4)``, which advances."""
-    N, m = out.shape
-    scale = 1.0 / 9007199254740992.0
-    for i in range(N):
-        hi, lo, inc_hi, inc_lo = states[i, 0], states[i, 1], states[i, 2], states[i, 3]
-        for j in range(m):
-            # the LCG step (_pcg_step, written out: a call per draw is not inlined)
-            a_lo, a_hi = lo & M32, lo >> _S32
-            lo_lo = a_lo * _MULT_LO_LO
-            hi_lo = a_hi * _MULT_LO_LO
-            lo_hi = a_lo * _MULT_LO_HI
-            cross = (lo_lo >> _S32) + (hi_lo & M32) + lo_hi
-            carry = (hi_lo >> _S32) + (cross >> _S32) + a_hi * _MULT_LO_HI
-            new_lo = (cross << _S32) | (lo_lo & M32)
-            hi = carry + hi * PCG_MULT_LO + lo * PCG_MULT_HI + inc_hi
-            lo = new_lo + inc_lo
-            if lo < new_lo:
-                hi += _ONE
-            # XSL-RR output: (high ^ low) rotated right by the top six bits
-            x = hi ^ lo
-            rot = hi >> _S58
-            x = (x >> rot) | (x << ((_64 - rot) & _63))
-            out[i, j] = np.float64(x >> _S11) * scale
-        states[i, 0], states[i, 1] = hi, lo
-
-
 @numba.njit(numba.types.UniTuple(_u8, 2)(_u8, _u8, _u8, _u8), cache=True, nogil=True)
 def _mul_128(a_hi, a_lo, b_hi, b_lo):
     """``a * b`` mod 2**128 of two 128-bit numbers given as (high, low) words."""
@@ -166,7 +136,7 @@ def _mul_128(a_hi, a_lo, b_hi, b_lo):
                        numba.types.Array(numba.int64, 1, "C", readonly=True),
                        numba.types.Array(_u8, 2, "C", readonly=True)), cache=True, nogil=True)
 def draw_uniforms_skipping(states, out, take, skip, jump):
-    """:func:`draw_uniforms` for rows of segments, some of which nobody reads.
+    """``Generator.random`` of each PCG64 state, for rows of segments some of which nobody reads.
 
     Each generator's ``m`` draws (``out`` ``(N, m)``) are segments ``s = 0,
     1, ...`` repeated until ``m`` values: ``take[s]`` draws written, then
@@ -175,7 +145,7 @@ def draw_uniforms_skipping(states, out, take, skip, jump):
     128-bit ``A = MULT**skip[s]`` and ``C = 1 + MULT + ... + MULT**(skip[s] - 1)``
     as (A high, A low, C high, C low), so that ``skip[s]`` steps take the state
     ``x`` to ``A x + C inc`` (mod 2**128).  The written values are those of
-    :func:`draw_uniforms` at the same positions, bit for bit."""
+    ``Generator.random`` at the same positions, bit for bit."""
     N, m = out.shape
     S = take.shape[0]
     scale = 1.0 / 9007199254740992.0
@@ -218,3 +188,14 @@ def draw_uniforms_skipping(states, out, take, skip, jump):
                         hi, lo = _pcg_step(hi, lo, inc_hi, inc_lo)
             s = s + 1 if s + 1 < S else 0
         states[i, 0], states[i, 1] = hi, lo
+
+
+_NO_JUMP = np.zeros((1, 4), dtype=np.uint64)
+_NO_SKIP = np.zeros(1, dtype=np.int64)
+
+
+def draw_uniforms(states: np.ndarray, out: np.ndarray) -> None:
+    """``Generator.random`` of each PCG64 state: row ``i`` of ``out`` ``(N, m)``
+    gets the next ``m`` uniforms on [0, 1) of ``states[i]`` ``(N, 4)``, which advances
+    (:func:`draw_uniforms_skipping` with one segment that reads every draw)."""
+    draw_uniforms_skipping(states, out, np.array([out.shape[1]], dtype=np.int64), _NO_SKIP, _NO_JUMP)
