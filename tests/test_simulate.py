@@ -147,3 +147,12 @@ def test_a_failing_call_raises_in_the_caller():
             for out in executors.execute(calls, workers=2):
                 got.append(out)
         assert got == [i * i for i in range(bad)]
+
+
+def test_a_failing_call_raises_with_costs_too():
+    """With the costliest calls first a failure still raises (no wait for calls never started)."""
+    from massol.sim import executors
+
+    calls = [(int, ("x",)) if i == 2 else (pow, (i, 2)) for i in range(7)]
+    with pytest.raises(ValueError, match="invalid literal"):
+        list(executors.execute(calls, workers=2, costs=[1, 1, 9, 1, 1, 1, 1]))

@@ -43,12 +43,15 @@ def _die_with_parent(parent: int) -> None:
 WORKER_IDLE_S = 300  # a worker process lives on this long without work (the next sweep reuses it)
 
 
-def processes(calls: list[tuple[Callable, tuple]], workers: int) -> Iterator[Any]:
-    """Spread the calls over ``workers`` processes, outputs in order: this process and
-    ``workers - 1`` worker processes (loky) all take the next call from one queue, so this
-    process computes instead of waiting, and one process start (imports, about a second) is
-    saved.  A feeder thread per worker hands it one call at a time.  The workers die with
-    this process (:func:`_die_with_parent`); every process runs one BLAS thread."""
+def processes(calls: list[tuple[Callable, tuple]], workers: int, order: list[int] | None = None) -> Iterator[Any]:
+    """Spread the calls over ``workers`` processes, outputs in the order of ``calls``: this
+    process and ``workers - 1`` worker processes (loky) all take the next call from one queue
+    (in ``order``, default the calls' own), so this process computes instead of waiting, and
+    one process start (imports, about a second) is saved.  A feeder thread per worker hands it
+    one call at a time.  After a call fails no new call starts; the calls under way finish,
+    the outputs before the failed one (in call order) are yielded, then its error is raised.
+    The workers die with this process (:func:`_die_with_parent`); every process runs one
+    BLAS thread."""
     import threading
     from collections import deque
 
@@ -58,19 +61,25 @@ def processes(calls: list[tuple[Callable, tuple]], workers: int) -> Iterator[Any
     one_thread = {name: "1" for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
     executor = get_reusable_executor(max_workers=max(1, workers - 1), timeout=WORKER_IDLE_S,
                                      initializer=_die_with_parent, initargs=(os.getpid(),), env=one_thread)
-    queue = deque(range(len(calls)))
+    queue = deque(range(len(calls)) if order is None else order)
     lock = threading.Condition()
     done: dict[int, tuple[bool, Any]] = {}  # call index -> (ok, output or exception)
+    state = {"running": 0, "failure": None}  # calls taken and not finished; the first error
 
     def take() -> int | None:
         with lock:
-            return queue.popleft() if queue else None
+            if not queue:
+                return None
+            state["running"] += 1
+            return queue.popleft()
 
     def put(i: int, ok: bool, value: Any) -> None:
         with lock:
             done[i] = (ok, value)
+            state["running"] -= 1
             if not ok:
                 queue.clear()  # no new call after a failure
+                state["failure"] = state["failure"] or value
             lock.notify_all()
 
     def feed() -> None:
@@ -97,15 +106,18 @@ def processes(calls: list[tuple[Callable, tuple]], workers: int) -> Iterator[Any
                     put(i, False, exc)
             with lock:
                 if i is None:
-                    lock.wait_for(lambda: nxt in done)
+                    lock.wait_for(lambda: nxt in done or (not queue and state["running"] == 0))
                 ready = []
                 while nxt in done:
                     ready.append(done.pop(nxt))
                     nxt += 1
+                stuck = nxt < len(calls) and not queue and state["running"] == 0 and nxt not in done
             for ok, value in ready:
                 if not ok:
                     raise value
                 yield value
+            if stuck:  # a failure stopped the queue before call nxt was taken
+                raise state["failure"]
     finally:
         limits.restore_original_limits()
         with lock:
@@ -126,22 +138,8 @@ def execute(calls: list[tuple[Callable, tuple]], workers: int | None = 1, dask: 
     n = min(n, len(calls))
     if n <= 1:
         return serial(calls)
-    if costs is None:
-        return processes(calls, n)
-    return _largest_first(calls, costs, n)
-
-
-def _largest_first(calls: list[tuple[Callable, tuple]], costs: list[float], workers: int) -> Iterator[Any]:
-    """:func:`processes` with the costliest calls dispatched first (longest processing time
-    first: the last call to finish is a small one, so no worker idles long at the end), the
-    outputs still yielded in the order of ``calls``."""
-    if len(costs) != len(calls):
+    if costs is not None and len(costs) != len(calls):
         raise ValueError(f"{len(costs)} costs for {len(calls)} calls")
-    order = sorted(range(len(calls)), key=lambda i: -costs[i])  # stable: equal costs keep their order
-    done: dict[int, Any] = {}
-    nxt = 0
-    for i, out in zip(order, processes([calls[i] for i in order], workers)):
-        done[i] = out
-        while nxt in done:
-            yield done.pop(nxt)
-            nxt += 1
+    # the costliest first (longest processing time first: the last call to finish is a small one,
+    # so no process idles long at the end); stable, so equal costs keep their order
+    return processes(calls, n, None if costs is None else sorted(range(len(calls)), key=lambda i: -costs[i]))
