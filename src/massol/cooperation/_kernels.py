@@ -404,7 +404,8 @@ def spread_sets(set_probs, world, labels, sizes, out):
     float) each message's map is; ``out`` ``(B, N)`` written.  An empty set's
     probability is dropped (its tiles: none), a tile outside every set gets
     zero; the row is divided by its total (numpy's pairwise sum, so the same
-    bits as ``q.sum(axis=-1)``) where that is positive."""
+    bits as ``q.sum(axis=-1)``) where that is positive: each set's value is
+    divided once and written again, the same quotients as dividing every tile."""
     B, M = set_probs.shape
     per_tile = np.empty(M)
     for b in range(B):
@@ -418,9 +419,12 @@ def spread_sets(set_probs, world, labels, sizes, out):
             m = label[j]
             q[j] = per_tile[m] if 0 <= m < M else 0.0
         total = _pairwise_sum(q, 0, q.shape[0])
-        if total > 0:
+        if total > 0:  # a tile's value is its set's, so divide the M values, not the N tiles (same bits)
+            for m in range(M):
+                per_tile[m] /= total
             for j in range(q.shape[0]):
-                q[j] /= total
+                m = label[j]
+                q[j] = per_tile[m] if 0 <= m < M else 0.0
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")

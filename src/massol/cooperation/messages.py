@@ -64,7 +64,10 @@ def set_message(belief: np.ndarray, world: np.ndarray, sets: int, labels: np.nda
     H, W, D = belief.shape[-3:]
     lead = np.broadcast_shapes(belief.shape[:-3], world.shape[:-2])
     rows = _world_rows(world, lead)
-    b = _kernels.kernel_array(np.broadcast_to(belief, lead + (H, W, D))).reshape(len(rows), H * W, D)
+    full = lead + (H, W, D)
+    # a broadcast view is read-only, so the kernel would get a copy: broadcast only what needs it
+    b = _kernels.kernel_array(belief if belief.shape == full else np.broadcast_to(belief, full)).reshape(
+        len(rows), H * W, D)
     out = np.empty((len(rows), sets))
     _kernels.set_probabilities(b, rows, _map_labels(world) if labels is None else labels, out)
     return out.reshape(lead + (sets,))
@@ -88,7 +91,9 @@ def spread_set_message(set_probs: np.ndarray, world: np.ndarray, sets: int, labe
     set_probs = np.asarray(set_probs, dtype=float)
     lead = np.broadcast_shapes(set_probs.shape[:-1], world.shape[:-2])
     rows = _world_rows(world, lead)
-    probs = _kernels.kernel_array(np.broadcast_to(set_probs, lead + (set_probs.shape[-1],))).reshape(len(rows), -1)
+    full = lead + (set_probs.shape[-1],)
+    probs = _kernels.kernel_array(set_probs if set_probs.shape == full else np.broadcast_to(set_probs, full)).reshape(
+        len(rows), -1)
     if probs.shape[-1] != sets:
         raise ValueError(f"a set message over {sets} sets has {sets} probabilities, got {probs.shape[-1]}")
     q = np.empty((len(rows), H * W))
