@@ -76,7 +76,7 @@ def test_unread_draws_are_jumped_over_not_changed(read):
     bit for bit those of the agent's generator, whatever the block size, and the
     unread ones come back as NaN."""
     read = np.array(read, dtype=bool)
-    runs = np.array([7, 2, 1000, 0])
+    runs = np.array([7, 2, 1000, 0, 31])  # 15 generators: the kernel's groups of four and a remainder of three
     for block in (1, 3, 16):
         full = streams.BlockStream(11, runs, 3, "flight", 6, head=3, block=block)
         part = streams.BlockStream(11, runs, 3, "flight", 6, head=3, block=block, read=read)
