@@ -339,3 +339,37 @@ def test_predict_and_sense_at_depth_zero_is_predict_then_sense():
     slow = steps.sense(steps.predict(b[0, 1], model, np.array(2), 0.9, "reweight"), one, o1)
     for f, s_ in zip(fast, slow):
         assert np.array_equal(f, s_)
+
+
+def test_log_shift_of_elements_lying_apart_is_the_flat_one_bitwise():
+    """One step of a ``(runs, steps, H, W)`` table (each element contiguous, the elements apart) is read
+    where it lies by ``log_shift_strided``: the same outputs as the flat kernel on a copy, NaN and +inf
+    refused; what is not rows of one stride still goes to the 4-D kernel."""
+    rng = np.random.default_rng(64)
+    table = rng.normal(0, 20, (6, 9, 4, 5))
+    table[2, 3] = -np.inf  # a run whose every state is ruled out at step 3: shift 0
+    table[1, 3, 0, ::2] = -np.inf
+    for t in (0, 3, 8):
+        view = table[:, t, :, :, None]  # (6, 4, 5, 1), not C-contiguous
+        assert not view.flags.c_contiguous
+        rows = belief_filter._element_rows(view, 6, 20)
+        assert rows is not None and np.shares_memory(rows, table)
+        y, s = np.empty((6, 20)), np.empty(6)
+        assert _kernels.log_shift_strided(rows, y, s) == 0
+        y1, s1 = np.empty((6, 20)), np.empty(6)
+        assert _kernels.log_shift_flat(*_readonly(np.ascontiguousarray(view).reshape(6, 20)), y1, s1) == 0
+        assert np.array_equal(y, y1, equal_nan=True) and np.array_equal(s, s1)
+        lik, shift = belief_filter._shifted_likelihood(view)
+        lik2, shift2 = belief_filter._shifted_likelihood(np.ascontiguousarray(view))
+        assert np.array_equal(lik, lik2) and np.array_equal(shift, shift2)
+    for bad in (np.nan, np.inf):
+        z = table.copy()
+        z[4, 5, 1, 2] = bad
+        assert _kernels.log_shift_strided(z[:, 5].reshape(6, 20), np.empty((6, 20)), np.empty(6)) == 1
+        with pytest.raises(ValueError, match="NaN"):
+            belief_filter._shifted_likelihood(z[:, 5, :, :, None])
+    # rows of more than one stride (a transposed batch) are not one stride: no rows, the 4-D kernel
+    assert belief_filter._element_rows(table[:, :2].transpose(1, 0, 2, 3), 12, 20) is None
+    lik, _ = belief_filter._shifted_likelihood(table[:, :2].transpose(1, 0, 2, 3)[..., None])
+    ref = table[:, :2].transpose(1, 0, 2, 3)[..., None]
+    np.testing.assert_array_equal(lik, np.exp(ref - ref.max(axis=(2, 3, 4), keepdims=True)))

@@ -355,11 +355,9 @@ def _flat_max(x):
     return m
 
 
-@numba.njit(_i8(_in(_f8, 2), _out(_f8, 2), _out(_f8, 1)), cache=True, nogil=True)
-def log_shift_flat(log_likelihood, shifted, shift):
-    """:func:`log_shift` of contiguous batch elements, each one flat run ``(B, n)``: the same
-    maximum (it is exact in any order), found by eight independent chains, and the same
-    ``shifted`` (``log L - shift``) and ``shift`` ``(B,)``; returns 1 on NaN or ``+inf``, else 0."""
+@numba.njit(cache=True, nogil=True)  # typed by its callers
+def _log_shift_rows(log_likelihood, shifted, shift):
+    """:func:`log_shift_flat`'s work on rows ``(B, n)`` of any row stride."""
     B, n = log_likelihood.shape
     for b in range(B):
         x, y = log_likelihood[b], shifted[b]
@@ -376,6 +374,22 @@ def log_shift_flat(log_likelihood, shifted, shift):
         if nan:
             return 1
     return 0
+
+
+@numba.njit(_i8(_in(_f8, 2), _out(_f8, 2), _out(_f8, 1)), cache=True, nogil=True)
+def log_shift_flat(log_likelihood, shifted, shift):
+    """:func:`log_shift` of contiguous batch elements, each one flat run ``(B, n)``: the same
+    maximum (it is exact in any order), found by eight independent chains, and the same
+    ``shifted`` (``log L - shift``) and ``shift`` ``(B,)``; returns 1 on NaN or ``+inf``, else 0."""
+    return _log_shift_rows(log_likelihood, shifted, shift)
+
+
+@numba.njit(_i8(numba.types.Array(_f8, 2, "A", readonly=True), _out(_f8, 2), _out(_f8, 1)), cache=True, nogil=True)
+def log_shift_strided(log_likelihood, shifted, shift):
+    """:func:`log_shift_flat` of batch elements that are each one contiguous run but lie apart
+    (``(B, n)`` rows of any stride, values contiguous within a row): one step ``t`` of a ``(runs,
+    steps, H, W)`` table, read where it lies."""
+    return _log_shift_rows(log_likelihood, shifted, shift)
 
 
 @numba.njit(_i8(numba.types.Array(_f8, 4, "A", readonly=True), _out(_f8, 4), _out(_f8, 1)), cache=True, nogil=True)

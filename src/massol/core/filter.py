@@ -132,12 +132,24 @@ def _shifted_likelihood(log_likelihood: np.ndarray) -> tuple[np.ndarray, np.ndar
     B, n = len(shift), int(np.prod(state))
     if log_likelihood.flags.c_contiguous:
         bad = _kernels.log_shift_flat(log_likelihood.reshape(B, n), likelihood.reshape(B, n), shift)
+    elif (rows := _element_rows(log_likelihood, B, n)) is not None:
+        bad = _kernels.log_shift_strided(rows, likelihood.reshape(B, n), shift)
     else:
         bad = _kernels.log_shift(log_likelihood.reshape((-1,) + state), likelihood.reshape((-1,) + state), shift)
     if bad:
         raise ValueError("log-likelihood contains NaN or +inf")
     np.exp(likelihood, out=likelihood)  # max one per batch element
     return likelihood, shift
+
+
+def _element_rows(a: np.ndarray, B: int, n: int) -> np.ndarray | None:
+    """``a`` (not C-contiguous) as ``(B, n)`` rows without a copy when every batch element is one
+    contiguous run (a slice of a larger array such as one step of a ``(runs, steps, H, W)``
+    table), else None."""
+    rows = a.reshape(B, n)  # a view when the batch axes fold into one stride; numpy copies otherwise
+    if (n > 1 and rows.strides[1] != a.itemsize) or not np.may_share_memory(rows, a):
+        return None
+    return rows
 
 
 def predict_update(belief: np.ndarray, model: motion.MotionModel, odometry: np.ndarray | None,
