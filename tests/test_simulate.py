@@ -156,3 +156,29 @@ def test_a_failing_call_raises_with_costs_too():
     calls = [(int, ("x",)) if i == 2 else (pow, (i, 2)) for i in range(7)]
     with pytest.raises(ValueError, match="invalid literal"):
         list(executors.execute(calls, workers=2, costs=[1, 1, 9, 1, 1, 1, 1]))
+
+
+@pytest.mark.parametrize("kind", ["uniform", "correlated", "homogeneous"])
+def test_a_runs_world_is_drawn_once_per_process_and_is_the_runs_own(kind, monkeypatch):
+    """The world cache gives each run the world its own generator draws, the same array on a second
+    call (another point of the sweep), a different one for other keys, and stays within its budget."""
+    from massol.sim import worlds
+    from massol.sim.streams import world_rng
+
+    monkeypatch.setattr(worlds, "_worlds", worlds.OrderedDict())
+    monkeypatch.setattr(worlds, "_worlds_bytes", 0)
+    sc = Scenario(rows=6, cols=7, sets=4, world_kind=kind, seed=3)
+    first = worlds.run_set_world(sc, 5)
+    assert np.array_equal(first, worlds.draw_set_world(sc, world_rng(3, 5))) and not first.flags.writeable
+    assert worlds.run_set_world(replace(sc, p=0.6, agents=3), 5) is first  # another point: the same world
+    if kind != "homogeneous":
+        assert not np.array_equal(worlds.run_set_world(replace(sc, seed=4), 5), first)
+        assert not np.array_equal(worlds.run_set_world(sc, 6), first)
+    assert worlds.run_set_world(replace(sc, rows=5), 5).shape == (5, 7)
+    monkeypatch.setattr(worlds, "WORLD_CACHE_BYTES", 3 * first.nbytes)
+    for run in range(10):
+        worlds.run_set_world(sc, run)
+    assert worlds._worlds_bytes <= 3 * first.nbytes and len(worlds._worlds) <= 3
+    labels = worlds.SetWorldModel(sc).runs(np.array([9, 0, 9])).labels
+    assert labels.flags.writeable and np.array_equal(labels[0], labels[2])
+    assert np.array_equal(labels[1], worlds.draw_set_world(sc, world_rng(3, 0)))

@@ -5,12 +5,17 @@ agent at a tile sees (set labels through the sensor channel, or an image of
 the in-flight imagery), and (b) the model side: the sensor and the message
 kind the agents' filters use.  Set worlds are drawn per run (or fixed by
 ``world.seed``); a semantic world is one map with its in-flight views for
-every run.  Nothing is cached globally: :func:`world_model` builds the world
-from a scenario, and the harness hands it to every chunk.
+every run.  :func:`world_model` builds the world from a scenario, and the
+harness hands it to every chunk.  A run's set world depends only on the seed,
+the run and the world's keys, not on the point of a sweep (``p``, agents), so
+a process keeps the ones it drew (:func:`run_set_world`, a bounded cache) and a
+sweep's twelve points draw each world once per process, not once per point.
 """
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,6 +36,37 @@ def draw_set_world(sc: Scenario, rng: np.random.Generator) -> np.ndarray:
     if sc.world_kind == "uniform":
         return grid.uniform_world(sc.rows, sc.cols, sc.sets, rng)
     return grid.correlated_world(sc.rows, sc.cols, sc.sets, sc.correlation_length, rng)
+
+
+# the set worlds a process has drawn, newest last, within a byte budget (a 30x30 map is 7 KB)
+WORLD_CACHE_BYTES = 32 * 2**20
+_worlds: OrderedDict = OrderedDict()
+_worlds_bytes = 0
+_worlds_lock = threading.Lock()  # chunks may run in threads (a Dask worker)
+
+
+def run_set_world(sc: Scenario, run: int) -> np.ndarray:
+    """Run ``run``'s ``(H, W)`` set world (:func:`draw_set_world` with :func:`world_rng`), read-only.
+
+    The same array for the same seed, run and world keys: kept by the process
+    (least recently used dropped beyond :data:`WORLD_CACHE_BYTES`), since drawing
+    it (a numpy generator per run, about 75 us) was 5 % of a figure 3-3 sweep."""
+    global _worlds_bytes
+    key = (sc.seed, int(run), sc.world_kind, sc.rows, sc.cols, sc.sets, sc.correlation_length)
+    with _worlds_lock:
+        labels = _worlds.get(key)
+        if labels is not None:
+            _worlds.move_to_end(key)
+            return labels
+    labels = draw_set_world(sc, world_rng(sc.seed, run))
+    labels.flags.writeable = False
+    with _worlds_lock:
+        if key not in _worlds and labels.nbytes <= WORLD_CACHE_BYTES:
+            _worlds[key] = labels
+            _worlds_bytes += labels.nbytes
+            while _worlds_bytes > WORLD_CACHE_BYTES:
+                _worlds_bytes -= _worlds.popitem(last=False)[1].nbytes
+    return labels
 
 
 @dataclass(frozen=True)
@@ -100,7 +136,7 @@ class SetWorldModel:
         if self._fixed is not None:
             labels = np.broadcast_to(self._fixed, (len(run_ids),) + self._fixed.shape)
         else:
-            labels = np.stack([draw_set_world(sc, world_rng(sc.seed, r)) for r in run_ids])
+            labels = np.stack([run_set_world(sc, r) for r in run_ids])
         return SetRuns(np.ascontiguousarray(labels), sc.sets, sc.p, sc.broadcast)
 
 
