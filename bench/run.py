@@ -31,6 +31,10 @@ BLAS thread each); the other keys run in this process.
 * fly_s: one fly_longmont run of a 4-agent team, 400 steps (massol fly: every frame rendered from the
   WorldView-2 image and classified, one massol.Agent per parafoil, radio messages; target <= 60 s);
   the maps are read from the cache first (``massol data --prepare 10x10``), not timed.
+* machine_probe_s: seconds for a fixed numpy sort, at the start, before each timed sweep and
+  step key, and at the end.  This VM's speed drifts by a third and more between runs (the same
+  kernel took 3.2 ms and 5.5 ms half an hour apart); the probe says in which spell a key ran.  It
+  changes no key and no target.
 --quick scales the runs down (for a smoke test) and says so in the output.
 """
 
@@ -87,6 +91,19 @@ def bench_filterpy(runs: int = 1000, steps: int = 100) -> dict:
         raise SystemExit(f"filterpy and massol disagree by {err:.3g} (> 1e-9)")
     return {"filterpy_ratio": t_fp / t_massol, "filterpy_us_per_run_step": 1e6 * t_fp / (runs * steps),
             "massol_us_per_run_step": 1e6 * t_massol / (runs * steps), "filterpy_max_abs_diff": err}
+
+
+def machine_probe(repeats: int = 5) -> float:
+    """Seconds for a fixed piece of work (sorting 2**22 random float64 with numpy), the median of
+    ``repeats``: printed beside every timed key, so that runs on a machine whose speed drifts
+    (this VM's moves by a third and more between runs) can be compared.  It changes no key."""
+    values = np.random.default_rng(0).random(2**22)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        np.sort(values)
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
 
 
 def bench_sweep(name: str, runs: int | None) -> float:
@@ -333,10 +350,19 @@ def main(argv=None) -> int:
     runs = 100 if args.quick else None
     wanted = set(args.only or KEYS)
     out = {}
+    probes = out["machine_probe_s"] = {"start": machine_probe()}
+    print(f"machine_probe_s  {probes['start']:8.4f} s   (a fixed sort; a larger value is a slower spell of the machine)",
+          flush=True)
+
+    def probed(key):
+        probes[key] = machine_probe()
+        return f"; machine probe {probes[key]:.4f} s"
     if "filterpy_ratio" in wanted:
+        probe = probed("filterpy_ratio")
         out.update(bench_filterpy())
         print(f"filterpy_ratio   {out['filterpy_ratio']:8.1f}x   (target >= 50; filterpy {out['filterpy_us_per_run_step']:.1f} us "
-              f"vs massol {out['massol_us_per_run_step']:.2f} us per run-step, max |diff| {out['filterpy_max_abs_diff']:.1e})", flush=True)
+              f"vs massol {out['massol_us_per_run_step']:.2f} us per run-step, max |diff| {out['filterpy_max_abs_diff']:.1e}{probe})",
+              flush=True)
     if "big_map_step_s" in wanted:
         out["big_map_step_s"] = bench_big_map()
         print(f"big_map_step_s   {out['big_map_step_s']:8.3f} s   (target <= 0.08; ratio {out['big_map_step_s'] / 0.08:.2f} of target)", flush=True)
@@ -358,8 +384,10 @@ def main(argv=None) -> int:
         print(f"likelihood_ms_20x20 {out['likelihood_ms_20x20']:6.3f} ms (one observation against 400 tiles)", flush=True)
     for key, name, target in (("fig3_3_sweep_s", "fig3_3", 8), ("ch5_sweep_s", "ch5_synthetic", 40)):
         if key in wanted:
+            probe = probed(key)
             out[key] = bench_sweep(name, runs)
-            print(f"{key:16s} {out[key]:8.1f} s   (target <= {target}; ratio {out[key] / target:.2f} of target)", flush=True)
+            print(f"{key:16s} {out[key]:8.1f} s   (target <= {target}; ratio {out[key] / target:.2f} of target{probe})",
+                  flush=True)
     if "fly_s" in wanted:
         try:
             out.update(bench_fly())
@@ -368,16 +396,20 @@ def main(argv=None) -> int:
         except ImportError as e:
             print(f"fly_s skipped: {e} (install the vision extra)")
     if "fig3_6_sweep_s" in wanted:
+        probe = probed("fig3_6_sweep_s")
         out["fig3_6_sweep_s"] = bench_sweep("fig3_6", runs)
-        print(f"fig3_6_sweep_s   {out['fig3_6_sweep_s']:8.1f} s   (target <= 40; ratio {out['fig3_6_sweep_s'] / 40:.2f} of target)", flush=True)
+        print(f"fig3_6_sweep_s   {out['fig3_6_sweep_s']:8.1f} s   (target <= 40; ratio {out['fig3_6_sweep_s'] / 40:.2f} of "
+              f"target{probe})", flush=True)
     if "big_map_1000_step_s" in wanted:
+        probe = probed("big_map_1000_step_s")
         big = bench_big_map_1000(size=200 if args.quick else 1000)
         out.update(big)
         print(f"big_map_1000_step_s {big['big_map_1000_step_s']:6.2f} s (target <= 1.5; sparse step, {big['big_map_1000_kept_states']} "
               f"states kept per agent, tracemalloc peak {big['big_map_1000_peak_mb']:.0f} MB, RSS peak "
               f"{big['big_map_1000_rss_peak_mb']:.0f} MB{', 200x200 under --quick' if args.quick else ''}; CPU "
-              f"{big['big_map_1000_step_cpu_s']:.2f} s a step over all threads; steps {big['big_map_1000_steps_s']} s)",
+              f"{big['big_map_1000_step_cpu_s']:.2f} s a step over all threads; steps {big['big_map_1000_steps_s']} s{probe})",
               flush=True)
+    probes["end"] = machine_probe()
     out["quick"] = bool(args.quick)
     Path(args.json).write_text(json.dumps(out, indent=1))
     return 0
