@@ -2,9 +2,10 @@
 
 :func:`ring_sums_at` is the loop form of the gather that
 :func:`massol.cooperation.rings.ring_weights_at` did with numpy (kept tiles x
-ring offsets); the old numpy gather lives on in ``tests/test_sparse.py`` as
-the reference.  Only the sparse step (one process, the big-map bench) calls
-it, never a sweep, so it runs a ``prange`` over runs of kept tiles: each run
+ring offsets); the numpy gather and the kernel before this one (one slice
+add per run of tiles and ring offset) live on in ``tests/test_sparse.py`` as
+the references.  Only the sparse step (one process, the big-map bench) calls
+it, never a sweep, so it runs a ``prange`` over bands of rows: each band
 writes only its own output slots, in a fixed order, so the result is the
 same bits whatever the number of threads.
 """
@@ -14,41 +15,51 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-
-# Tiles on one row at most this many columns apart share a segment: the ring is summed over the segment's
-# every column (the few gap columns are wasted work) so each ring offset adds one longer contiguous slice.
-MAX_GAP = 32
-# Listener rows per block: while a block's rows add the ring offsets of one row offset after another, the
-# band of q rows they read slides by one row, so q is read from cache about ROW_BLOCK times per load.
-ROW_BLOCK = 8
+# Listener tiles are summed in chunks of LANES consecutive columns of one row, whose ring sums stay in
+# registers while the ring offsets are added one after another (the few columns of a chunk that are not
+# listener tiles are summed and thrown away).
+LANES = 8
+# Chunks whose rows fall in one band of ROW_BLOCK rows form a block, one prange item; a block adds the ring
+# offsets OFFSET_GROUP at a time, sorted by row offset, so the band of q rows they read stays in cache.
+ROW_BLOCK = 16
+OFFSET_GROUP = 64
 
 
 @numba.njit(cache=True, nogil=True)
-def _segments(rows: np.ndarray, cols: np.ndarray, max_gap: int) -> np.ndarray:
-    """``(segments + 1,)`` int64: where each segment of tiles starts (then ``n``):
-    tiles ``k, k + 1, ...`` on one row with increasing columns at most
-    ``max_gap + 1`` apart."""
+def _chunks(rows: np.ndarray, cols: np.ndarray, cols_map: int):
+    """``(starts, first_col)``: the listener tiles ``k, k + 1, ...`` (in the
+    given order) on one row within ``LANES`` columns of the first form a
+    chunk; ``starts`` ``(chunks + 1,)`` where each starts (then ``n``),
+    ``first_col`` ``(chunks,)`` its first column, moved left to
+    ``cols_map - LANES`` near the right edge so the chunk stays on the map
+    (0 on maps narrower than ``LANES``)."""
     n = rows.shape[0]
     starts = np.empty(n + 1, dtype=np.int64)
+    first_col = np.empty(n, dtype=np.int64)
     k = 0
+    row = -1
+    c0 = 0
     for i in range(n):
-        if i == 0 or rows[i] != rows[i - 1] or cols[i] <= cols[i - 1] or cols[i] - cols[i - 1] > max_gap + 1:
+        if k == 0 or rows[i] != row or cols[i] < c0 or cols[i] >= c0 + LANES:
+            row = rows[i]
+            c0 = max(0, min(cols[i], cols_map - LANES))
             starts[k] = i
+            first_col[k] = c0
             k += 1
     starts[k] = n
-    return starts[:k + 1]
+    return starts[:k + 1], first_col[:k]
 
 
 @numba.njit(cache=True, nogil=True)
 def _blocks(starts: np.ndarray, rows: np.ndarray, row_block: int) -> np.ndarray:
-    """``(blocks + 1,)`` int64 indices into ``starts``: consecutive segments
+    """``(blocks + 1,)`` int64 indices into ``starts``: consecutive chunks
     whose rows fall in the same band of ``row_block`` rows form a block."""
-    n_seg = starts.shape[0] - 1
-    out = np.empty(n_seg + 1, dtype=np.int64)
+    n = starts.shape[0] - 1
+    out = np.empty(n + 1, dtype=np.int64)
     out[0] = 0
     k = 0
-    for s in range(1, n_seg + 1):
-        if s == n_seg or rows[starts[s]] // row_block != rows[starts[s - 1]] // row_block:
+    for s in range(1, n + 1):
+        if s == n or rows[starts[s]] // row_block != rows[starts[s - 1]] // row_block:
             k += 1
             out[k] = s
     return out[:k + 1]
@@ -62,58 +73,116 @@ def ring_sums_at(q: np.ndarray, rows: np.ndarray, cols: np.ndarray, offsets: np.
 
     ``q`` ``(H, W)`` float64 C-contiguous, the broadcaster's tile distribution;
     ``rows``, ``cols`` ``(n,)`` int64 the listener tiles (any order; sorted
-    flat tiles make long segments); ``offsets`` ``(K, 2)`` int64 the ring's
-    offsets (:func:`massol.cooperation.rings.ring_offsets`).  Writes
-    ``weights`` and ``counts`` ``(n,)`` (overwritten).
+    flat tiles make full chunks); ``offsets`` ``(K, 2)`` int64 the ring's
+    offsets (:func:`massol.cooperation.rings.ring_offsets`) sorted by row
+    offset (ValueError otherwise).  Writes ``weights`` and ``counts``
+    ``(n,)`` (overwritten).
 
-    The tiles are cut into segments (one row, columns at most ``MAX_GAP + 1``
-    apart), the segments into blocks of ``ROW_BLOCK`` rows.  Per block and
-    offset (offsets in the given order, best sorted by row offset; every tile
-    sums its ring in that order), each segment adds one contiguous slice of ``q`` over its columns,
-    and the count as a difference of two positions, then a prefix sum: about
+    Every tile sums its ring in the order of ``offsets``, skipping the
+    offsets that leave the map (so the additions are those of the numpy
+    gather, in its order).  The tiles are cut into chunks of ``LANES``
+    columns of one row, the chunks into blocks of ``ROW_BLOCK`` rows; per
+    block, ``OFFSET_GROUP`` offsets at a time, each chunk keeps its
+    ``LANES`` sums in registers while it adds ``q`` at each offset whose
+    ring tiles are all on the map (one load per column), the offsets on
+    other rows than the map's being cut off by a per-row range, and the few
+    that cross the map's left or right edge column by column.  About
     O(tiles x offsets) adds.  The ``prange`` is over blocks, which write
     disjoint slots, so the result does not depend on the thread count.
     """
     H, W = q.shape
-    starts = _segments(rows, cols, MAX_GAP)
+    K = offsets.shape[0]
+    for o in range(1, K):
+        if offsets[o, 0] < offsets[o - 1, 0]:
+            raise ValueError("ring offsets must be sorted by row offset")
+    flat_q = q.ravel()
+    col_off = offsets[:, 1].copy()
+    flat_off = offsets[:, 0] * W + offsets[:, 1]
+    # from tile row r, the offsets whose ring row r + dr is on the map are first[r] .. last[r] - 1
+    first = np.empty(H, dtype=np.int64)
+    last = np.empty(H, dtype=np.int64)
+    a = 0
+    b = 0
+    for r in range(H - 1, -1, -1):
+        while a < K and offsets[a, 0] < -r:
+            a += 1
+        while b < K and offsets[b, 0] <= H - 1 - r:
+            b += 1
+        first[r] = a
+        last[r] = b
+    starts, first_col = _chunks(rows, cols, W)
     blocks = _blocks(starts, rows, ROW_BLOCK)
-    for k in numba.prange(blocks.shape[0] - 1):
-        s0, s1 = blocks[k], blocks[k + 1]
-        n_seg = s1 - s0
-        base = np.empty(n_seg + 1, dtype=np.int64)  # each segment's first column in the block's scratch
-        base[0] = 0
-        for s in range(n_seg):
-            a, b = starts[s0 + s], starts[s0 + s + 1]
-            base[s + 1] = base[s] + cols[b - 1] - cols[a] + 1
-        w = np.zeros(base[n_seg])
-        cnt = np.zeros(base[n_seg] + 1)
-        for o in range(offsets.shape[0]):
-            dr = offsets[o, 0]
-            dc = offsets[o, 1]
-            for s in range(n_seg):
-                a = starts[s0 + s]
-                rr = rows[a] + dr
-                if rr < 0 or rr >= H:
+    for blk in numba.prange(blocks.shape[0] - 1):
+        k0 = blocks[blk]
+        nk = blocks[blk + 1] - k0
+        sums = np.zeros((nk, LANES))
+        partial = np.zeros((nk, LANES), dtype=np.int64)  # per column: offsets across the map's edge, on it
+        whole = np.zeros(nk, dtype=np.int64)  # per chunk: offsets with every column's ring tile on the map
+        for g0 in range(0, K, OFFSET_GROUP):
+            for k in range(nk):
+                r = rows[starts[k0 + k]]
+                c = first_col[k0 + k]
+                oa = max(g0, first[r])
+                ob = min(g0 + OFFSET_GROUP, last[r])
+                if ob <= oa:
                     continue
-                c0 = cols[a]
-                length = base[s + 1] - base[s]
-                lo = max(c0, -dc)  # first column of the segment whose ring tile is on the map
-                hi = min(c0 + length, W - dc)
-                if hi <= lo:
-                    continue
-                at = base[s] - c0
-                dst = w[at + lo:at + hi]  # views indexed from 0 by range: no wraparound checks, so the add vectorizes
-                src = q[rr, lo + dc:hi + dc]
-                for c in range(hi - lo):
-                    dst[c] += src[c]
-                cnt[at + lo] += 1.0
-                if hi - c0 < length:
-                    cnt[at + hi] -= 1.0
-        for s in range(n_seg):
-            for i in range(base[s] + 1, base[s + 1]):
-                cnt[i] += cnt[i - 1]
-            a, b = starts[s0 + s], starts[s0 + s + 1]
-            at = base[s] - cols[a]
-            for i in range(a, b):
-                weights[i] = w[at + cols[i]]
-                counts[i] = cnt[at + cols[i]]
+                at = r * W + c
+                s0 = sums[k, 0]
+                s1 = sums[k, 1]
+                s2 = sums[k, 2]
+                s3 = sums[k, 3]
+                s4 = sums[k, 4]
+                s5 = sums[k, 5]
+                s6 = sums[k, 6]
+                s7 = sums[k, 7]
+                n_whole = 0
+                for o in range(np.uint64(oa), np.uint64(ob)):  # unsigned: no negative-index wraparound tests
+                    dc = col_off[o]
+                    if -c <= dc <= W - LANES - c:  # the chunk's ring tiles at this offset are all on the map
+                        x = np.uint64(at + flat_off[o])
+                        s0 += flat_q[x]
+                        s1 += flat_q[x + np.uint64(1)]
+                        s2 += flat_q[x + np.uint64(2)]
+                        s3 += flat_q[x + np.uint64(3)]
+                        s4 += flat_q[x + np.uint64(4)]
+                        s5 += flat_q[x + np.uint64(5)]
+                        s6 += flat_q[x + np.uint64(6)]
+                        s7 += flat_q[x + np.uint64(7)]
+                        n_whole += 1
+                    elif -c - LANES < dc < W - c:  # some of them: column by column, in the same order
+                        sums[k, 0] = s0
+                        sums[k, 1] = s1
+                        sums[k, 2] = s2
+                        sums[k, 3] = s3
+                        sums[k, 4] = s4
+                        sums[k, 5] = s5
+                        sums[k, 6] = s6
+                        sums[k, 7] = s7
+                        x0 = at + flat_off[o]
+                        for j in range(LANES):
+                            if 0 <= c + j + dc < W:
+                                sums[k, j] += flat_q[x0 + j]
+                                partial[k, j] += 1
+                        s0 = sums[k, 0]
+                        s1 = sums[k, 1]
+                        s2 = sums[k, 2]
+                        s3 = sums[k, 3]
+                        s4 = sums[k, 4]
+                        s5 = sums[k, 5]
+                        s6 = sums[k, 6]
+                        s7 = sums[k, 7]
+                sums[k, 0] = s0
+                sums[k, 1] = s1
+                sums[k, 2] = s2
+                sums[k, 3] = s3
+                sums[k, 4] = s4
+                sums[k, 5] = s5
+                sums[k, 6] = s6
+                sums[k, 7] = s7
+                whole[k] += n_whole
+        for k in range(nk):
+            c = first_col[k0 + k]
+            for i in range(starts[k0 + k], starts[k0 + k + 1]):
+                j = cols[i] - c
+                weights[i] = sums[k, j]
+                counts[i] = whole[k] + partial[k, j]
