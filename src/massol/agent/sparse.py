@@ -35,6 +35,7 @@ from massol.core import sparse
 from massol.core.sparse import SparseBelief
 
 DEFAULT_DELTA = 1e-9
+_SLICE = 1 << 16  # states per slice of the likelihood map's exponential (512 KB, in cache)
 
 
 def predict(sb: SparseBelief, model: motion_model.MotionModel, reported_move: int | None = None,
@@ -67,10 +68,15 @@ def sense(sb: SparseBelief, sensor, observation, on_conflict: str = "reset", del
     top = float(log_lik.max())
     if not np.isfinite(top):
         raise ValueError("the observation's log-likelihood is -inf or NaN everywhere")
-    res = sparse.update_log(sb, log_lik.reshape(-1)[sb.index], log_scale=top, on_conflict=on_conflict)
-    likelihood = log_lik - top  # one map-sized array: exp in place
-    np.exp(likelihood, out=likelihood)
-    return SparseSense(sparse.truncate(res.belief, delta), likelihood, res.conflict)
+    res = sparse.update_log(sb, log_lik.reshape(-1)[sb.index], log_scale=top, on_conflict=on_conflict, delta=delta)
+    # exp(log L - top), one map-sized array, in slices that stay in cache between the two passes
+    likelihood = np.empty(log_lik.shape)
+    src, dst = log_lik.reshape(-1), likelihood.reshape(-1)
+    for a in range(0, len(dst), _SLICE):
+        part = dst[a:a + _SLICE]
+        np.subtract(src[a:a + _SLICE], top, out=part)
+        np.exp(part, out=part)
+    return SparseSense(res.belief, likelihood, res.conflict)
 
 
 class TileEvidence(NamedTuple):
@@ -86,7 +92,7 @@ class TileEvidence(NamedTuple):
 
     def at_states(self) -> np.ndarray:
         """``(n,)`` the evidence of each kept state divided by ``upper`` (at most one on every state)."""
-        return self.evidence[self.inverse] / self.upper
+        return (self.evidence / self.upper)[self.inverse]  # the same quotients, one per tile
 
 
 def ring_evidence(sb: SparseBelief, q: np.ndarray, distance: float, ranging: BoundedRanging,
@@ -131,5 +137,5 @@ def fuse_rings(sb: SparseBelief, ring_product: np.ndarray, on_conflict: str = "r
     """Eq. 3.14: one update with the product ``(n,)`` of every received message's
     :meth:`TileEvidence.at_states` (each at most one on every state),
     then truncation; returns the belief and whether it hit the conflict policy."""
-    res = sparse.update_weights(sb, ring_product, on_conflict)
-    return sparse.truncate(res.belief, delta), res.conflict
+    res = sparse.update_weights(sb, ring_product, on_conflict, delta=delta)
+    return res.belief, res.conflict

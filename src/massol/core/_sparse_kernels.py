@@ -10,57 +10,68 @@ import numba
 import numpy as np
 
 
+# The prediction's workspace marks which blocks of TOUCHED_BLOCK consecutive states it reached, so that
+# reached_states reads only those blocks of the map-sized arrays.
+TOUCHED_SHIFT = 6
+TOUCHED_BLOCK = 1 << TOUCHED_SHIFT
+
+
 @numba.njit(cache=True, nogil=True)
 def scatter_predict(index: np.ndarray, mass: np.ndarray, rows: int, cols: int, headings: int,
                     offsets: np.ndarray, new_heading: np.ndarray, odometry: np.ndarray, use_odometry: bool,
-                    total: np.ndarray, reached: np.ndarray) -> None:
+                    total: np.ndarray, reached: np.ndarray, touched: np.ndarray) -> None:
     """Eq. 3.7 (with odometry, section 5.6) as a scatter of each kept state's mass along its legal moves.
 
-    ``index`` ``(n,)`` int64 flat states ``(row * W + col) * D + heading``,
+    ``index`` ``(n,)`` int64 flat states ``(row * W + col) * D + heading``
+    (sorted: the states of a tile are consecutive; any order is correct),
     ``mass`` ``(n,)``; ``offsets`` ``(M, D, 2)`` int64 tile offset and
     ``new_heading`` ``(M, D)`` int64 of move ``m`` from heading ``h``;
     ``odometry`` ``(M,)`` ``P(m_obs | m)`` (read only with ``use_odometry``).
     Adds ``mass(x) T(x + m | x)`` into ``total`` ``(H W D,)`` (zeros on entry)
-    in the order states then moves, and sets ``reached`` ``(H W D,)`` uint8 at
-    every legal destination.  ``T(x + m | x) = P(m_obs | m) / s(x)`` over the
+    in the order states then moves, sets ``reached`` ``(H W D,)`` uint8 at
+    every legal destination and ``touched`` ``(ceil(H W D / TOUCHED_BLOCK),)``
+    uint8 at its block.  ``T(x + m | x) = P(m_obs | m) / s(x)`` over the
     legal moves, ``s(x) = sum_m P(m_obs | m) [m legal at x]``, and ``1 /
     (legal moves)`` without odometry or where ``s(x) = 0``.
     """
     M = offsets.shape[0]
     dest = np.empty(M, dtype=np.int64)
     legal = np.empty(M, dtype=np.bool_)
-    # Away from the map's edge every move is legal: one flat step per (move, heading) and one weight per move.
+    # Away from the map's edge every move is legal: one flat step per (heading, move) and one weight per move.
     reach = 0
     for m in range(M):
         for h in range(headings):
             reach = max(reach, abs(offsets[m, h, 0]), abs(offsets[m, h, 1]))
-    step = np.empty((M, headings), dtype=np.int64)
+    step = np.empty((headings, M), dtype=np.int64)
     for m in range(M):
         for h in range(headings):
-            step[m, h] = (offsets[m, h, 0] * cols + offsets[m, h, 1]) * headings + new_heading[m, h] - h
+            step[h, m] = (offsets[m, h, 0] * cols + offsets[m, h, 1]) * headings + new_heading[m, h] - h
     s_all = 0.0
     for m in range(M):
         s_all += odometry[m] if use_odometry else 0.0
     inner = np.empty(M)
     for m in range(M):
         inner[m] = 1.0 / M if ((not use_odometry) or s_all <= 0.0) else odometry[m] / s_all
-    last_tile = -1
+    tile_start = 0
+    tile_end = 0  # the states tile_start .. tile_end - 1 are the current tile's (none yet)
     r = c = 0
     interior = False
     for i in range(index.shape[0]):
         x = index[i]
-        tile = x // headings
-        h = x - tile * headings
-        if tile != last_tile:  # a tile's states are consecutive in a sorted index: divide once per tile
+        if x < tile_start or x >= tile_end:  # a new tile: one division per tile, not per state
+            tile = x // headings
+            tile_start = tile * headings
+            tile_end = tile_start + headings
             r = tile // cols
             c = tile - r * cols
-            last_tile = tile
             interior = reach <= r < rows - reach and reach <= c < cols - reach
+        h = np.uint64(x - tile_start)
         if interior:
             for m in range(M):
-                y = x + step[m, h]
+                y = np.uint64(x + step[h, m])  # unsigned: no negative-index wraparound tests
                 total[y] += mass[i] * inner[m]
                 reached[y] = 1
+                touched[y >> np.uint64(TOUCHED_SHIFT)] = 1
             continue
         count = 0
         s = 0.0
@@ -82,35 +93,50 @@ def scatter_predict(index: np.ndarray, mass: np.ndarray, rows: int, cols: int, h
                 weight = 1.0 / count if uniform else odometry[m] / s
                 total[dest[m]] += mass[i] * weight
                 reached[dest[m]] = 1
+                touched[dest[m] >> TOUCHED_SHIFT] = 1
 
 
 @numba.njit(cache=True, nogil=True)
-def reached_states(total: np.ndarray, reached: np.ndarray):
+def reached_states(total: np.ndarray, reached: np.ndarray, touched: np.ndarray):
     """``(index, mass)`` of the states marked in ``reached`` (ascending), their
     ``total``, and the sum of those masses: the prediction's sparse result.
-    Each entry read is set back to zero in both arrays, so that they are all
-    zeros again for the next :func:`scatter_predict` (a reused workspace)."""
+    Only the blocks marked in ``touched`` are read (the others hold no
+    reached state).  Each entry read is set back to zero in all three arrays,
+    so that they are all zeros again for the next :func:`scatter_predict` (a
+    reused workspace)."""
+    size = reached.shape[0]
     n = 0
-    for y in range(reached.shape[0]):
-        if reached[y]:
-            n += 1
-    index = np.empty(n, dtype=np.int64)
-    mass = np.empty(n)
+    for blk in range(touched.shape[0]):
+        if touched[blk]:
+            for y in range(blk * TOUCHED_BLOCK, min(size, (blk + 1) * TOUCHED_BLOCK)):
+                n += reached[y]
+    # Without a branch per state: every state of a touched block is written at slot j, which only a
+    # reached one keeps (j moves on; one slot to spare); the sum adds zero where nothing arrived.
+    index = np.empty(n + 1, dtype=np.int64)
+    mass = np.empty(n + 1)
     j = 0
     s = 0.0
-    for y in range(reached.shape[0]):
-        if reached[y]:
+    for blk in range(touched.shape[0]):
+        if not touched[blk]:
+            continue
+        touched[blk] = 0
+        lo = blk * TOUCHED_BLOCK
+        hi = min(size, lo + TOUCHED_BLOCK)
+        for y in range(lo, hi):
             index[j] = y
             mass[j] = total[y]
             s += total[y]
+            j += reached[y]
+        for y in range(lo, hi):
             total[y] = 0.0
             reached[y] = 0
-            j += 1
-    return index, mass, s
+    return index[:n], mass[:n], s
 
 # Bits of a positive float64 kept as its bin key in smallest_within: the exponent and the top 4 mantissa bits,
-# 16 bins per octave.  The key is monotone in the value, so a lighter bin holds only lighter states.
+# 16 bins per octave.  The key is monotone in the value, so a lighter bin holds only lighter states; every
+# mass in (0, 1) has a key below _N_KEYS (the key of 1.0), so one fixed table of bins serves every call.
 _KEY_SHIFT = 48
+_N_KEYS = 0x3FF0 + 1
 
 
 @numba.njit(cache=True, nogil=True)
@@ -119,63 +145,59 @@ def smallest_within(mass: np.ndarray, delta: float) -> np.ndarray:
     (the states a stable sort by mass would drop while the running total stays
     within ``delta``), in O(n) but for one bin's sort.
 
-    ``mass`` ``(n,)`` float64 >= 0 (zeros are never marked).  Only states of
-    mass in ``(0, delta]`` can go: they are binned by the top bits of their
-    float64 pattern (16 bins per octave, monotone in the mass); the bins
-    whose cumulative mass fits go whole, and only the bin where the budget
-    runs out is sorted (stably) and cut along its running total.  Equal to
-    the global stable sort's decision up to round-off in the running totals.
+    ``mass`` ``(n,)`` float64 >= 0 (zeros are never marked), ``delta`` in
+    ``[0, 1)``.  Only states of mass in ``(0, delta]`` can go: they are
+    binned by the top bits of their float64 pattern (16 bins per octave,
+    monotone in the mass); the bins whose cumulative mass fits go whole, and
+    only the bin where the budget runs out is sorted (stably) and cut along
+    its running total.  Equal to the global stable sort's decision up to
+    round-off in the running totals.  Two passes over ``mass``: the bins'
+    masses and sizes, then the marks and the edge bin's states.
     """
     n = mass.shape[0]
     drop = np.zeros(n, dtype=np.bool_)
+    if not delta < 1.0:
+        raise ValueError("smallest_within needs delta < 1")
     bits = mass.view(np.int64)
+    per_bin = np.zeros(_N_KEYS)  # each bin's mass, summed in index order
+    size = np.zeros(_N_KEYS, dtype=np.int64)
     total = 0.0
-    k_min = np.int64(1) << 62
-    k_max = np.int64(-1)
+    found = False
     for i in range(n):
         m = mass[i]
         if m > 0.0 and m <= delta:
             total += m
             k = bits[i] >> _KEY_SHIFT
-            k_min = min(k_min, k)
-            k_max = max(k_max, k)
-    if k_max < 0:
+            per_bin[k] += m
+            size[k] += 1
+            found = True
+    if not found:
         return drop
     if total <= delta:
         for i in range(n):
             drop[i] = mass[i] > 0.0 and mass[i] <= delta
         return drop
-    per_bin = np.zeros(k_max - k_min + 1)
-    for i in range(n):
-        m = mass[i]
-        if m > 0.0 and m <= delta:
-            per_bin[(bits[i] >> _KEY_SHIFT) - k_min] += m
     below = 0.0  # mass of the bins lighter than bin `edge`
     edge = 0
-    while edge < per_bin.shape[0] and below + per_bin[edge] <= delta:
+    while edge < _N_KEYS and below + per_bin[edge] <= delta:
         below += per_bin[edge]
         edge += 1
     whole = 0.0
-    n_edge = 0
+    inside = np.empty(size[edge] if edge < _N_KEYS else 0, dtype=np.int64)
+    j = 0
     for i in range(n):
         m = mass[i]
         if m > 0.0 and m <= delta:
-            b = (bits[i] >> _KEY_SHIFT) - k_min
+            b = bits[i] >> _KEY_SHIFT
             if b < edge:
                 drop[i] = True
                 whole += m
             elif b == edge:
-                n_edge += 1
+                inside[j] = i
+                j += 1
     budget = delta - whole
-    if budget <= 0.0 or n_edge == 0:
+    if budget <= 0.0 or j == 0:
         return drop
-    inside = np.empty(n_edge, dtype=np.int64)
-    j = 0
-    for i in range(n):
-        m = mass[i]
-        if m > 0.0 and m <= delta and (bits[i] >> _KEY_SHIFT) - k_min == edge:
-            inside[j] = i
-            j += 1
     order = inside[np.argsort(mass[inside], kind="mergesort")]
     running = 0.0
     for i in order:
@@ -215,20 +237,27 @@ def sorted_groups(values: np.ndarray, weights: np.ndarray, divisor: int):
     sums)``, the distinct keys ascending ``(g,)``, each value's group
     ``(n,)`` and the sum of ``weights`` ``(n,)`` per group ``(g,)`` (in order),
     in one pass (``np.unique(values // divisor, return_inverse=True)`` and a
-    ``bincount``)."""
+    ``bincount``; on unsorted input, the runs of equal keys).  ``divisor`` > 0;
+    one division per group, not per value."""
     n = values.shape[0]
     keys = np.empty(n, dtype=np.int64)
     inverse = np.empty(n, dtype=np.int64)
     sums = np.empty(n)
     g = -1
     last = 0
+    lo = 0
+    hi = 0  # the values lo .. hi - 1 have the key `last` (none yet)
     for i in range(n):
-        k = values[i] // divisor
-        if g < 0 or k != last:
-            g += 1
-            keys[g] = k
-            sums[g] = 0.0
-            last = k
+        v = values[i]
+        if v < lo or v >= hi:
+            k = v // divisor
+            lo = k * divisor
+            hi = lo + divisor
+            if g < 0 or k != last:
+                g += 1
+                keys[g] = k
+                sums[g] = 0.0
+                last = k
         inverse[i] = g
         sums[g] += weights[i]
     return keys[:g + 1].copy(), inverse, sums[:g + 1].copy()

@@ -54,7 +54,8 @@ import numpy as np
 
 from massol.core.filter import update, update_linear
 from massol.core.grid import FREE_STEPS, HEADING_STEPS, N_HEADINGS
-from massol.core._sparse_kernels import compact, reached_states, scatter_predict, smallest_within, sorted_groups
+from massol.core._sparse_kernels import (TOUCHED_BLOCK, compact, reached_states, scatter_predict, smallest_within,
+                                        sorted_groups)
 from massol.core.motion import MotionModel
 
 
@@ -118,8 +119,8 @@ def truncate(sb: SparseBelief, delta: float) -> SparseBelief:
     index, kept, dropped = compact(np.ascontiguousarray(sb.index, dtype=np.int64), mass, drop)
     if dropped >= 1.0 or len(index) == 0:
         raise ValueError("truncation would drop every state")
-    return SparseBelief(index, kept / kept.sum(), sb.shape,
-                        (sb.bound + dropped) / (1.0 - dropped) if dropped else sb.bound)
+    kept /= kept.sum()  # compact's own copy
+    return SparseBelief(index, kept, sb.shape, (sb.bound + dropped) / (1.0 - dropped) if dropped else sb.bound)
 
 
 def _smallest_within(mass: np.ndarray, delta: float) -> np.ndarray:
@@ -145,29 +146,34 @@ def _move_tables(model: MotionModel) -> tuple[np.ndarray, np.ndarray]:
 
 
 class _Workspace(threading.local):
-    """The prediction's map-sized running total and reached flags, kept between calls (per
-    thread): allocating and zeroing 72 MB per step on a 1000 x 1000 x 8 map cost more than the
-    scatter.  ``clean``: all zeros (:func:`reached_states` zeros what it reads)."""
+    """The prediction's map-sized running total and reached flags, and the flags of the blocks of
+    states it reached, kept between calls (per thread): allocating and zeroing 72 MB per step on a
+    1000 x 1000 x 8 map cost more than the scatter.  ``clean``: all zeros (:func:`reached_states`
+    zeros what it reads)."""
 
     size = -1
     total: np.ndarray
     reached: np.ndarray
+    touched: np.ndarray
     clean = False
 
 
 _WORKSPACE = _Workspace()
 
 
-def _workspace(size: int) -> tuple[np.ndarray, np.ndarray]:
-    """A zeroed ``(size,)`` float64 total and uint8 reached flags (the one workspace of this thread)."""
+def _workspace(size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A zeroed ``(size,)`` float64 total, uint8 reached flags and ``(ceil(size / TOUCHED_BLOCK),)``
+    uint8 block flags (the one workspace of this thread)."""
     ws = _WORKSPACE
     if ws.size != size:
         ws.total, ws.reached, ws.size = np.zeros(size), np.zeros(size, dtype=np.uint8), size
+        ws.touched = np.zeros(-(-size // TOUCHED_BLOCK), dtype=np.uint8)
     elif not ws.clean:  # a call that stopped half-way left it dirty
         ws.total[:] = 0.0
         ws.reached[:] = 0
+        ws.touched[:] = 0
     ws.clean = False
-    return ws.total, ws.reached
+    return ws.total, ws.reached, ws.touched
 
 
 def predict(sb: SparseBelief, model: MotionModel, odometry: np.ndarray | None = None) -> SparseBelief:
@@ -190,11 +196,11 @@ def predict(sb: SparseBelief, model: MotionModel, odometry: np.ndarray | None = 
         if odometry.shape != (model.n_moves,):
             raise ValueError(f"odometry must be ({model.n_moves},), got {odometry.shape}")
     # one scatter into a map-sized total (linear in the map; the same sums, in the order states then moves)
-    total, reached = _workspace(H * W * D)
+    total, reached, touched = _workspace(H * W * D)
     scatter_predict(np.ascontiguousarray(sb.index, dtype=np.int64), np.ascontiguousarray(sb.mass, dtype=float),
                     H, W, D, off, new_h, np.ones(model.n_moves) if odometry is None else odometry,
-                    odometry is not None, total, reached)
-    index, mass, mass_sum = reached_states(total, reached)  # and zeros the workspace again
+                    odometry is not None, total, reached, touched)
+    index, mass, mass_sum = reached_states(total, reached, touched)  # and zeros the workspace again
     _WORKSPACE.clean = True
     mass /= mass_sum
     return SparseBelief(index, mass, sb.shape, sb.bound)
@@ -210,28 +216,34 @@ class SparseUpdate(NamedTuple):
 
 
 def update_log(sb: SparseBelief, log_likelihood: np.ndarray, log_scale: float = 0.0,
-               on_conflict: str = "reset") -> SparseUpdate:
+               on_conflict: str = "reset", delta: float | None = None) -> SparseUpdate:
     """Measurement update (eq. 3.6) at the kept states.
 
     ``log_likelihood`` ``(n,)`` at ``sb.index``; ``log_scale`` its maximum
     over *all* states (so ``exp(log_likelihood - log_scale) <= 1``, as the
-    bound needs; 0 when the likelihood is already at most one).
+    bound needs; 0 when the likelihood is already at most one).  With
+    ``delta``, the posterior is then truncated by it: the belief
+    ``truncate(update_log(...).belief, delta)``, without the copy of the
+    states of posterior mass above zero in between.
     """
     res = update(sb.mass[None, None, :], np.asarray(log_likelihood, dtype=float)[None, None, :], on_conflict)
-    return _finish(sb, res, float(res.log_evidence) - log_scale)
+    return _finish(sb, res, float(res.log_evidence) - log_scale, delta)
 
 
-def update_weights(sb: SparseBelief, likelihood: np.ndarray, on_conflict: str = "reset") -> SparseUpdate:
+def update_weights(sb: SparseBelief, likelihood: np.ndarray, on_conflict: str = "reset",
+                   delta: float | None = None) -> SparseUpdate:
     """:func:`update_log` for a linear-scale likelihood ``(n,)`` at most one on
     every state (ring weights, eq. 3.14)."""
     likelihood = np.asarray(likelihood, dtype=float)
     res = update_linear(sb.mass[None, None, :], likelihood[None, None, :], on_conflict)
-    return _finish(sb, res, float(res.log_evidence))
+    return _finish(sb, res, float(res.log_evidence), delta)
 
 
-def _finish(sb: SparseBelief, res, log_evidence: float) -> SparseUpdate:
+def _finish(sb: SparseBelief, res, log_evidence: float, delta: float | None) -> SparseUpdate:
     conflict = bool(res.conflict)
     posterior = res.posterior[0, 0]
-    keep = posterior > 0
     bound = np.inf if conflict else sb.bound * float(np.exp(-log_evidence))
+    if delta is not None:  # truncate skips and removes the states of mass zero as the copy below does
+        return SparseUpdate(truncate(SparseBelief(sb.index, posterior, sb.shape, bound), delta), log_evidence, conflict)
+    keep = posterior > 0
     return SparseUpdate(SparseBelief(sb.index[keep], posterior[keep], sb.shape, bound), log_evidence, conflict)
