@@ -13,8 +13,14 @@ import numba
 import numpy as np
 import pytest
 
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from massol.agent import sparse as sparse_step
 from massol.cooperation import _sparse_kernels as ring_kernels
 from massol.cooperation.rings import ring_offsets, ring_sums_at
+from massol.core import _sparse_kernels as core_kernels
+from massol.core import motion, sparse
 
 
 # ---- frozen reference: cooperation/_sparse_kernels.py at 9e6b1f8 (one slice add per run of tiles and offset) ----
@@ -185,3 +191,337 @@ def test_chunked_ring_sums_do_not_depend_on_the_thread_count():
     np.testing.assert_array_equal(one[0], w_new)
     np.testing.assert_array_equal(one[1], n_new)
     np.testing.assert_array_equal(w_new, w_old)
+
+
+# ---- frozen reference: core/_sparse_kernels.py at 9e6b1f8 (a division per state, the whole map read back,
+# four passes of truncation over bins spanning the masses present) ----
+
+_OLD_KEY_SHIFT = 48
+
+
+@numba.njit(nogil=True)
+def old_scatter_predict(index, mass, rows, cols, headings,
+                    offsets, new_heading, odometry, use_odometry,
+                    total, reached):
+    M = offsets.shape[0]
+    dest = np.empty(M, dtype=np.int64)
+    legal = np.empty(M, dtype=np.bool_)
+    # Away from the map's edge every move is legal: one flat step per (move, heading) and one weight per move.
+    reach = 0
+    for m in range(M):
+        for h in range(headings):
+            reach = max(reach, abs(offsets[m, h, 0]), abs(offsets[m, h, 1]))
+    step = np.empty((M, headings), dtype=np.int64)
+    for m in range(M):
+        for h in range(headings):
+            step[m, h] = (offsets[m, h, 0] * cols + offsets[m, h, 1]) * headings + new_heading[m, h] - h
+    s_all = 0.0
+    for m in range(M):
+        s_all += odometry[m] if use_odometry else 0.0
+    inner = np.empty(M)
+    for m in range(M):
+        inner[m] = 1.0 / M if ((not use_odometry) or s_all <= 0.0) else odometry[m] / s_all
+    last_tile = -1
+    r = c = 0
+    interior = False
+    for i in range(index.shape[0]):
+        x = index[i]
+        tile = x // headings
+        h = x - tile * headings
+        if tile != last_tile:  # a tile's states are consecutive in a sorted index: divide once per tile
+            r = tile // cols
+            c = tile - r * cols
+            last_tile = tile
+            interior = reach <= r < rows - reach and reach <= c < cols - reach
+        if interior:
+            for m in range(M):
+                y = x + step[m, h]
+                total[y] += mass[i] * inner[m]
+                reached[y] = 1
+            continue
+        count = 0
+        s = 0.0
+        for m in range(M):
+            r2 = r + offsets[m, h, 0]
+            c2 = c + offsets[m, h, 1]
+            ok = (r2 >= 0) and (r2 < rows) and (c2 >= 0) and (c2 < cols)
+            legal[m] = ok
+            if ok:
+                count += 1
+                dest[m] = (r2 * cols + c2) * headings + new_heading[m, h]
+                if use_odometry:
+                    s += odometry[m]
+        if count == 0:
+            continue
+        uniform = (not use_odometry) or s <= 0.0
+        for m in range(M):
+            if legal[m]:
+                weight = 1.0 / count if uniform else odometry[m] / s
+                total[dest[m]] += mass[i] * weight
+                reached[dest[m]] = 1
+
+
+@numba.njit(nogil=True)
+def old_reached_states(total, reached):
+    n = 0
+    for y in range(reached.shape[0]):
+        if reached[y]:
+            n += 1
+    index = np.empty(n, dtype=np.int64)
+    mass = np.empty(n)
+    j = 0
+    s = 0.0
+    for y in range(reached.shape[0]):
+        if reached[y]:
+            index[j] = y
+            mass[j] = total[y]
+            s += total[y]
+            total[y] = 0.0
+            reached[y] = 0
+            j += 1
+    return index, mass, s
+
+
+@numba.njit(nogil=True)
+def old_smallest_within(mass, delta):
+    n = mass.shape[0]
+    drop = np.zeros(n, dtype=np.bool_)
+    bits = mass.view(np.int64)
+    total = 0.0
+    k_min = np.int64(1) << 62
+    k_max = np.int64(-1)
+    for i in range(n):
+        m = mass[i]
+        if m > 0.0 and m <= delta:
+            total += m
+            k = bits[i] >> _OLD_KEY_SHIFT
+            k_min = min(k_min, k)
+            k_max = max(k_max, k)
+    if k_max < 0:
+        return drop
+    if total <= delta:
+        for i in range(n):
+            drop[i] = mass[i] > 0.0 and mass[i] <= delta
+        return drop
+    per_bin = np.zeros(k_max - k_min + 1)
+    for i in range(n):
+        m = mass[i]
+        if m > 0.0 and m <= delta:
+            per_bin[(bits[i] >> _OLD_KEY_SHIFT) - k_min] += m
+    below = 0.0  # mass of the bins lighter than bin `edge`
+    edge = 0
+    while edge < per_bin.shape[0] and below + per_bin[edge] <= delta:
+        below += per_bin[edge]
+        edge += 1
+    whole = 0.0
+    n_edge = 0
+    for i in range(n):
+        m = mass[i]
+        if m > 0.0 and m <= delta:
+            b = (bits[i] >> _OLD_KEY_SHIFT) - k_min
+            if b < edge:
+                drop[i] = True
+                whole += m
+            elif b == edge:
+                n_edge += 1
+    budget = delta - whole
+    if budget <= 0.0 or n_edge == 0:
+        return drop
+    inside = np.empty(n_edge, dtype=np.int64)
+    j = 0
+    for i in range(n):
+        m = mass[i]
+        if m > 0.0 and m <= delta and (bits[i] >> _OLD_KEY_SHIFT) - k_min == edge:
+            inside[j] = i
+            j += 1
+    order = inside[np.argsort(mass[inside], kind="mergesort")]
+    running = 0.0
+    for i in order:
+        running += mass[i]
+        if running > budget:
+            break
+        drop[i] = True
+    return drop
+
+
+@numba.njit(nogil=True)
+def old_sorted_groups(values, weights, divisor):
+    n = values.shape[0]
+    keys = np.empty(n, dtype=np.int64)
+    inverse = np.empty(n, dtype=np.int64)
+    sums = np.empty(n)
+    g = -1
+    last = 0
+    for i in range(n):
+        k = values[i] // divisor
+        if g < 0 or k != last:
+            g += 1
+            keys[g] = k
+            sums[g] = 0.0
+            last = k
+        inverse[i] = g
+        sums[g] += weights[i]
+    return keys[:g + 1].copy(), inverse, sums[:g + 1].copy()
+
+
+def _workspace(size):
+    return (np.zeros(size), np.zeros(size, dtype=np.uint8),
+            np.zeros(-(-size // core_kernels.TOUCHED_BLOCK), dtype=np.uint8))
+
+
+def _random_states(rng, size, n, order="sorted"):
+    index = rng.choice(size, size=min(n, size), replace=False)
+    index = np.sort(index) if order == "sorted" else index
+    mass = rng.random(len(index)) ** 3
+    mass[rng.random(len(index)) < 0.05] = 0.0  # states of mass zero still reach their moves
+    return index.astype(np.int64), mass / max(mass.sum(), 1e-300)
+
+
+@pytest.mark.parametrize("H,W,kind,odometry,n,order", [
+    (30, 40, "nonholonomic", 0.8, 2000, "sorted"), (30, 40, "nonholonomic", None, 9600, "sorted"),
+    (30, 40, "nonholonomic", 0.0, 500, "sorted"),  # odometry all zero: uniform over the legal moves
+    (17, 9, "free", None, 100, "sorted"), (17, 9, "free", 0.9, 153, "sorted"),
+    (1, 12, "nonholonomic", 0.9, 60, "sorted"), (12, 1, "nonholonomic", 0.9, 60, "sorted"),
+    (3, 3, "nonholonomic", 0.7, 72, "sorted"), (25, 26, "nonholonomic", 0.9, 800, "shuffled"),
+    (25, 26, "nonholonomic", 0.9, 0, "sorted")])
+def test_prediction_scatter_and_read_back_are_bitwise_the_old_kernels(H, W, kind, odometry, n, order):
+    rng = np.random.default_rng(H * W + n)
+    model = motion.MotionModel(H, W, kind)
+    D = model.headings
+    off, new_h = sparse._move_tables(model)
+    index, mass = _random_states(rng, H * W * D, n, order)
+    for reported in range(model.n_moves):
+        odo = np.ones(model.n_moves) if odometry is None else (
+            np.zeros(model.n_moves) if odometry == 0.0 else motion.odometry_likelihood(reported, model.n_moves, odometry))
+        total, reached = np.zeros(H * W * D), np.zeros(H * W * D, dtype=np.uint8)
+        old_scatter_predict(index, mass, H, W, D, off, new_h, odo, odometry is not None, total, reached)
+        want = old_reached_states(total, reached)
+        total, reached, touched = _workspace(H * W * D)
+        core_kernels.scatter_predict(index, mass, H, W, D, off, new_h, odo, odometry is not None, total, reached,
+                                     touched)
+        assert touched.sum() == len(np.unique(np.flatnonzero(reached) // core_kernels.TOUCHED_BLOCK))
+        got = core_kernels.reached_states(total, reached, touched)
+        np.testing.assert_array_equal(got[0], want[0])
+        np.testing.assert_array_equal(got[1], want[1])
+        assert got[2] == want[2]
+        assert not total.any() and not reached.any() and not touched.any()  # the workspace is clean again
+
+
+def test_read_back_of_the_last_partial_block_and_an_empty_workspace():
+    size = 3 * core_kernels.TOUCHED_BLOCK + 5  # the last block is short
+    total, reached, touched = _workspace(size)
+    got = core_kernels.reached_states(total, reached, touched)
+    assert len(got[0]) == len(got[1]) == 0 and got[2] == 0.0
+    for y, m in ((0, 0.25), (size - 1, 0.5), (size - 3, 0.0), (core_kernels.TOUCHED_BLOCK, 0.25)):
+        total[y], reached[y] = m, 1
+        touched[y // core_kernels.TOUCHED_BLOCK] = 1
+    want = old_reached_states(total.copy(), reached.copy())
+    got = core_kernels.reached_states(total, reached, touched)
+    np.testing.assert_array_equal(got[0], want[0])
+    np.testing.assert_array_equal(got[1], want[1])
+    np.testing.assert_array_equal(got[0], [0, core_kernels.TOUCHED_BLOCK, size - 3, size - 1])
+    assert got[2] == want[2] == 1.0 and not total.any() and not reached.any() and not touched.any()
+
+
+@settings(max_examples=300, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(0, 3000), spread=st.floats(0.5, 60.0),
+       ties=st.booleans(), delta=st.sampled_from([0.0, 1e-300, 1e-12, 1e-9, 1e-6, 1e-3, 0.05, 0.5, 0.999]))
+def test_two_pass_truncation_marks_bitwise_what_the_four_pass_one_marked(seed, n, spread, ties, delta):
+    rng = np.random.default_rng(seed)
+    mass = 2.0 ** (-spread * rng.random(n))
+    if ties:
+        mass = np.round(mass * 64) / 64 + (mass < 1 / 128) / 128.0
+    mass[rng.random(n) < 0.05] = 0.0
+    if n and mass.sum() > 0:
+        mass /= mass.sum()
+    np.testing.assert_array_equal(core_kernels.smallest_within(mass, delta), old_smallest_within(mass, delta))
+
+
+def test_two_pass_truncation_edge_cases():
+    for mass, delta in ((np.array([1.0]), 0.5), (np.array([0.0, 0.0]), 0.1), (np.array([5e-324, 1.0]), 1e-300),
+                        (np.array([0.3, 0.3, 0.4]), 0.3), (np.array([0.3, 0.3, 0.4]), 0.6),
+                        (np.array([np.nan, 0.2, 0.8]), 0.3), (np.array([-0.1, 0.2, 0.9]), 0.3)):
+        np.testing.assert_array_equal(core_kernels.smallest_within(mass, delta), old_smallest_within(mass, delta))
+    with pytest.raises(ValueError, match="delta < 1"):
+        core_kernels.smallest_within(np.array([0.5, 0.5]), 1.0)
+
+
+@given(values=st.lists(st.integers(-50, 400), max_size=300), divisor=st.sampled_from([1, 3, 8]),
+       ordered=st.booleans())
+def test_tile_groups_with_one_division_per_group_are_the_old_groups(values, divisor, ordered):
+    v = np.array(values, dtype=np.int64)
+    v = np.sort(v) if ordered else v  # unsorted: the runs of equal keys, as before
+    weights = np.linspace(0.1, 1.0, len(v))
+    for got, want in zip(core_kernels.sorted_groups(v, weights, divisor), old_sorted_groups(v, weights, divisor)):
+        np.testing.assert_array_equal(got, want)
+
+
+def test_update_with_delta_is_the_update_then_truncation():
+    rng = np.random.default_rng(12)
+    n = 4000
+    index = np.sort(rng.choice(40 * 50 * 8, n, replace=False)).astype(np.int64)
+    mass = rng.random(n) ** 6
+    mass /= mass.sum()
+    sb = sparse.SparseBelief(index, mass, (40, 50, 8), 1e-7)
+    log_lik = np.log(rng.random(n)) * 8
+    log_lik[rng.random(n) < 0.1] = -np.inf  # states the update zeroes
+    weights = rng.random(n) ** 4
+    weights[rng.random(n) < 0.1] = 0.0
+    for delta in (0.0, 1e-9, 1e-4, 0.2):
+        for fused, plain in ((sparse.update_log(sb, log_lik, 0.5, delta=delta), sparse.update_log(sb, log_lik, 0.5)),
+                             (sparse.update_weights(sb, weights, delta=delta), sparse.update_weights(sb, weights))):
+            want = sparse.truncate(plain.belief, delta)
+            np.testing.assert_array_equal(fused.belief.index, want.index)
+            np.testing.assert_array_equal(fused.belief.mass, want.mass)
+            assert fused.belief.bound == want.bound and fused.log_evidence == plain.log_evidence
+            assert fused.conflict == plain.conflict
+    # a conflict: every kept state impossible, reset on the kept states, bound infinite, as before
+    fused = sparse.update_log(sb, np.full(n, -np.inf), delta=1e-9)
+    plain = sparse.update_log(sb, np.full(n, -np.inf))
+    want = sparse.truncate(plain.belief, 1e-9)
+    assert fused.conflict and plain.conflict and np.isinf(fused.belief.bound) and np.isinf(want.bound)
+    np.testing.assert_array_equal(fused.belief.index, want.index)
+    np.testing.assert_array_equal(fused.belief.mass, want.mass)
+
+
+class _LogLikelihoodMap:
+    """A sensor whose log-likelihood is a given (H, W, D) or (H, W, 1) map."""
+
+    def __init__(self, log_lik):
+        self.log_lik = log_lik
+
+    def log_likelihood(self, observation, headings):
+        return self.log_lik
+
+
+@pytest.mark.parametrize("shape", [(40, 50, 8), (3, 5, 8), (1, 1, 8), (300, 300, 8), (37, 41, 1)])
+def test_sense_likelihood_map_in_slices_is_bitwise_the_whole_map_exp(shape):
+    """The likelihood map's exp(log L - top) in cached slices against the one subtraction and exp over the map
+    (slices of any length, the last one short), and the update then truncation against the two calls."""
+    rng = np.random.default_rng(int(np.prod(shape)))
+    H, W, Dl = shape
+    log_lik = np.log(rng.random(shape)) * 30 + 700.0  # far from zero: the shift matters
+    log_lik.reshape(-1)[rng.random(log_lik.size) < 0.01] = -np.inf
+    D = 8
+    n = max(1, H * W * D // 3)
+    index = np.sort(rng.choice(H * W * D, n, replace=False)).astype(np.int64)
+    mass = rng.random(n) ** 4
+    sb = sparse.SparseBelief(index, mass / mass.sum(), (H, W, D))
+    got = sparse_step.sense(sb, _LogLikelihoodMap(log_lik), None, delta=1e-6)
+    full = np.broadcast_to(log_lik, (H, W, D))
+    top = float(full.max())
+    want_lik = full - top
+    np.exp(want_lik, out=want_lik)
+    np.testing.assert_array_equal(got.likelihood, want_lik)
+    want = sparse.truncate(sparse.update_log(sb, full.reshape(-1)[index], log_scale=top).belief, 1e-6)
+    np.testing.assert_array_equal(got.belief.index, want.index)
+    np.testing.assert_array_equal(got.belief.mass, want.mass)
+    assert got.belief.bound == want.bound
+
+
+def test_evidence_at_states_divides_per_tile_as_per_state():
+    rng = np.random.default_rng(13)
+    evidence = rng.random(500) * 7.3 + 0.1
+    inverse = np.sort(rng.integers(0, 500, 4000))
+    ev = sparse_step.TileEvidence(evidence, 7.41, inverse, np.ones(500) / 500)
+    np.testing.assert_array_equal(ev.at_states(), evidence[inverse] / 7.41)
