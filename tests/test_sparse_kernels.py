@@ -364,6 +364,40 @@ def old_sorted_groups(values, weights, divisor):
     return keys[:g + 1].copy(), inverse, sums[:g + 1].copy()
 
 
+@numba.njit(nogil=True)
+def old_compact(index, mass, drop):
+    n = index.shape[0]
+    kept = 0
+    for i in range(n):
+        if mass[i] > 0.0 and not drop[i]:
+            kept += 1
+    out_index = np.empty(kept, dtype=np.int64)
+    out_mass = np.empty(kept)
+    dropped = 0.0
+    j = 0
+    for i in range(n):
+        if mass[i] > 0.0 and not drop[i]:
+            out_index[j] = index[i]
+            out_mass[j] = mass[i]
+            j += 1
+        else:
+            dropped += mass[i]
+    return out_index, out_mass, dropped
+
+
+def old_truncation(index, mass, delta):
+    """truncate's kernels at 9e6b1f8: the marks of smallest_within (none for delta 0), then compact."""
+    drop = old_smallest_within(mass, delta) if delta > 0 else np.zeros(len(mass), dtype=bool)
+    return old_compact(index, mass, drop)
+
+
+def _assert_same_truncation(index, mass, delta):
+    got, want = core_kernels.truncation(index, mass, delta), old_truncation(index, mass, delta)
+    np.testing.assert_array_equal(got[0], want[0])
+    np.testing.assert_array_equal(got[1], want[1])
+    np.testing.assert_array_equal(got[2], want[2])  # the same float (NaN where a NaN mass is dropped)
+
+
 def _workspace(size):
     return (np.zeros(size), np.zeros(size, dtype=np.uint8),
             np.zeros(-(-size // core_kernels.TOUCHED_BLOCK), dtype=np.uint8))
@@ -426,7 +460,7 @@ def test_read_back_of_the_last_partial_block_and_an_empty_workspace():
 @settings(max_examples=300, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), n=st.integers(0, 3000), spread=st.floats(0.5, 60.0),
        ties=st.booleans(), delta=st.sampled_from([0.0, 1e-300, 1e-12, 1e-9, 1e-6, 1e-3, 0.05, 0.5, 0.999]))
-def test_two_pass_truncation_marks_bitwise_what_the_four_pass_one_marked(seed, n, spread, ties, delta):
+def test_three_pass_truncation_is_bitwise_the_marks_then_compaction(seed, n, spread, ties, delta):
     rng = np.random.default_rng(seed)
     mass = 2.0 ** (-spread * rng.random(n))
     if ties:
@@ -434,16 +468,19 @@ def test_two_pass_truncation_marks_bitwise_what_the_four_pass_one_marked(seed, n
     mass[rng.random(n) < 0.05] = 0.0
     if n and mass.sum() > 0:
         mass /= mass.sum()
-    np.testing.assert_array_equal(core_kernels.smallest_within(mass, delta), old_smallest_within(mass, delta))
+    index = np.sort(rng.choice(10 * n + 1, n, replace=False)).astype(np.int64)
+    _assert_same_truncation(index, mass, delta)
 
 
-def test_two_pass_truncation_edge_cases():
+def test_three_pass_truncation_edge_cases():
     for mass, delta in ((np.array([1.0]), 0.5), (np.array([0.0, 0.0]), 0.1), (np.array([5e-324, 1.0]), 1e-300),
-                        (np.array([0.3, 0.3, 0.4]), 0.3), (np.array([0.3, 0.3, 0.4]), 0.6),
-                        (np.array([np.nan, 0.2, 0.8]), 0.3), (np.array([-0.1, 0.2, 0.9]), 0.3)):
-        np.testing.assert_array_equal(core_kernels.smallest_within(mass, delta), old_smallest_within(mass, delta))
-    with pytest.raises(ValueError, match="delta < 1"):
-        core_kernels.smallest_within(np.array([0.5, 0.5]), 1.0)
+                        (np.array([0.3, 0.3, 0.4]), 0.3), (np.array([0.3, 0.3, 0.4]), 0.6), (np.array([]), 0.1),
+                        (np.array([0.3, 0.3, 0.4]), 0.0), (np.array([np.nan, 0.2, 0.8]), 0.3),
+                        (np.array([-0.1, 0.2, 0.9]), 0.3), (np.full(7, 1 / 7), 0.3), (np.full(7, 1 / 7), 0.999)):
+        _assert_same_truncation(np.arange(len(mass), dtype=np.int64) * 3, mass, delta)
+    for delta in (1.0, -1e-9):
+        with pytest.raises(ValueError, match="delta < 1"):
+            core_kernels.truncation(np.arange(2, dtype=np.int64), np.array([0.5, 0.5]), delta)
 
 
 @given(values=st.lists(st.integers(-50, 400), max_size=300), divisor=st.sampled_from([1, 3, 8]),
@@ -525,3 +562,26 @@ def test_evidence_at_states_divides_per_tile_as_per_state():
     inverse = np.sort(rng.integers(0, 500, 4000))
     ev = sparse_step.TileEvidence(evidence, 7.41, inverse, np.ones(500) / 500)
     np.testing.assert_array_equal(ev.at_states(), evidence[inverse] / 7.41)
+
+
+def test_tile_marginal_of_the_same_belief_is_computed_once_and_read_only():
+    rng = np.random.default_rng(14)
+    index = np.sort(rng.choice(9 * 11 * 8, 300, replace=False)).astype(np.int64)
+    mass = rng.random(300)
+    mass /= mass.sum()
+    sb = sparse.SparseBelief(index, mass, (9, 11, 8))
+    first = sparse.tile_marginal(sb)
+    again = sparse.tile_marginal(sparse.SparseBelief(sb.index, sb.mass, sb.shape, 0.5))  # the same arrays
+    assert all(a is b for a, b in zip(first, again))
+    assert not any(a.flags.writeable for a in first)
+    with pytest.raises(ValueError):
+        first[2][0] = 1.0
+    other = sparse.tile_marginal(sparse.SparseBelief(index.copy(), mass.copy(), sb.shape))  # equal, not the same
+    assert not any(a is b for a, b in zip(first, other))
+    want = old_sorted_groups(index, mass, 8)
+    for got_first, got_other, w in zip(first, other, want):
+        np.testing.assert_array_equal(got_first, w)
+        np.testing.assert_array_equal(got_other, w)
+    # another map shape over the same arrays is not the cached one
+    wide = sparse.tile_marginal(sparse.SparseBelief(index, mass, (9, 11 * 2, 4)))
+    np.testing.assert_array_equal(wide[0], np.unique(index // 4))

@@ -132,7 +132,7 @@ def reached_states(total: np.ndarray, reached: np.ndarray, touched: np.ndarray):
             reached[y] = 0
     return index[:n], mass[:n], s
 
-# Bits of a positive float64 kept as its bin key in smallest_within: the exponent and the top 4 mantissa bits,
+# Bits of a positive float64 kept as its bin key in truncation: the exponent and the top 4 mantissa bits,
 # 16 bins per octave.  The key is monotone in the value, so a lighter bin holds only lighter states; every
 # mass in (0, 1) has a key below _N_KEYS (the key of 1.0), so one fixed table of bins serves every call.
 _KEY_SHIFT = 48
@@ -140,94 +140,101 @@ _N_KEYS = 0x3FF0 + 1
 
 
 @numba.njit(cache=True, nogil=True)
-def smallest_within(mass: np.ndarray, delta: float) -> np.ndarray:
-    """``(n,)`` bool: the smallest states whose total mass is at most ``delta``
-    (the states a stable sort by mass would drop while the running total stays
-    within ``delta``), in O(n) but for one bin's sort.
+def truncation(index: np.ndarray, mass: np.ndarray, delta: float):
+    """Drop the smallest states whose total mass is at most ``delta`` and the states of mass zero:
+    ``(index, mass)`` of the others (mass not renormalised) and the total mass of the dropped ones,
+    summed in index order.
 
-    ``mass`` ``(n,)`` float64 >= 0 (zeros are never marked), ``delta`` in
-    ``[0, 1)``.  Only states of mass in ``(0, delta]`` can go: they are
-    binned by the top bits of their float64 pattern (16 bins per octave,
-    monotone in the mass); the bins whose cumulative mass fits go whole, and
-    only the bin where the budget runs out is sorted (stably) and cut along
-    its running total.  Equal to the global stable sort's decision up to
-    round-off in the running totals.  Two passes over ``mass``: the bins'
-    masses and sizes, then the marks and the edge bin's states.
+    ``index`` ``(n,)`` int64, ``mass`` ``(n,)`` float64 >= 0, ``delta`` in
+    ``[0, 1)``.  The states dropped for ``delta`` are those a stable sort by
+    mass would drop while the running total stays within ``delta``, found
+    in O(n) but for one bin's sort: only states of mass in ``(0, delta]``
+    can go; they are binned by the top bits of their float64 pattern (16
+    bins per octave, monotone in the mass); the bins whose cumulative mass
+    fits go whole, and only the bin where the budget runs out is sorted
+    (stably) and cut along its running total.  Equal to the global stable
+    sort's decision up to round-off in the running totals.  Three passes:
+    the bins' masses and sizes (and how many masses are positive), the
+    whole bins' total and the edge bin's states, then the kept states
+    written once.
     """
     n = mass.shape[0]
-    drop = np.zeros(n, dtype=np.bool_)
-    if not delta < 1.0:
-        raise ValueError("smallest_within needs delta < 1")
+    if not 0.0 <= delta < 1.0:
+        raise ValueError("truncation needs 0 <= delta < 1")
     bits = mass.view(np.int64)
-    per_bin = np.zeros(_N_KEYS)  # each bin's mass, summed in index order
+    per_bin = np.zeros(_N_KEYS)
     size = np.zeros(_N_KEYS, dtype=np.int64)
     total = 0.0
-    found = False
+    n_pos = 0
+    n_cand = 0
     for i in range(n):
         m = mass[i]
+        n_pos += m > 0.0
         if m > 0.0 and m <= delta:
             total += m
             k = bits[i] >> _KEY_SHIFT
             per_bin[k] += m
             size[k] += 1
-            found = True
-    if not found:
-        return drop
-    if total <= delta:
-        for i in range(n):
-            drop[i] = mass[i] > 0.0 and mass[i] <= delta
-        return drop
-    below = 0.0  # mass of the bins lighter than bin `edge`
+            n_cand += 1
+    # the candidates (0 < m <= delta) of key below `edge` go, and those of `edge_drops` in the edge bin
     edge = 0
-    while edge < _N_KEYS and below + per_bin[edge] <= delta:
-        below += per_bin[edge]
-        edge += 1
-    whole = 0.0
-    inside = np.empty(size[edge] if edge < _N_KEYS else 0, dtype=np.int64)
-    j = 0
-    for i in range(n):
-        m = mass[i]
-        if m > 0.0 and m <= delta:
-            b = bits[i] >> _KEY_SHIFT
-            if b < edge:
-                drop[i] = True
-                whole += m
-            elif b == edge:
-                inside[j] = i
-                j += 1
-    budget = delta - whole
-    if budget <= 0.0 or j == 0:
-        return drop
-    order = inside[np.argsort(mass[inside], kind="mergesort")]
-    running = 0.0
-    for i in order:
-        running += mass[i]
-        if running > budget:
-            break
-        drop[i] = True
-    return drop
-
-
-@numba.njit(cache=True, nogil=True)
-def compact(index: np.ndarray, mass: np.ndarray, drop: np.ndarray):
-    """The states with ``mass > 0`` and not ``drop``: ``(index, mass)`` of them
-    (mass not renormalised) and the total mass of the others."""
-    n = index.shape[0]
-    kept = 0
-    for i in range(n):
-        if mass[i] > 0.0 and not drop[i]:
-            kept += 1
+    edge_drops = np.empty(0, dtype=np.int64)
+    n_drop = 0
+    if n_cand > 0 and total <= delta:
+        edge = _N_KEYS
+        n_drop = n_cand
+    elif n_cand > 0:
+        below = 0.0
+        while edge < _N_KEYS and below + per_bin[edge] <= delta:
+            below += per_bin[edge]
+            edge += 1
+        whole = 0.0
+        inside = np.empty(size[edge] if edge < _N_KEYS else 0, dtype=np.int64)
+        j = 0
+        for i in range(n):
+            m = mass[i]
+            if m > 0.0 and m <= delta:
+                b = bits[i] >> _KEY_SHIFT
+                if b < edge:
+                    whole += m
+                    n_drop += 1
+                elif b == edge:
+                    inside[j] = i
+                    j += 1
+        budget = delta - whole
+        if budget > 0.0 and j > 0:
+            order = inside[np.argsort(mass[inside], kind="mergesort")]
+            running = 0.0
+            cut = 0
+            for i in order:
+                running += mass[i]
+                if running > budget:
+                    break
+                cut += 1
+            edge_drops = np.sort(order[:cut])
+            n_drop += cut
+    kept = n_pos - n_drop
     out_index = np.empty(kept, dtype=np.int64)
     out_mass = np.empty(kept)
     dropped = 0.0
     j = 0
+    p = 0
     for i in range(n):
-        if mass[i] > 0.0 and not drop[i]:
+        m = mass[i]
+        go = False
+        if m > 0.0 and m <= delta:
+            b = bits[i] >> _KEY_SHIFT
+            if b < edge:
+                go = True
+            elif b == edge and p < edge_drops.shape[0] and edge_drops[p] == i:
+                go = True
+                p += 1
+        if m > 0.0 and not go:
             out_index[j] = index[i]
-            out_mass[j] = mass[i]
+            out_mass[j] = m
             j += 1
         else:
-            dropped += mass[i]
+            dropped += m
     return out_index, out_mass, dropped
 
 

@@ -54,8 +54,7 @@ import numpy as np
 
 from massol.core.filter import update, update_linear
 from massol.core.grid import FREE_STEPS, HEADING_STEPS, N_HEADINGS
-from massol.core._sparse_kernels import (TOUCHED_BLOCK, compact, reached_states, scatter_predict, smallest_within,
-                                        sorted_groups)
+from massol.core._sparse_kernels import TOUCHED_BLOCK, reached_states, scatter_predict, sorted_groups, truncation
 from massol.core.motion import MotionModel
 
 
@@ -81,12 +80,37 @@ class SparseBelief(NamedTuple):
         return self.index % self.shape[2]
 
 
+class _LastTileMarginal(threading.local):
+    """The last :func:`tile_marginal` of this thread: the belief's arrays it was computed from
+    (held, so they stay the same objects) and the result, read-only.  A sparse step reads the tile
+    marginal of one belief once per message received."""
+
+    index = mass = None
+    shape: tuple = ()
+    result: tuple = ()
+
+
+_LAST_TILE_MARGINAL = _LastTileMarginal()
+
+
 def tile_marginal(sb: "SparseBelief") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The kept tiles ``(n_tiles,)`` (flat ``row * W + col``, ascending), the
     tile of each kept state ``(n,)`` and the belief's tile marginal
-    ``(n_tiles,)``, in one pass."""
-    return sorted_groups(np.ascontiguousarray(sb.index, dtype=np.int64), np.ascontiguousarray(sb.mass, dtype=float),
-                         int(sb.shape[2]))
+    ``(n_tiles,)``, in one pass; read-only arrays.
+
+    A belief's arrays are never modified after it is made (every function
+    here returns new ones), so the result for the same ``index`` and
+    ``mass`` objects as the last call of this thread is that call's.
+    """
+    last = _LAST_TILE_MARGINAL
+    if last.index is sb.index and last.mass is sb.mass and last.shape == tuple(sb.shape):
+        return last.result
+    result = sorted_groups(np.ascontiguousarray(sb.index, dtype=np.int64), np.ascontiguousarray(sb.mass, dtype=float),
+                           int(sb.shape[2]))
+    for a in result:
+        a.flags.writeable = False
+    last.index, last.mass, last.shape, last.result = sb.index, sb.mass, tuple(sb.shape), result
+    return result
 
 
 def from_dense(belief: np.ndarray, delta: float = 0.0) -> SparseBelief:
@@ -114,23 +138,26 @@ def truncate(sb: SparseBelief, delta: float) -> SparseBelief:
     """
     if not 0 <= delta < 1:
         raise ValueError(f"truncation delta must lie in [0, 1), got {delta}")
-    mass = np.ascontiguousarray(sb.mass, dtype=float)
-    drop = smallest_within(mass, float(delta)) if delta > 0 else np.zeros(len(mass), dtype=bool)
-    index, kept, dropped = compact(np.ascontiguousarray(sb.index, dtype=np.int64), mass, drop)
+    index, kept, dropped = truncation(np.ascontiguousarray(sb.index, dtype=np.int64),
+                                      np.ascontiguousarray(sb.mass, dtype=float), float(delta))
     if dropped >= 1.0 or len(index) == 0:
         raise ValueError("truncation would drop every state")
-    kept /= kept.sum()  # compact's own copy
+    kept /= kept.sum()  # truncation's own copy
     return SparseBelief(index, kept, sb.shape, (sb.bound + dropped) / (1.0 - dropped) if dropped else sb.bound)
 
 
 def _smallest_within(mass: np.ndarray, delta: float) -> np.ndarray:
     """Positions of the smallest states whose total mass is at most ``delta``
-    (:func:`massol.core._sparse_kernels.smallest_within`: the states a stable
-    sort by mass would drop while the running total stays within ``delta``,
-    in O(n): bins of 16 per octave, only the bin where the budget runs out is
+    (those :func:`truncate` drops besides the states of mass zero, by
+    :func:`massol.core._sparse_kernels.truncation`: the states a stable sort
+    by mass would drop while the running total stays within ``delta``, in
+    O(n): bins of 16 per octave, only the bin where the budget runs out is
     sorted; equal to the global sort up to round-off in the running total,
     and the total dropped never exceeds ``delta``)."""
-    return np.flatnonzero(smallest_within(np.ascontiguousarray(mass, dtype=float), float(delta)))
+    mass = np.ascontiguousarray(mass, dtype=float)
+    positions = np.arange(len(mass), dtype=np.int64)
+    kept = truncation(positions, mass, float(delta))[0]
+    return np.setdiff1d(positions[mass > 0], kept, assume_unique=True)
 
 
 def _move_tables(model: MotionModel) -> tuple[np.ndarray, np.ndarray]:
