@@ -117,7 +117,7 @@ def ring_evidence(sb: SparseBelief, q: np.ndarray, distance: float, ranging: Bou
     tiles, inverse, tile_belief = sparse.tile_marginal(sb)
     d, eps, o = float(distance), ranging.epsilon, ranging.outlier
     # the ring of q and, from the same pass, the empty message's ring: the share of the map's tiles on it
-    w, on_ring = ring_sums_at(q, tiles // W, tiles % W, d, eps)
+    w, on_ring = ring_sums_at(q, *np.divmod(tiles, W), d, eps)
     w_u = on_ring / (H * W)
     ratio = np.divide(w, w_u, out=np.ones_like(w), where=w_u > 1e-300)  # no ring: the range alone says so
     evidence = (1.0 - o) * ratio + o

@@ -110,27 +110,23 @@ def reached_states(total: np.ndarray, reached: np.ndarray, touched: np.ndarray):
         if touched[blk]:
             for y in range(blk * TOUCHED_BLOCK, min(size, (blk + 1) * TOUCHED_BLOCK)):
                 n += reached[y]
-    # Without a branch per state: every state of a touched block is written at slot j, which only a
-    # reached one keeps (j moves on; one slot to spare); the sum adds zero where nothing arrived.
-    index = np.empty(n + 1, dtype=np.int64)
-    mass = np.empty(n + 1)
+    index = np.empty(n, dtype=np.int64)
+    mass = np.empty(n)
     j = 0
     s = 0.0
     for blk in range(touched.shape[0]):
         if not touched[blk]:
             continue
         touched[blk] = 0
-        lo = blk * TOUCHED_BLOCK
-        hi = min(size, lo + TOUCHED_BLOCK)
-        for y in range(lo, hi):
-            index[j] = y
-            mass[j] = total[y]
-            s += total[y]
-            j += reached[y]
-        for y in range(lo, hi):
-            total[y] = 0.0
-            reached[y] = 0
-    return index[:n], mass[:n], s
+        for y in range(blk * TOUCHED_BLOCK, min(size, (blk + 1) * TOUCHED_BLOCK)):
+            if reached[y]:
+                index[j] = y
+                mass[j] = total[y]
+                s += total[y]
+                total[y] = 0.0
+                reached[y] = 0
+                j += 1
+    return index, mass, s
 
 # Bits of a positive float64 kept as its bin key in truncation: the exponent and the top 4 mantissa bits,
 # 16 bins per octave.  The key is monotone in the value, so a lighter bin holds only lighter states; every
