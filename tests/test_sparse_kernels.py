@@ -585,30 +585,3 @@ def test_tile_marginal_of_the_same_belief_is_computed_once_and_read_only():
     # another map shape over the same arrays is not the cached one
     wide = sparse.tile_marginal(sparse.SparseBelief(index, mass, (9, 11 * 2, 4)))
     np.testing.assert_array_equal(wide[0], np.unique(index // 4))
-
-
-def test_prediction_scatter_does_not_depend_on_the_thread_count():
-    """The scatter's bands (a prange) on one thread and on all: the same bits, and the old serial kernel's."""
-    rng = np.random.default_rng(15)
-    model = motion.MotionModel(120, 90, "nonholonomic")
-    H, W, D = model.shape
-    off, new_h = sparse._move_tables(model)
-    index, mass = _random_states(rng, H * W * D, 30000)
-    odo = motion.odometry_likelihood(2, model.n_moves, 0.9)
-    results = []
-    threads = numba.get_num_threads()
-    for n_threads in (1, threads):
-        try:
-            numba.set_num_threads(n_threads)
-            total, reached, touched = _workspace(H * W * D)
-            core_kernels.scatter_predict(index, mass, H, W, D, off, new_h, odo, True, total, reached, touched)
-            results.append(core_kernels.reached_states(total, reached, touched))
-        finally:
-            numba.set_num_threads(threads)
-    total, reached = np.zeros(H * W * D), np.zeros(H * W * D, dtype=np.uint8)
-    old_scatter_predict(index, mass, H, W, D, off, new_h, odo, True, total, reached)
-    want = old_reached_states(total, reached)
-    for got in results:
-        np.testing.assert_array_equal(got[0], want[0])
-        np.testing.assert_array_equal(got[1], want[1])
-        assert got[2] == want[2]

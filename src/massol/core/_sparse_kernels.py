@@ -1,10 +1,7 @@
 """Compiled kernels of the sparse belief (:mod:`massol.core.sparse`); numpy and numba only.
 
 Each kernel is the loop form of a numpy computation it replaced; the old
-numpy code lives on in ``tests/test_sparse.py`` as the reference, and the
-kernels these replaced in ``tests/test_sparse_kernels.py``.  Only the sparse
-step (one process, the big-map bench) calls them, never a sweep, so
-:func:`scatter_predict` runs a deterministic ``prange`` (see there).
+numpy code lives on in ``tests/test_sparse.py`` as the reference.
 """
 
 from __future__ import annotations
@@ -19,20 +16,14 @@ TOUCHED_SHIFT = 6
 TOUCHED_BLOCK = 1 << TOUCHED_SHIFT
 
 
-# The prediction's scatter runs over PREDICT_BANDS bands of destination states at once (a prange): each
-# band adds only into its own states, reading the kept states that can reach it, so every state receives
-# its additions in the order of the serial scatter whatever the number of threads.
-PREDICT_BANDS = 16
-
-
-@numba.njit(cache=True, nogil=True, parallel=True)
+@numba.njit(cache=True, nogil=True)
 def scatter_predict(index: np.ndarray, mass: np.ndarray, rows: int, cols: int, headings: int,
                     offsets: np.ndarray, new_heading: np.ndarray, odometry: np.ndarray, use_odometry: bool,
                     total: np.ndarray, reached: np.ndarray, touched: np.ndarray) -> None:
     """Eq. 3.7 (with odometry, section 5.6) as a scatter of each kept state's mass along its legal moves.
 
     ``index`` ``(n,)`` int64 flat states ``(row * W + col) * D + heading``
-    (sorted, as in a sparse belief; any order is correct, on one thread),
+    (sorted: the states of a tile are consecutive; any order is correct),
     ``mass`` ``(n,)``; ``offsets`` ``(M, D, 2)`` int64 tile offset and
     ``new_heading`` ``(M, D)`` int64 of move ``m`` from heading ``h``;
     ``odometry`` ``(M,)`` ``P(m_obs | m)`` (read only with ``use_odometry``).
@@ -42,93 +33,67 @@ def scatter_predict(index: np.ndarray, mass: np.ndarray, rows: int, cols: int, h
     uint8 at its block.  ``T(x + m | x) = P(m_obs | m) / s(x)`` over the
     legal moves, ``s(x) = sum_m P(m_obs | m) [m legal at x]``, and ``1 /
     (legal moves)`` without odometry or where ``s(x) = 0``.
-
-    The destinations are cut into ``PREDICT_BANDS`` bands (whole blocks of
-    ``TOUCHED_BLOCK`` states), one ``prange`` item each: a band reads the
-    kept states within a move's reach of it and adds only into its own
-    states, so the sums (and the result) do not depend on the thread count.
     """
     M = offsets.shape[0]
-    size = rows * cols * headings
+    dest = np.empty(M, dtype=np.int64)
+    legal = np.empty(M, dtype=np.bool_)
     # Away from the map's edge every move is legal: one flat step per (heading, move) and one weight per move.
     reach = 0
     for m in range(M):
         for h in range(headings):
             reach = max(reach, abs(offsets[m, h, 0]), abs(offsets[m, h, 1]))
     step = np.empty((headings, M), dtype=np.int64)
-    reach_flat = 0  # no move goes farther than this in flat state index
     for m in range(M):
         for h in range(headings):
             step[h, m] = (offsets[m, h, 0] * cols + offsets[m, h, 1]) * headings + new_heading[m, h] - h
-            reach_flat = max(reach_flat, abs(step[h, m]))
     s_all = 0.0
     for m in range(M):
         s_all += odometry[m] if use_odometry else 0.0
     inner = np.empty(M)
     for m in range(M):
         inner[m] = 1.0 / M if ((not use_odometry) or s_all <= 0.0) else odometry[m] / s_all
-    n = index.shape[0]
-    ordered = True
-    for i in range(1, n):
-        if index[i] < index[i - 1]:
-            ordered = False
-            break
-    n_bands = PREDICT_BANDS if ordered else 1
-    n_blocks = -(-size // TOUCHED_BLOCK)
-    for band in numba.prange(n_bands):
-        y_lo = (band * n_blocks // n_bands) * TOUCHED_BLOCK  # this band's destinations: y_lo .. y_hi - 1
-        y_hi = min(size, ((band + 1) * n_blocks // n_bands) * TOUCHED_BLOCK)
-        i_lo = 0
-        i_hi = n
-        if ordered:  # the kept states within reach of the band
-            i_lo = np.searchsorted(index, y_lo - reach_flat)
-            i_hi = np.searchsorted(index, y_hi + reach_flat)
-        dest = np.empty(M, dtype=np.int64)
-        legal = np.empty(M, dtype=np.bool_)
-        tile_start = 0
-        tile_end = 0  # the states tile_start .. tile_end - 1 are the current tile's (none yet)
-        r = c = 0
-        interior = False
-        for i in range(i_lo, i_hi):
-            x = index[i]
-            if x < tile_start or x >= tile_end:  # a new tile: one division per tile, not per state
-                tile = x // headings
-                tile_start = tile * headings
-                tile_end = tile_start + headings
-                r = tile // cols
-                c = tile - r * cols
-                interior = reach <= r < rows - reach and reach <= c < cols - reach
-            h = np.uint64(x - tile_start)
-            if interior:
-                for m in range(M):
-                    y = x + step[h, m]
-                    if y_lo <= y < y_hi:
-                        yu = np.uint64(y)  # unsigned: no negative-index wraparound tests
-                        total[yu] += mass[i] * inner[m]
-                        reached[yu] = 1
-                        touched[yu >> np.uint64(TOUCHED_SHIFT)] = 1
-                continue
-            count = 0
-            s = 0.0
+    tile_start = 0
+    tile_end = 0  # the states tile_start .. tile_end - 1 are the current tile's (none yet)
+    r = c = 0
+    interior = False
+    for i in range(index.shape[0]):
+        x = index[i]
+        if x < tile_start or x >= tile_end:  # a new tile: one division per tile, not per state
+            tile = x // headings
+            tile_start = tile * headings
+            tile_end = tile_start + headings
+            r = tile // cols
+            c = tile - r * cols
+            interior = reach <= r < rows - reach and reach <= c < cols - reach
+        h = np.uint64(x - tile_start)
+        if interior:
             for m in range(M):
-                r2 = r + offsets[m, h, 0]
-                c2 = c + offsets[m, h, 1]
-                ok = (r2 >= 0) and (r2 < rows) and (c2 >= 0) and (c2 < cols)
-                legal[m] = ok
-                if ok:
-                    count += 1
-                    dest[m] = (r2 * cols + c2) * headings + new_heading[m, h]
-                    if use_odometry:
-                        s += odometry[m]
-            if count == 0:
-                continue
-            uniform = (not use_odometry) or s <= 0.0
-            for m in range(M):
-                if legal[m] and y_lo <= dest[m] < y_hi:
-                    weight = 1.0 / count if uniform else odometry[m] / s
-                    total[dest[m]] += mass[i] * weight
-                    reached[dest[m]] = 1
-                    touched[dest[m] >> TOUCHED_SHIFT] = 1
+                y = np.uint64(x + step[h, m])  # unsigned: no negative-index wraparound tests
+                total[y] += mass[i] * inner[m]
+                reached[y] = 1
+                touched[y >> np.uint64(TOUCHED_SHIFT)] = 1
+            continue
+        count = 0
+        s = 0.0
+        for m in range(M):
+            r2 = r + offsets[m, h, 0]
+            c2 = c + offsets[m, h, 1]
+            ok = (r2 >= 0) and (r2 < rows) and (c2 >= 0) and (c2 < cols)
+            legal[m] = ok
+            if ok:
+                count += 1
+                dest[m] = (r2 * cols + c2) * headings + new_heading[m, h]
+                if use_odometry:
+                    s += odometry[m]
+        if count == 0:
+            continue
+        uniform = (not use_odometry) or s <= 0.0
+        for m in range(M):
+            if legal[m]:
+                weight = 1.0 / count if uniform else odometry[m] / s
+                total[dest[m]] += mass[i] * weight
+                reached[dest[m]] = 1
+                touched[dest[m] >> TOUCHED_SHIFT] = 1
 
 
 @numba.njit(cache=True, nogil=True)
