@@ -172,9 +172,11 @@ def truncation(index: np.ndarray, mass: np.ndarray, delta: float):
             per_bin[k] += m
             size[k] += 1
             n_cand += 1
-    # the candidates (0 < m <= delta) of key below `edge` go, and those of `edge_drops` in the edge bin
+    # the candidates (0 < m <= delta) of key below `edge` go, and those of the edge bin's states `inside`
+    # (in index order) marked in `cut_off`
     edge = 0
-    edge_drops = np.empty(0, dtype=np.int64)
+    inside = np.empty(0, dtype=np.int64)
+    cut_off = np.zeros(0, dtype=np.bool_)
     n_drop = 0
     if n_cand > 0 and total <= delta:
         edge = _N_KEYS
@@ -198,17 +200,16 @@ def truncation(index: np.ndarray, mass: np.ndarray, delta: float):
                     inside[j] = i
                     j += 1
         budget = delta - whole
+        cut_off = np.zeros(j, dtype=np.bool_)
         if budget > 0.0 and j > 0:
-            order = inside[np.argsort(mass[inside], kind="mergesort")]
+            order = np.argsort(mass[inside], kind="mergesort")  # stable: ties in index order
             running = 0.0
-            cut = 0
-            for i in order:
-                running += mass[i]
+            for t in order:
+                running += mass[inside[t]]
                 if running > budget:
                     break
-                cut += 1
-            edge_drops = np.sort(order[:cut])
-            n_drop += cut
+                cut_off[t] = True
+                n_drop += 1
     kept = n_pos - n_drop
     out_index = np.empty(kept, dtype=np.int64)
     out_mass = np.empty(kept)
@@ -222,8 +223,8 @@ def truncation(index: np.ndarray, mass: np.ndarray, delta: float):
             b = bits[i] >> _KEY_SHIFT
             if b < edge:
                 go = True
-            elif b == edge and p < edge_drops.shape[0] and edge_drops[p] == i:
-                go = True
+            elif b == edge:  # the edge bin's states come in index order, as in `inside`
+                go = cut_off[p]
                 p += 1
         if m > 0.0 and not go:
             out_index[j] = index[i]
