@@ -54,7 +54,7 @@ import numpy as np
 
 from massol.core.filter import update, update_linear
 from massol.core.grid import FREE_STEPS, HEADING_STEPS, N_HEADINGS
-from massol.core._sparse_kernels import compact, reached_states, scatter_predict, smallest_within, sorted_groups
+from massol.core._sparse_kernels import TOUCHED_BLOCK, reached_states, scatter_predict, sorted_groups, truncation
 from massol.core.motion import MotionModel
 
 
@@ -80,12 +80,37 @@ class SparseBelief(NamedTuple):
         return self.index % self.shape[2]
 
 
+class _LastTileMarginal(threading.local):
+    """The last :func:`tile_marginal` of this thread: the belief's arrays it was computed from
+    (held, so they stay the same objects) and the result, read-only.  A sparse step reads the tile
+    marginal of one belief once per message received."""
+
+    index = mass = None
+    shape: tuple = ()
+    result: tuple = ()
+
+
+_LAST_TILE_MARGINAL = _LastTileMarginal()
+
+
 def tile_marginal(sb: "SparseBelief") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The kept tiles ``(n_tiles,)`` (flat ``row * W + col``, ascending), the
     tile of each kept state ``(n,)`` and the belief's tile marginal
-    ``(n_tiles,)``, in one pass."""
-    return sorted_groups(np.ascontiguousarray(sb.index, dtype=np.int64), np.ascontiguousarray(sb.mass, dtype=float),
-                         int(sb.shape[2]))
+    ``(n_tiles,)``, in one pass; read-only arrays.
+
+    A belief's arrays are never modified after it is made (every function
+    here returns new ones), so the result for the same ``index`` and
+    ``mass`` objects as the last call of this thread is that call's.
+    """
+    last = _LAST_TILE_MARGINAL
+    if last.index is sb.index and last.mass is sb.mass and last.shape == tuple(sb.shape):
+        return last.result
+    result = sorted_groups(np.ascontiguousarray(sb.index, dtype=np.int64), np.ascontiguousarray(sb.mass, dtype=float),
+                           int(sb.shape[2]))
+    for a in result:
+        a.flags.writeable = False
+    last.index, last.mass, last.shape, last.result = sb.index, sb.mass, tuple(sb.shape), result
+    return result
 
 
 def from_dense(belief: np.ndarray, delta: float = 0.0) -> SparseBelief:
@@ -113,23 +138,26 @@ def truncate(sb: SparseBelief, delta: float) -> SparseBelief:
     """
     if not 0 <= delta < 1:
         raise ValueError(f"truncation delta must lie in [0, 1), got {delta}")
-    mass = np.ascontiguousarray(sb.mass, dtype=float)
-    drop = smallest_within(mass, float(delta)) if delta > 0 else np.zeros(len(mass), dtype=bool)
-    index, kept, dropped = compact(np.ascontiguousarray(sb.index, dtype=np.int64), mass, drop)
+    index, kept, dropped = truncation(np.ascontiguousarray(sb.index, dtype=np.int64),
+                                      np.ascontiguousarray(sb.mass, dtype=float), float(delta))
     if dropped >= 1.0 or len(index) == 0:
         raise ValueError("truncation would drop every state")
-    return SparseBelief(index, kept / kept.sum(), sb.shape,
-                        (sb.bound + dropped) / (1.0 - dropped) if dropped else sb.bound)
+    kept /= kept.sum()  # truncation's own copy
+    return SparseBelief(index, kept, sb.shape, (sb.bound + dropped) / (1.0 - dropped) if dropped else sb.bound)
 
 
 def _smallest_within(mass: np.ndarray, delta: float) -> np.ndarray:
     """Positions of the smallest states whose total mass is at most ``delta``
-    (:func:`massol.core._sparse_kernels.smallest_within`: the states a stable
-    sort by mass would drop while the running total stays within ``delta``,
-    in O(n): bins of 16 per octave, only the bin where the budget runs out is
+    (those :func:`truncate` drops besides the states of mass zero, by
+    :func:`massol.core._sparse_kernels.truncation`: the states a stable sort
+    by mass would drop while the running total stays within ``delta``, in
+    O(n): bins of 16 per octave, only the bin where the budget runs out is
     sorted; equal to the global sort up to round-off in the running total,
     and the total dropped never exceeds ``delta``)."""
-    return np.flatnonzero(smallest_within(np.ascontiguousarray(mass, dtype=float), float(delta)))
+    mass = np.ascontiguousarray(mass, dtype=float)
+    positions = np.arange(len(mass), dtype=np.int64)
+    kept = truncation(positions, mass, float(delta))[0]
+    return np.setdiff1d(positions[mass > 0], kept, assume_unique=True)
 
 
 def _move_tables(model: MotionModel) -> tuple[np.ndarray, np.ndarray]:
@@ -145,29 +173,34 @@ def _move_tables(model: MotionModel) -> tuple[np.ndarray, np.ndarray]:
 
 
 class _Workspace(threading.local):
-    """The prediction's map-sized running total and reached flags, kept between calls (per
-    thread): allocating and zeroing 72 MB per step on a 1000 x 1000 x 8 map cost more than the
-    scatter.  ``clean``: all zeros (:func:`reached_states` zeros what it reads)."""
+    """The prediction's map-sized running total and reached flags, and the flags of the blocks of
+    states it reached, kept between calls (per thread): allocating and zeroing 72 MB per step on a
+    1000 x 1000 x 8 map cost more than the scatter.  ``clean``: all zeros (:func:`reached_states`
+    zeros what it reads)."""
 
     size = -1
     total: np.ndarray
     reached: np.ndarray
+    touched: np.ndarray
     clean = False
 
 
 _WORKSPACE = _Workspace()
 
 
-def _workspace(size: int) -> tuple[np.ndarray, np.ndarray]:
-    """A zeroed ``(size,)`` float64 total and uint8 reached flags (the one workspace of this thread)."""
+def _workspace(size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A zeroed ``(size,)`` float64 total, uint8 reached flags and ``(ceil(size / TOUCHED_BLOCK),)``
+    uint8 block flags (the one workspace of this thread)."""
     ws = _WORKSPACE
     if ws.size != size:
         ws.total, ws.reached, ws.size = np.zeros(size), np.zeros(size, dtype=np.uint8), size
+        ws.touched = np.zeros(-(-size // TOUCHED_BLOCK), dtype=np.uint8)
     elif not ws.clean:  # a call that stopped half-way left it dirty
         ws.total[:] = 0.0
         ws.reached[:] = 0
+        ws.touched[:] = 0
     ws.clean = False
-    return ws.total, ws.reached
+    return ws.total, ws.reached, ws.touched
 
 
 def predict(sb: SparseBelief, model: MotionModel, odometry: np.ndarray | None = None) -> SparseBelief:
@@ -190,11 +223,11 @@ def predict(sb: SparseBelief, model: MotionModel, odometry: np.ndarray | None = 
         if odometry.shape != (model.n_moves,):
             raise ValueError(f"odometry must be ({model.n_moves},), got {odometry.shape}")
     # one scatter into a map-sized total (linear in the map; the same sums, in the order states then moves)
-    total, reached = _workspace(H * W * D)
+    total, reached, touched = _workspace(H * W * D)
     scatter_predict(np.ascontiguousarray(sb.index, dtype=np.int64), np.ascontiguousarray(sb.mass, dtype=float),
                     H, W, D, off, new_h, np.ones(model.n_moves) if odometry is None else odometry,
-                    odometry is not None, total, reached)
-    index, mass, mass_sum = reached_states(total, reached)  # and zeros the workspace again
+                    odometry is not None, total, reached, touched)
+    index, mass, mass_sum = reached_states(total, reached, touched)  # and zeros the workspace again
     _WORKSPACE.clean = True
     mass /= mass_sum
     return SparseBelief(index, mass, sb.shape, sb.bound)
@@ -210,28 +243,34 @@ class SparseUpdate(NamedTuple):
 
 
 def update_log(sb: SparseBelief, log_likelihood: np.ndarray, log_scale: float = 0.0,
-               on_conflict: str = "reset") -> SparseUpdate:
+               on_conflict: str = "reset", delta: float | None = None) -> SparseUpdate:
     """Measurement update (eq. 3.6) at the kept states.
 
     ``log_likelihood`` ``(n,)`` at ``sb.index``; ``log_scale`` its maximum
     over *all* states (so ``exp(log_likelihood - log_scale) <= 1``, as the
-    bound needs; 0 when the likelihood is already at most one).
+    bound needs; 0 when the likelihood is already at most one).  With
+    ``delta``, the posterior is then truncated by it: the belief
+    ``truncate(update_log(...).belief, delta)``, without the copy of the
+    states of posterior mass above zero in between.
     """
     res = update(sb.mass[None, None, :], np.asarray(log_likelihood, dtype=float)[None, None, :], on_conflict)
-    return _finish(sb, res, float(res.log_evidence) - log_scale)
+    return _finish(sb, res, float(res.log_evidence) - log_scale, delta)
 
 
-def update_weights(sb: SparseBelief, likelihood: np.ndarray, on_conflict: str = "reset") -> SparseUpdate:
+def update_weights(sb: SparseBelief, likelihood: np.ndarray, on_conflict: str = "reset",
+                   delta: float | None = None) -> SparseUpdate:
     """:func:`update_log` for a linear-scale likelihood ``(n,)`` at most one on
     every state (ring weights, eq. 3.14)."""
     likelihood = np.asarray(likelihood, dtype=float)
     res = update_linear(sb.mass[None, None, :], likelihood[None, None, :], on_conflict)
-    return _finish(sb, res, float(res.log_evidence))
+    return _finish(sb, res, float(res.log_evidence), delta)
 
 
-def _finish(sb: SparseBelief, res, log_evidence: float) -> SparseUpdate:
+def _finish(sb: SparseBelief, res, log_evidence: float, delta: float | None) -> SparseUpdate:
     conflict = bool(res.conflict)
     posterior = res.posterior[0, 0]
-    keep = posterior > 0
     bound = np.inf if conflict else sb.bound * float(np.exp(-log_evidence))
+    if delta is not None:  # truncate skips and removes the states of mass zero as the copy below does
+        return SparseUpdate(truncate(SparseBelief(sb.index, posterior, sb.shape, bound), delta), log_evidence, conflict)
+    keep = posterior > 0
     return SparseUpdate(SparseBelief(sb.index[keep], posterior[keep], sb.shape, bound), log_evidence, conflict)
