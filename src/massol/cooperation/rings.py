@@ -546,10 +546,11 @@ def ring_sums_at(q: np.ndarray, tile_rows: np.ndarray, tile_cols: np.ndarray, di
     Returns ``(weights, counts)``, both ``(n,)`` float: ``counts`` are the
     exact integers :meth:`RingGeometry.ring_counts` gives at those tiles (the
     empty message's ring is ``counts / (H W)``).  Work: the tiles are cut into
-    runs of consecutive columns on one row (sorted flat tiles make long
-    runs), and each run adds one contiguous slice of ``q`` per ring offset
+    chunks of 8 columns of one row (sorted flat tiles make full chunks), the
+    chunks into blocks of rows, and each chunk keeps its 8 sums in registers
+    while it adds ``q`` at 64 ring offsets at a time, each tile in offset order
     (:func:`massol.cooperation._sparse_kernels.ring_sums_at`, a deterministic
-    ``prange`` over the runs).
+    ``prange`` over the blocks).
     """
     q = np.ascontiguousarray(q, dtype=float)
     H, W = q.shape
