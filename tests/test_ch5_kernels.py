@@ -368,6 +368,13 @@ def test_log_shift_of_elements_lying_apart_is_the_flat_one_bitwise():
         assert _kernels.log_shift_strided(z[:, 5].reshape(6, 20), np.empty((6, 20)), np.empty(6)) == 1
         with pytest.raises(ValueError, match="NaN"):
             belief_filter._shifted_likelihood(z[:, 5, :, :, None])
+    # runs in reverse order (a negative batch stride) are rows too; a strided state axis is not
+    flipped = table[::-1, 4, :, :, None]
+    rows = belief_filter._element_rows(flipped, 6, 20)
+    assert rows is not None and np.shares_memory(rows, table) and np.array_equal(rows, flipped.reshape(6, 20))
+    assert np.array_equal(belief_filter._shifted_likelihood(flipped)[0],
+                          belief_filter._shifted_likelihood(np.ascontiguousarray(flipped))[0])
+    assert belief_filter._element_rows(table[:, :, :, ::2], 54, 8) is None
     # rows of more than one stride (a transposed batch) are not one stride: no rows, the 4-D kernel
     assert belief_filter._element_rows(table[:, :2].transpose(1, 0, 2, 3), 12, 20) is None
     lik, _ = belief_filter._shifted_likelihood(table[:, :2].transpose(1, 0, 2, 3)[..., None])

@@ -143,13 +143,21 @@ def _shifted_likelihood(log_likelihood: np.ndarray) -> tuple[np.ndarray, np.ndar
 
 
 def _element_rows(a: np.ndarray, B: int, n: int) -> np.ndarray | None:
-    """``a`` (not C-contiguous) as ``(B, n)`` rows without a copy when every batch element is one
-    contiguous run (a slice of a larger array such as one step of a ``(runs, steps, H, W)``
-    table), else None."""
-    rows = a.reshape(B, n)  # a view when the batch axes fold into one stride; numpy copies otherwise
-    if (n > 1 and rows.strides[1] != a.itemsize) or not np.may_share_memory(rows, a):
+    """``a`` (not C-contiguous) as a ``(B, n)`` view when every batch element is one
+    contiguous run and the batch axes fold into one stride (a slice of a larger array such as one
+    step of a ``(runs, steps, H, W)`` table), else None.  Decided from the strides: nothing is
+    copied to find out."""
+    if B == 0 or n == 0:
         return None
-    return rows
+    expect = a.itemsize  # the state axes in C order within an element (axes of one entry: any stride)
+    for size, stride in zip(a.shape[:-4:-1], a.strides[:-4:-1]):
+        if size != 1 and stride != expect:
+            return None
+        expect *= size
+    lead = [(size, stride) for size, stride in zip(a.shape[:-3], a.strides[:-3]) if size != 1]
+    if any(stride != inner_stride * inner_size for (_, stride), (inner_size, inner_stride) in zip(lead, lead[1:])):
+        return None
+    return a.reshape(B, n)  # a view: the strides say the axes fold
 
 
 def predict_update(belief: np.ndarray, model: motion.MotionModel, odometry: np.ndarray | None,
