@@ -184,13 +184,15 @@ def draw_uniforms_skipping(states, out, take, skip, jump):
     on the reference machine), and the segment bookkeeping is shared."""
     N, m = out.shape
     S = take.shape[0]
-    i = 0
-    while i + 4 <= N:
-        h0, l0, c0, d0 = states[i, 0], states[i, 1], states[i, 2], states[i, 3]
-        h1, l1, c1, d1 = states[i + 1, 0], states[i + 1, 1], states[i + 1, 2], states[i + 1, 3]
-        h2, l2, c2, d2 = states[i + 2, 0], states[i + 2, 1], states[i + 2, 2], states[i + 2, 3]
-        h3, l3, c3, d3 = states[i + 3, 0], states[i + 3, 1], states[i + 3, 2], states[i + 3, 3]
-        o0, o1, o2, o3 = out[i], out[i + 1], out[i + 2], out[i + 3]
+    for i in range(0, N, 4):
+        # the last group repeats its last generator where fewer than four are left: a repeated
+        # lane starts from the same state, so it draws and writes back the same numbers
+        i0, i1, i2, i3 = i, min(i + 1, N - 1), min(i + 2, N - 1), min(i + 3, N - 1)
+        h0, l0, c0, d0 = states[i0, 0], states[i0, 1], states[i0, 2], states[i0, 3]
+        h1, l1, c1, d1 = states[i1, 0], states[i1, 1], states[i1, 2], states[i1, 3]
+        h2, l2, c2, d2 = states[i2, 0], states[i2, 1], states[i2, 2], states[i2, 3]
+        h3, l3, c3, d3 = states[i3, 0], states[i3, 1], states[i3, 2], states[i3, 3]
+        o0, o1, o2, o3 = out[i0], out[i1], out[i2], out[i3]
         j = 0
         s = 0
         while j < m:
@@ -218,32 +220,10 @@ def draw_uniforms_skipping(states, out, take, skip, jump):
                         h2, l2 = _pcg_step(h2, l2, c2, d2)
                         h3, l3 = _pcg_step(h3, l3, c3, d3)
             s = s + 1 if s + 1 < S else 0
-        states[i, 0], states[i, 1] = h0, l0
-        states[i + 1, 0], states[i + 1, 1] = h1, l1
-        states[i + 2, 0], states[i + 2, 1] = h2, l2
-        states[i + 3, 0], states[i + 3, 1] = h3, l3
-        i += 4
-    for i in range(i, N):  # the last one to three generators, one at a time
-        hi, lo, inc_hi, inc_lo = states[i, 0], states[i, 1], states[i, 2], states[i, 3]
-        row = out[i]
-        j = 0
-        s = 0
-        while j < m:
-            for _ in range(min(take[s], m - j)):
-                hi, lo, row[j] = _draw(hi, lo, inc_hi, inc_lo)
-                j += 1
-            n_skip = min(skip[s], m - j)
-            if n_skip > 0:
-                for jj in range(j, j + n_skip):
-                    row[jj] = np.nan
-                j += n_skip
-                if n_skip == skip[s]:
-                    hi, lo = _jump(hi, lo, inc_hi, inc_lo, jump[s, 0], jump[s, 1], jump[s, 2], jump[s, 3])
-                else:
-                    for _ in range(n_skip):
-                        hi, lo = _pcg_step(hi, lo, inc_hi, inc_lo)
-            s = s + 1 if s + 1 < S else 0
-        states[i, 0], states[i, 1] = hi, lo
+        states[i0, 0], states[i0, 1] = h0, l0
+        states[i1, 0], states[i1, 1] = h1, l1
+        states[i2, 0], states[i2, 1] = h2, l2
+        states[i3, 0], states[i3, 1] = h3, l3
 
 
 _NO_JUMP = np.zeros((1, 4), dtype=np.uint64)
