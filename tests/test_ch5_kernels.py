@@ -33,7 +33,7 @@ from massol.core import filter as belief_filter
 from massol.sensors import _kernels as sensor_kernels
 from massol.sensors import adjacent
 from massol.sensors.base import SetObservation
-from massol.sensors.sets import SetSensor
+from massol.sensors.sets import PRODUCT_FLOOR, SetSensor
 
 MODELS = [("nonholonomic", 10, 10, "unicycle6"), ("nonholonomic", 3, 5, "dissertation8"),
           ("nonholonomic", 1, 1, "unicycle6"), ("nonholonomic", 1, 4, "unicycle6"), ("free", 4, 6, "unicycle6"),
@@ -205,9 +205,10 @@ def test_log_shift_flat_is_the_log_shift_bitwise():
     assert np.array_equal(lik, lik2) and np.array_equal(shift, shift2)
 
 
-def loop_combine(maps, index, seen, log_neutral, offsets, D):
+def loop_combine(maps, index, seen, log_neutral, offsets, D, product=False):
     """Figure 5-6 state by state: the own tile's map plus each seen slot's map at the tile the
-    heading predicts (its neutral factor off the map), added in slot order."""
+    heading predicts (its neutral factor off the map), added in slot order; with ``product``
+    multiplied instead, and each batch element then divided by its maximum (where positive)."""
     S, H, W, Dm = maps.shape
     B, n = index.shape
     out = np.empty((B, H, W, D))
@@ -221,14 +222,18 @@ def loop_combine(maps, index, seen, log_neutral, offsets, D):
                         if not seen[b, j]:
                             continue
                         rr, cc = r + offsets[h, j - 1, 0], c + offsets[h, j - 1, 1]
-                        t += maps[index[b, j], rr, cc, k] if 0 <= rr < H and 0 <= cc < W else log_neutral[b, j]
+                        v = maps[index[b, j], rr, cc, k] if 0 <= rr < H and 0 <= cc < W else log_neutral[b, j]
+                        t = t * v if product else t + v
                     out[b, r, c, h] = t
+        if product and out[b].max() > 0:
+            out[b] /= out[b].max()
     return out
 
 
+@pytest.mark.parametrize("product", [False, True], ids=["log-sum", "product"])
 @pytest.mark.parametrize("H,W", [(10, 10), (1, 1), (2, 5), (7, 3), (1, 9)])
 @pytest.mark.parametrize("depth,Dm,D", [(0, 1, 1), (0, 1, 8), (0, 8, 8), (1, 1, 8), (2, 8, 8), (3, 1, 8), (3, 8, 8)])
-def test_adjacent_combination_equals_the_state_loop_bitwise(H, W, depth, Dm, D):
+def test_adjacent_combination_equals_the_state_loop_bitwise(H, W, depth, Dm, D, product):
     rng = np.random.default_rng(64)
     n, B = 1 + 3 * depth, 6
     maps = np.log(rng.random((11, H, W, Dm)))
@@ -237,11 +242,18 @@ def test_adjacent_combination_equals_the_state_loop_bitwise(H, W, depth, Dm, D):
     seen = rng.random((B, n)) > 0.3
     seen[0] = False  # only the own tile (always added)
     neutral = np.log(rng.random((B, n)))
+    if product:  # the same numbers on the linear scale
+        maps, neutral = np.exp(maps), np.exp(neutral)
+        maps[5] = 0.0  # a whole map ruled out: a batch element of zeros stays zero
+        index[1] = 5
     offsets = adjacent._offset_table(depth, D)
     out = np.empty((B, H, W, D))
-    sensor_kernels.combine_adjacent(*_readonly(maps.copy(), index.copy(), seen.copy(), neutral.copy()), offsets, out)
-    assert np.array_equal(out, loop_combine(maps, index, seen, neutral, offsets, D))
-    assert np.array_equal(adjacent.combine_indexed(maps, index, seen, neutral, depth, D), out)
+    sensor_kernels.combine_adjacent(*_readonly(maps.copy(), index.copy(), seen.copy(), neutral.copy()), offsets, out,
+                                    product)
+    assert np.array_equal(out, loop_combine(maps, index, seen, neutral, offsets, D, product))
+    assert np.array_equal(adjacent.combine_indexed(maps, index, seen, neutral, depth, D, product), out)
+    if product:
+        assert not out[1].any() and all(out[b].max() in (0.0, 1.0) for b in range(B))
 
 
 @pytest.mark.parametrize("H,W,depth,Dm,D", [(11, 700, 3, 1, 8), (9, 1500, 2, 8, 8), (13, 4100, 1, 1, 1)])
@@ -256,9 +268,12 @@ def test_adjacent_combination_in_bands_equals_the_state_loop_bitwise(H, W, depth
     seen = rng.random((B, n)) > 0.2
     neutral = np.log(rng.random((B, n)))
     offsets = adjacent._offset_table(depth, D)
-    out = np.empty((B, H, W, D))
-    sensor_kernels.combine_adjacent(maps, index, seen, neutral, offsets, out)
-    assert np.array_equal(out, loop_combine(maps, index, seen, neutral, offsets, D))
+    for product in (False, True):
+        if product:
+            maps, neutral = np.exp(maps), np.exp(neutral)
+        out = np.empty((B, H, W, D))
+        sensor_kernels.combine_adjacent(maps, index, seen, neutral, offsets, out, product)
+        assert np.array_equal(out, loop_combine(maps, index, seen, neutral, offsets, D, product))
 
 
 def test_set_sensor_likelihood_equals_the_state_loop():
@@ -268,6 +283,7 @@ def test_set_sensor_likelihood_equals_the_state_loop():
     sensor = SetSensor(labels, 4, 0.7)
     obs = SetObservation(rng.integers(-1, 4, (3, 2, 10)), 3)
     got = sensor.log_likelihood(obs, 8)
+    linear = sensor.linear_likelihood(obs, 8)
     log_c = np.log(np.where(np.eye(4, dtype=bool), 0.7, 0.1))
     maps = log_c[:, labels[:, 0]]  # (observed, run, H, W)
     offsets = adjacent.adjacent_offsets(3)
@@ -277,6 +293,49 @@ def test_set_sensor_likelihood_equals_the_state_loop():
             m = np.moveaxis(maps[:, r_], 0, 0)[..., None]  # (observed, H, W, 1)
             ref = loop_combine(m, np.maximum(lab, 0)[None], (lab >= 0)[None], np.full((1, 10), -np.log(4)), offsets, 8)
             assert np.array_equal(got[r_, k], ref[0])
+            lin = loop_combine(np.exp(m), np.maximum(lab, 0)[None], (lab >= 0)[None], np.full((1, 10), 0.25),
+                               offsets, 8, product=True)
+            assert np.array_equal(linear[r_, k], lin[0])
+
+
+@pytest.mark.parametrize("p,sets", [(0.7, 4), (0.6, 5), (1.0, 5), (0.2, 5), (0.95, 12)])
+@pytest.mark.parametrize("depth", [0, 1, 3])
+def test_set_sensor_linear_likelihood_is_what_the_update_forms_from_the_log(p, sets, depth):
+    """The linear-scale likelihood the filter takes from the set sensor (a product over the seen
+    tiles, over its maximum) is exp(log L - max log L), the likelihood update() forms from the
+    log-likelihood, to 1e-12 relative (exactly at depth 0), ruled-out states included; and the
+    posterior the filter reaches from either is the same to 1e-12."""
+    rng = np.random.default_rng(66 + depth)
+    labels = rng.integers(0, sets, (4, 1, 6, 7))
+    sensor = SetSensor(labels, sets, p)
+    obs = SetObservation(rng.integers(-1, sets, (4, 3, 1 + 3 * depth)), depth)
+    linear = sensor.linear_likelihood(obs, 8)
+    ref, _ = belief_filter._shifted_likelihood(sensor.log_likelihood(obs, 8))
+    if depth == 0:
+        assert linear.shape == (4, 3, 6, 7, 1) and np.array_equal(linear, ref[..., :1])
+    else:
+        assert linear.shape == ref.shape
+        np.testing.assert_allclose(linear, ref, rtol=1e-12, atol=0)
+        assert np.array_equal(linear == 0, ref == 0)
+    belief = rng.random((4, 3, 6, 7, 8))
+    belief /= belief.sum(axis=(-3, -2, -1), keepdims=True)
+    from_log = belief_filter.update(belief, sensor.log_likelihood(obs, 8)).posterior
+    np.testing.assert_allclose(belief_filter.update_linear(belief, linear).posterior, from_log, rtol=1e-12, atol=1e-300)
+
+
+def test_set_sensor_linear_likelihood_leaves_products_that_could_underflow_to_the_log():
+    """So many small factors that their product could leave float64's normal range: None (the
+    filter then takes the log-likelihood)."""
+    labels = np.zeros((1, 4, 4), dtype=np.int64)
+    sensor = SetSensor(labels, 5, 1e-20)  # ten factors of 1e-20: 1e-200, still normal
+    obs = SetObservation(np.zeros((1, 1 + 3 * 3), dtype=np.int64), 3)
+    assert 10 * np.log(sensor.smallest_factor) > np.log(PRODUCT_FLOOR)
+    assert sensor.linear_likelihood(obs, 8) is not None
+    deep = SetSensor(labels, 5, 1e-30)  # ten of 1e-30 could reach 1e-300
+    assert 10 * np.log(deep.smallest_factor) < np.log(PRODUCT_FLOOR)
+    assert deep.linear_likelihood(obs, 8) is None
+    with pytest.raises(ValueError, match="8-heading"):
+        sensor.linear_likelihood(obs, 1)
 
 
 @pytest.mark.parametrize("kind,H,W", [("nonholonomic", 6, 7), ("nonholonomic", 1, 1), ("free", 3, 2)])

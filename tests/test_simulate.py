@@ -182,3 +182,37 @@ def test_a_runs_world_is_drawn_once_per_process_and_is_the_runs_own(kind, monkey
     labels = worlds.SetWorldModel(sc).runs(np.array([9, 0, 9])).labels
     assert labels.flags.writeable and np.array_equal(labels[0], labels[2])
     assert np.array_equal(labels[1], worlds.draw_set_world(sc, world_rng(3, 0)))
+
+
+FREED_BLOCKS = """
+import resource
+import numpy as np
+from massol.sim.executors import keep_freed_pages
+tuned = keep_freed_pages()
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for kb in range(256, 4096, 128):  # each block larger than the last, freed before the next (a step's arrays)
+    block = np.empty(kb << 10, dtype=np.uint8)
+    block[::4096] = 1  # touch every page
+    del block
+print(tuned, resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+
+
+@pytest.mark.skipif(__import__("platform").libc_ver()[0] != "glibc", reason="the allocator tuning is glibc's mallopt")
+def test_a_chunk_process_reuses_the_memory_it_frees():
+    """keep_freed_pages: blocks freed between steps are reused, not faulted in afresh from the
+    kernel; MASSOL_KEEP_FREED_MEMORY=0 leaves glibc's defaults (every block a new mapping)."""
+    import os
+    import subprocess
+    import sys
+
+    def faults(env):
+        out = subprocess.run([sys.executable, "-c", FREED_BLOCKS], env={**os.environ, **env}, check=True,
+                             capture_output=True, text=True, timeout=120).stdout.split()
+        return out[0] == "True", int(out[1])
+
+    (tuned, kept), (untuned, default) = faults({}), faults({"MASSOL_KEEP_FREED_MEMORY": "0"})
+    assert tuned and not untuned
+    pages = sum(kb << 10 for kb in range(256, 4096, 128)) // 4096
+    assert default > pages // 2  # glibc's defaults: most blocks are fresh pages
+    assert 4 * kept < default  # reused: only the heap's growth faults

@@ -96,21 +96,28 @@ class SenseResult(NamedTuple):
 def sense(belief: np.ndarray, sensor, observation, on_conflict: str = "reset") -> SenseResult:
     """Measurement update with the sensor's log-likelihood (eq. 3.6).
 
-    A sensor whose likelihood of this observation is a table lookup hands it
-    on the linear scale (``tile_likelihood``, ``(..., H, W, 1)`` with maximum
-    one, or None): the numbers :func:`update` would form from the
-    log-likelihood, so it goes straight to :func:`update_linear`, the same
-    posterior without a logarithm and an exponential per state."""
-    likelihood = _linear_likelihood(sensor, observation)
+    A sensor that forms its likelihood of this observation without
+    logarithms hands it on the linear scale (``linear_likelihood`` or
+    ``tile_likelihood``, maximum one, or None): the numbers :func:`update`
+    would form from the log-likelihood (to round-off: the set sensor's own
+    tile exactly, its adjacent tiles' product to 1e-12), so it goes straight
+    to :func:`update_linear`, the same posterior without a logarithm and an
+    exponential per state."""
+    likelihood = _linear_likelihood(sensor, observation, belief.shape[-1])
     if likelihood is None:
         res = update(belief, sensor.log_likelihood(observation, belief.shape[-1]), on_conflict)
         return SenseResult(res.posterior, res.likelihood, res.conflict)
     return _sense_linear(belief, likelihood, on_conflict)
 
 
-def _linear_likelihood(sensor, observation) -> np.ndarray | None:
+def _linear_likelihood(sensor, observation, headings: int) -> np.ndarray | None:
     """The sensor's likelihood of ``observation`` on the linear scale where it
-    is a table lookup (``(..., H, W, 1)``, maximum one), else None."""
+    forms one without logarithms (``linear_likelihood``: ``(..., H, W, 1)`` or
+    ``(..., H, W, headings)``; ``tile_likelihood``: ``(..., H, W, 1)``; maximum
+    one), else None."""
+    linear_likelihood = getattr(sensor, "linear_likelihood", None)
+    if linear_likelihood is not None:
+        return linear_likelihood(observation, headings)
     tile_likelihood = getattr(sensor, "tile_likelihood", None)
     return None if tile_likelihood is None else tile_likelihood(observation)
 
@@ -136,15 +143,15 @@ def predict_and_sense(belief: np.ndarray, model: motion_model.MotionModel, repor
     """:func:`predict` and then :func:`sense`, bitwise the two calls, each
     batch element's prediction multiplied by its likelihood while it is in
     cache (:func:`massol.core.filter.predict_update`); the predicted belief is
-    not kept.  A sensor whose likelihood is a table lookup (the set sensor
-    at depth 0) takes the linear update of :func:`sense`, fused the same way
+    not kept.  A sensor whose likelihood is formed on the linear scale (the
+    set sensor) takes the linear update of :func:`sense`, fused the same way
     (:func:`massol.core.filter.predict_update_linear`).  ``reported_move`` and
     ``odometry_accuracy`` as in :func:`predict`."""
     odometry = None
     if reported_move is not None and odometry_accuracy is not None:
         odometry = motion_model.odometry_likelihood(reported_move, model.n_moves, odometry_accuracy)
-    linear = _linear_likelihood(sensor, observation)
-    if linear is not None:  # a table lookup: the linear update (no log, no exp per state)
+    linear = _linear_likelihood(sensor, observation, belief.shape[-1])
+    if linear is not None:  # on the linear scale: the linear update (no log, no exp per state)
         res = predict_update_linear(belief, model, odometry, linear, on_conflict, exact=odometry_model == "exact")
         return SenseResult(res.posterior, _over_states(res.likelihood, belief.shape[-1]), res.conflict)
     res = predict_update(belief, model, odometry, sensor.log_likelihood(observation, belief.shape[-1]), on_conflict,

@@ -23,9 +23,11 @@ BAND_VALUES = 32768  # a band's sums, all headings: 256 KB, in cache
 
 
 @numba.njit(numba.void(_in(numba.float64, 4), _in(numba.int64, 2), _in(numba.boolean, 2), _in(numba.float64, 2),
-                       _in(numba.int64, 3), numba.types.Array(numba.float64, 4, "C")), cache=True, nogil=True)
-def combine_adjacent(maps, index, seen, log_neutral, offsets, out):
-    """Sum the own tile's and the adjacent tiles' log-likelihoods per state (figure 5-6).
+                       _in(numba.int64, 3), numba.types.Array(numba.float64, 4, "C"), numba.boolean),
+            cache=True, nogil=True)
+def combine_adjacent(maps, index, seen, log_neutral, offsets, out, product=False):
+    """Sum the own tile's and the adjacent tiles' log-likelihoods per state (figure 5-6),
+    or (``product``) multiply their likelihoods.
 
     Parameters
     ----------
@@ -46,6 +48,13 @@ def combine_adjacent(maps, index, seen, log_neutral, offsets, out):
         + sum_{j seen} maps[index[b, j], (r, c) + offsets[h, j - 1], h]``, the
         neutral factor where that tile is off the map; the additions in
         ``j`` order (so the same bits whichever way the maps are handed in).
+    product : bool, the maps and the neutral factors are likelihoods on the
+        linear scale: the terms are multiplied instead (in ``j`` order), and
+        each batch element is then divided by its maximum (left as it is
+        where that is zero), so ``out`` is the likelihood with maximum one
+        that :func:`massol.core.filter.update` would form from the sum of
+        the logarithms (``exp(sum - max sum)``), to round-off, without a
+        logarithm and an exponential per state.
 
     Heading-major on grids padded by ``pad`` tiles (the largest offset) that
     hold the neutral factor, a band of rows at a time (the band's sums stay in
@@ -102,6 +111,10 @@ def combine_adjacent(maps, index, seen, log_neutral, offsets, out):
                         g0 = k * Q + first
                         for t in range(run):
                             acc[np.uint64(a0 + t)] = grid[np.uint64(g0 + t)]
+                    elif product:
+                        g0 = k * Q + first + shift[h, j - 1]
+                        for t in range(run):
+                            acc[np.uint64(a0 + t)] *= grid[np.uint64(g0 + t)]
                     else:
                         g0 = k * Q + first + shift[h, j - 1]
                         for t in range(run):
@@ -120,3 +133,11 @@ def combine_adjacent(maps, index, seen, log_neutral, offsets, out):
                     for c in range(W):
                         for h in range(D):
                             res[np.uint64(o + ((r0 + r) * W + c) * D + h)] = acc[np.uint64(h * band_run + r * Wq + c)]
+        if product:  # over the element's maximum, the scale the log domain's shift gives it
+            peak = 0.0
+            for i in range(H * W * D):
+                v = res[np.uint64(o + i)]
+                peak = v if v > peak else peak
+            if peak > 0.0:
+                for i in range(H * W * D):
+                    res[np.uint64(o + i)] /= peak

@@ -120,7 +120,7 @@ def combine_log_observations(log_maps: np.ndarray, seen: np.ndarray, log_neutral
 
 
 def combine_indexed(maps: np.ndarray, index: np.ndarray, seen: np.ndarray, log_neutral: np.ndarray, depth: int,
-                    headings: int) -> np.ndarray:
+                    headings: int, product: bool = False) -> np.ndarray:
     """:func:`combine_log_observations` with the maps handed in by index.
 
     ``maps`` ``(S, H, W, Dm)`` distinct log-likelihood maps; ``index``,
@@ -130,6 +130,9 @@ def combine_indexed(maps: np.ndarray, index: np.ndarray, seen: np.ndarray, log_n
     map per set) passes its table, so nothing of size ``B x n x H x W`` is
     gathered.  The additions are those of :func:`combine_log_observations`, in
     the same order (one compiled kernel, :func:`massol.sensors._kernels.combine_adjacent`).
+    With ``product``, ``maps`` and ``log_neutral`` are likelihoods on the linear
+    scale instead, multiplied in the same order, and each batch element is
+    returned over its maximum: ``exp(combined - max)`` to round-off.
     """
     S, H, W, Dm = maps.shape
     B, n = np.shape(index)
@@ -142,7 +145,7 @@ def combine_indexed(maps: np.ndarray, index: np.ndarray, seen: np.ndarray, log_n
     # (an unseen tile adds nothing; off the map, the neutral factor)
     _kernels.combine_adjacent(np.ascontiguousarray(maps, dtype=float), np.ascontiguousarray(index, dtype=np.int64),
                               np.ascontiguousarray(seen, dtype=bool), np.ascontiguousarray(log_neutral, dtype=float),
-                              _offset_table(depth, headings), out)
+                              _offset_table(depth, headings), out, bool(product))
     return out
 
 

@@ -63,6 +63,9 @@ def _per_batch_entry(table: np.ndarray, labels: np.ndarray):
     return worlds, table_of, labels_b, lead
 
 
+PRODUCT_FLOOR = 1e-280  # the smallest product of set probabilities the linear-scale likelihood forms
+
+
 @dataclass(frozen=True)
 class SetSensor:
     """The set sensor over a labelled map.
@@ -85,6 +88,12 @@ class SetSensor:
         # very numbers the filter's update forms from a depth-0 log-likelihood (core._kernels.log_shift)
         peak = log_table.max(axis=(-2, -1), keepdims=True)
         object.__setattr__(self, "table", np.exp(log_table - np.where(peak == -np.inf, 0.0, peak)))
+        # eq. 4.2 itself, P(z = s | x), for the adjacent tiles' product on the linear scale
+        probability = np.ascontiguousarray(np.exp(log_table))
+        object.__setattr__(self, "probability_table", probability)
+        positive = probability[probability > 0]  # the smallest factor of that product (an off-map tile's 1 / M too)
+        object.__setattr__(self, "smallest_factor",
+                           min(float(positive.min()) if positive.size else 1.0, 1.0 / self.sets))
 
     @property
     def rows(self) -> int:
@@ -121,6 +130,38 @@ class SetSensor:
         index = table_of[:, None] * M + np.maximum(labels_b, 0)  # the table map of each slot (unseen: skipped)
         out = combine_indexed(worlds.reshape((-1, H, W, 1)), index, labels_b >= 0,
                               np.full((B, n), -np.log(self.sets)), depth, headings)
+        return out.reshape(lead + (H, W, headings))
+
+    def linear_likelihood(self, observation: SetObservation, headings: int) -> np.ndarray | None:
+        """``P(z | x)`` of an own-tile plus adjacent-tile observation on the linear scale, maximum one
+        per batch element: ``(..., H, W, 1)`` at depth 0 (:meth:`tile_likelihood`), ``(..., H, W,
+        headings)`` deeper; None where the product could leave the normal range of float64 (then
+        :meth:`log_likelihood`).
+
+        Deeper, the seen tiles' probabilities are multiplied per state
+        (:func:`massol.sensors.adjacent.combine_indexed` with ``product``) and
+        divided by their maximum: ``exp(log L - max log L)``, what
+        :func:`massol.core.filter.update` forms from :meth:`log_likelihood`,
+        to round-off (``tests/test_set_kernels.py`` holds it to 1e-12), without
+        the logarithm, the shift and the exponential per state.
+        """
+        depth = int(observation.depth)
+        if depth == 0:
+            return self.tile_likelihood(observation)
+        labels = np.asarray(observation.labels)
+        n = labels.shape[-1]
+        if n != 1 + 3 * depth:
+            raise ValueError(f"a depth-{depth} set observation has {1 + 3 * depth} slots, got {n}")
+        if headings != N_HEADINGS:
+            raise ValueError("adjacent-tile sensing needs the 8-heading (nonholonomic) state")
+        adjacent_offsets(depth)  # validates the depth
+        if n * np.log(self.smallest_factor) < np.log(PRODUCT_FLOOR):  # so many small factors that a product could underflow
+            return None
+        worlds, table_of, labels_b, lead = _per_batch_entry(self.probability_table, labels)
+        B, (M, H, W) = len(table_of), worlds.shape[-3:]
+        index = table_of[:, None] * M + np.maximum(labels_b, 0)
+        out = combine_indexed(worlds.reshape((-1, H, W, 1)), index, labels_b >= 0,
+                              np.full((B, n), 1.0 / self.sets), depth, headings, product=True)
         return out.reshape(lead + (H, W, headings))
 
     def tile_likelihood(self, observation: SetObservation) -> np.ndarray | None:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from typing import Any, Callable, Iterator, Sequence
 
+from massol.sim.executors import keep_freed_pages
 from massol.sim.scenario import ConfigError
 
 # A call's estimated work is run-steps x (states x agents + PER_RUN_STEP); 1e6 units take about 100 ms on one core
@@ -32,6 +33,7 @@ INSTALL_HINT = "install the dask extra: pip install 'massol[dask]'"
 
 def _run_group(group: Sequence[tuple[Callable, tuple]]) -> list[Any]:
     """Run a task's calls one after the other (on a worker)."""
+    keep_freed_pages()  # a Dask worker computes chunks too
     return [f(*args) for f, args in group]
 
 
