@@ -331,3 +331,53 @@ def test_sparse_listener_beliefs_equal_the_numpy_pipeline(H, W):
     fast = steps.received_rings(bad, d, ranging, g, tile, listener, trust, source=source)
     slow = ref_received_rings(bad, d, ranging, g, tile, listener, trust, "auto", source)
     assert np.array_equal(np.isnan(fast.trust), np.isnan(slow.trust)) and np.isnan(fast.trust[source == 0]).all()
+
+
+@pytest.mark.parametrize("H,W,method", [(10, 10, "auto"), (30, 30, "auto"), (7, 13, "table"), (70, 70, "auto")])
+def test_the_process_ring_table_gives_the_rings_computed_afresh_bitwise(H, W, method, monkeypatch):
+    """Bounded rings kept once per process (steps._BoundedRingTable): received_rings, ring_factors
+    and range_evidence are bitwise what they are with every ring's table computed for its batch
+    alone (the table full: RING_TABLE_BYTES = 0), whatever rings earlier calls added and in what
+    order; rings beyond the table's budget fall back to the batch's own tables."""
+    rng = np.random.default_rng(H * 7 + W)
+    g = RingGeometry(H, W)
+    ranging = BoundedRanging(0.02, outlier=0.003)
+    q = _messages(rng, 6, H, W)
+    tile = _messages(rng, 5, H, W)
+
+    def batch(n):
+        d = np.r_[0.0, rng.uniform(0, np.hypot(H, W), n - 1)]
+        return d, rng.integers(0, 6, n), np.sort(rng.integers(0, 5, n)), rng.uniform(0, 1, n)
+
+    def outputs(d, source, listener, trust):
+        got = steps.received_rings(q, d, ranging, g, tile, listener, trust, method, source, keep_ranges=True)
+        return (*got, *steps.ring_factors(q, d, ranging, g, method, source), steps.range_evidence(d, ranging, g, method))
+
+    batches = [batch(n) for n in (12, 30, 5, 30)]
+    monkeypatch.setattr(steps, "_ring_tables", {})
+    kept = [outputs(*b) for b in batches + batches[::-1]]  # the second pass reads rings the first added
+    table = steps._bounded_ring_table(g, ranging.outlier)
+    assert 0 < len(table.lo) == len(np.unique(table.keys)) and (np.diff(table.keys) > 0).all()
+    monkeypatch.setattr(steps, "_ring_tables", {})
+    monkeypatch.setattr(steps, "RING_TABLE_BYTES", 0)  # nothing fits: every call computes its own rings
+    fresh = [outputs(*b) for b in batches + batches[::-1]]
+    assert steps._bounded_ring_table(g, ranging.outlier).rows(np.array([1]), np.array([2])) is None
+    for a, b in zip(kept, fresh):
+        for x, y in zip(a, b):
+            assert np.array_equal(x, y)
+
+
+def test_the_process_ring_table_is_shared_by_threads():
+    """Threads adding rings to one table at once (a threaded Dask worker) each get their own
+    rings' rows, the same as one thread alone."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    g = RingGeometry(30, 30)
+    ranging = BoundedRanging(0.005)
+    rng = np.random.default_rng(5)
+    distances = [rng.uniform(0, 40, 50) for _ in range(16)]
+    one = [steps.range_evidence(d, ranging, g) for d in distances]
+    steps._ring_tables.pop((30, 30, float(ranging.outlier)), None)
+    with ThreadPoolExecutor(4) as pool:
+        many = list(pool.map(lambda d: steps.range_evidence(d, ranging, g), distances))
+    assert all(np.array_equal(a, b) for a, b in zip(one, many))
