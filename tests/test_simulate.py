@@ -187,7 +187,7 @@ def test_a_runs_world_is_drawn_once_per_process_and_is_the_runs_own(kind, monkey
 FREED_BLOCKS = """
 import resource
 import numpy as np
-from massol.sim.executors import keep_freed_pages
+from massol.sim.memory import keep_freed_pages
 tuned = keep_freed_pages()
 before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
 for kb in range(256, 4096, 128):  # each block larger than the last, freed before the next (a step's arrays)

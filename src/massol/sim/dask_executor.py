@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from typing import Any, Callable, Iterator, Sequence
 
-from massol.sim.executors import keep_freed_pages
+from massol.sim.memory import keep_freed_pages
 from massol.sim.scenario import ConfigError
 
 # A call's estimated work is run-steps x (states x agents + PER_RUN_STEP); 1e6 units take about 100 ms on one core

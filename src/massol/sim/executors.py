@@ -10,48 +10,7 @@ from __future__ import annotations
 import os
 from typing import Any, Callable, Iterable, Iterator
 
-# glibc's malloc tuning for a process that computes chunks (keep_freed_pages)
-HEAP_MMAP_BYTES = 32 << 20  # blocks below this come from the heap (glibc's largest threshold on 64-bit)
-HEAP_TRIM_BYTES = 512 << 20  # freed memory kept at the heap's top before any is given back
-HEAP_TOP_PAD_BYTES = 16 << 20  # the heap grows by this much more than asked
-_M_TRIM_THRESHOLD, _M_TOP_PAD, _M_MMAP_THRESHOLD = -1, -2, -3  # mallopt's parameter numbers (malloc.h)
-KEEP_FREED_ENV = "MASSOL_KEEP_FREED_MEMORY"  # "0": leave the allocator as it is
-_kept: list[bool] = []  # whether this process has been tuned (once per process)
-
-
-def keep_freed_pages() -> bool:
-    """Tune glibc's malloc so that this process reuses the memory it frees
-    instead of giving it back to the kernel and faulting it in again.
-
-    A chunk's step allocates and frees arrays of about a megabyte to tens of
-    megabytes (beliefs, likelihoods, messages).  glibc serves blocks over its
-    mmap threshold with fresh mappings and gives the heap's free top back
-    once it exceeds its trim threshold, so each step's arrays came back as
-    new zeroed pages: 180,000 page faults in one 78-run chunk of the
-    chapter-5 sweep, each 3-4 us on this virtual machine (a quarter of the
-    chunk's CPU).  Here blocks up to :data:`HEAP_MMAP_BYTES` come from the
-    heap, and up to :data:`HEAP_TRIM_BYTES` of freed memory stays with the
-    process, so the same chunk faults 4,400 times.  The price: memory a
-    sweep has freed stays resident in its processes (up to their peak)
-    until they exit.  Nothing changes numerically.
-
-    Done once per process; a no-op (False) where the C library is not glibc
-    or ``MASSOL_KEEP_FREED_MEMORY=0``.  Returns whether the tuning is in place.
-    """
-    if _kept:
-        return _kept[0]
-    ok = False
-    if os.environ.get(KEEP_FREED_ENV, "1") != "0":
-        import ctypes
-        import platform
-
-        if platform.libc_ver()[0] == "glibc":
-            mallopt = ctypes.CDLL(None).mallopt
-            ok = all(mallopt(param, value) == 1 for param, value in (
-                (_M_MMAP_THRESHOLD, HEAP_MMAP_BYTES), (_M_TRIM_THRESHOLD, HEAP_TRIM_BYTES),
-                (_M_TOP_PAD, HEAP_TOP_PAD_BYTES)))
-    _kept.append(ok)
-    return ok
+from massol.sim.memory import keep_freed_pages
 
 
 def serial(calls: Iterable[tuple[Callable, tuple]]) -> Iterator[Any]:
