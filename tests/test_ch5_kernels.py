@@ -338,7 +338,8 @@ def test_set_sensor_linear_likelihood_leaves_products_that_could_underflow_to_th
         sensor.linear_likelihood(obs, 1)
 
 
-@pytest.mark.parametrize("kind,H,W", [("nonholonomic", 6, 7), ("nonholonomic", 1, 1), ("free", 3, 2)])
+@pytest.mark.parametrize("kind,H,W", [("nonholonomic", 6, 7), ("nonholonomic", 1, 1), ("free", 3, 2),
+                                      ("free", 10, 10), ("free", 1, 1), ("free", 1, 7)])
 def test_the_linear_update_fused_with_the_prediction_is_the_two_steps(kind, H, W):
     """predict_update_linear against update_linear(predict(...)), bitwise: with and without
     odometry, exact odometry, tile and state likelihoods, an underflowing product, conflicts
@@ -376,6 +377,28 @@ def test_the_linear_update_fused_with_the_prediction_is_the_two_steps(kind, H, W
     bad[1, 2, 0, 0, 0] = np.nan
     with pytest.raises(ValueError, match="NaN"):
         belief_filter.predict_update_linear(b, model, None, bad)
+
+
+def test_the_free_walks_box_fused_with_the_update_is_the_two_kernels(monkeypatch):
+    """predict_box_bayes is bitwise predict_box and then bayes_linear, and it is what
+    predict_update_linear runs for the free walk without odometry (the box path is taken)."""
+    rng = np.random.default_rng(68)
+    model = motion.MotionModel(9, 11, "free")
+    b = rng.dirichlet(np.full(99, 0.4), size=6).reshape(6, 9, 11)
+    lik = rng.random((6, 99))
+    count = model._gather_tables[1].reshape(9, 11)
+    prior = np.empty((6, 9, 11))
+    _kernels.predict_box(b, count, prior)
+    post, total = np.empty((6, 99, 1)), np.empty(6)
+    _kernels.bayes_linear(prior.reshape(6, 99, 1), lik.reshape(6, 99, 1), 1e-10, post, total)
+    fused, fused_total = np.empty((6, 99)), np.empty(6)
+    _kernels.predict_box_bayes(*_readonly(b, count, lik), 1e-10, fused, fused_total)
+    assert np.array_equal(fused, post[..., 0]) and np.array_equal(fused_total, total)
+    calls = []
+    kernel = _kernels.predict_box_bayes
+    monkeypatch.setattr(_kernels, "predict_box_bayes", lambda *a: (calls.append(1), kernel(*a))[1])
+    got = belief_filter.predict_update_linear(b[..., None], model, None, lik.reshape(6, 9, 11, 1))
+    assert calls and np.array_equal(got.posterior, fused.reshape(6, 9, 11, 1))
 
 
 def test_predict_and_sense_at_depth_zero_is_predict_then_sense():

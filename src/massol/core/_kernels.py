@@ -297,6 +297,22 @@ def predict_moves(belief, odometry, legal, legal_count, dr, dc, source_heading, 
                      flat_out[b])
 
 
+@numba.njit(cache=True, nogil=True)  # typed by its callers
+def _box_one(x, legal_count, a, rows, out):
+    """One batch element of :func:`predict_box`: ``x``, ``out`` ``(H, W)``; ``a`` ``(H + 2, W)``
+    and ``rows`` ``(H, W + 2)`` work arrays whose border rows and columns are zero."""
+    H, W = x.shape
+    for r in range(H):
+        for c in range(W):
+            a[r + 1, c] = x[r, c] / legal_count[r, c]
+    for r in range(H):
+        for c in range(W):
+            rows[r, c + 1] = (a[r + 1, c] + a[r, c]) + a[r + 2, c]
+    for r in range(H):
+        for c in range(W):
+            out[r, c] = (rows[r, c + 1] + rows[r, c]) + rows[r, c + 2]
+
+
 @numba.njit(numba.void(_in(_f8, 3), _in(_f8, 2), _out(_f8, 3)), cache=True, nogil=True)
 def predict_box(belief, legal_count, out):
     """The free model's uniform prediction (eq. 3.7, section 3.6.1): each tile's
@@ -311,15 +327,7 @@ def predict_box(belief, legal_count, out):
     a = np.zeros((H + 2, W))
     rows = np.zeros((H, W + 2))
     for b in range(B):
-        for r in range(H):
-            for c in range(W):
-                a[r + 1, c] = belief[b, r, c] / legal_count[r, c]
-        for r in range(H):
-            for c in range(W):
-                rows[r, c + 1] = (a[r + 1, c] + a[r, c]) + a[r + 2, c]
-        for r in range(H):
-            for c in range(W):
-                out[b, r, c] = (rows[r, c + 1] + rows[r, c]) + rows[r, c + 2]
+        _box_one(belief[b], legal_count, a, rows, out[b])
 
 
 @numba.njit(cache=True, nogil=True)  # typed by its caller
@@ -514,6 +522,26 @@ def bayes_linear(belief, likelihood, floor, posterior, total):
         tiles = False
     for b in range(B):
         total[b] = _bayes_one(x[b], y[b], tiles, floor, p[b])
+
+
+@numba.njit(numba.void(_in(_f8, 3), _in(_f8, 2), _in(_f8, 2), _f8, _out(_f8, 2), _out(_f8, 1)), cache=True, nogil=True)
+def predict_box_bayes(belief, legal_count, likelihood, floor, posterior, total):
+    """:func:`predict_box` and then :func:`bayes_linear` of the predicted belief,
+    per batch element while it is in cache (bitwise the two calls; the
+    prediction itself is not kept).
+
+    ``belief`` ``(B, H, W)``, ``legal_count`` ``(H, W)``; ``likelihood``
+    ``(B, H * W)`` (one heading), ``floor``, ``posterior`` ``(B, H * W)`` and
+    ``total`` ``(B,)`` as in :func:`bayes_linear`.
+    """
+    B, H, W = belief.shape
+    a = np.zeros((H + 2, W))
+    rows = np.zeros((H, W + 2))
+    prior = np.empty((H, W))
+    flat = prior.reshape(H * W)
+    for b in range(B):
+        _box_one(belief[b], legal_count, a, rows, prior)
+        total[b] = _bayes_one(flat, likelihood[b], False, floor, posterior[b])
 
 
 @numba.njit(numba.void(_in(_f8, 4), _in(_f8, 2), _in(_f8, 2), _in(_f8, 1), _in(_i8, 2), _in(_i8, 2), _in(_i8, 2), _i8,

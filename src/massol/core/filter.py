@@ -197,11 +197,16 @@ def predict_update_linear(belief: np.ndarray, model: motion.MotionModel, odometr
         raise ValueError(f"on_conflict must be one of {CONFLICT_POLICIES}, got {on_conflict!r}")
     gather = motion.gather_prediction(belief, model, odometry, exact)
     likelihood = np.asarray(likelihood, dtype=float)
+    fused = None
     if _fits(gather, likelihood, model) and likelihood.flags.c_contiguous:
         fused = _predict_bayes(gather, likelihood, model)
-        if fused is not None:
-            posterior, total, lead = fused
-            return UpdateResult(posterior, np.log(total).reshape(lead), np.zeros(lead, dtype=bool), likelihood)
+    elif gather is None and likelihood.flags.c_contiguous:
+        box = motion.box_prediction(belief, model, odometry, exact)
+        if box is not None and likelihood.shape == box[2] + model.shape:
+            fused = _predict_box_bayes(box, likelihood)
+    if fused is not None:
+        posterior, total, lead = fused
+        return UpdateResult(posterior, np.log(total).reshape(lead), np.zeros(lead, dtype=bool), likelihood)
     return update_linear(motion.predict(belief, model, odometry, exact), likelihood, on_conflict)
 
 
@@ -223,6 +228,19 @@ def _predict_bayes(gather, likelihood: np.ndarray, model: motion.MotionModel):
                            likelihood.reshape(B, H * W, likelihood.shape[-1]), _LINEAR_FLOOR, posterior, total)
     if (total >= _LINEAR_FLOOR).all() and (total < np.inf).all():  # the usual case: no guard is needed
         return posterior.reshape(lead + (H, W, D)), total, lead
+    return None
+
+
+def _predict_box_bayes(box, likelihood: np.ndarray):
+    """:func:`_predict_bayes` for the free random walk's box prediction
+    (:func:`massol.core._kernels.predict_box_bayes`): a likelihood over the
+    states ``lead + (H, W, 1)``, contiguous."""
+    src, legal_count, lead = box
+    B, H, W = src.shape
+    posterior, total = np.empty((B, H * W)), np.empty(B)
+    _kernels.predict_box_bayes(src, legal_count, likelihood.reshape(B, H * W), _LINEAR_FLOOR, posterior, total)
+    if (total >= _LINEAR_FLOOR).all() and (total < np.inf).all():
+        return posterior.reshape(lead + (H, W, 1)), total, lead
     return None
 
 

@@ -284,6 +284,20 @@ def gather_prediction(belief: np.ndarray, model: MotionModel, odometry: np.ndarr
     return src, weights, mode, model._gather_tables, lead
 
 
+def box_prediction(belief: np.ndarray, model: MotionModel, odometry: np.ndarray | None = None,
+                   exact: bool = False):
+    """What :func:`predict` hands its box kernel (the free random walk without
+    odometry), for a caller that fuses the prediction with the next step
+    (:func:`massol.core.filter.predict_update_linear`): ``(belief (B, H, W),
+    legal_count (H, W), lead)``; None for any other prediction."""
+    H, W, D = model.shape
+    belief = np.asarray(belief, dtype=float)
+    if model.kind != "free" or odometry is not None or exact or D != 1 or belief.shape[-3:] != (H, W, D):
+        return None
+    src, _, lead = _move_inputs(belief, model, None)
+    return src.reshape(-1, H, W), model._gather_tables[1].reshape(H, W), lead
+
+
 def dense_transition(model: MotionModel, odometry: np.ndarray | None = None) -> np.ndarray:
     """The explicit ``(S, S)`` left-stochastic matrix T for a small grid.
 
