@@ -55,7 +55,7 @@ def check_scenario_memory(sc: Scenario, workers: int | None, chunk: int) -> None
 
 # glibc's malloc tuning for a process that computes chunks (keep_freed_pages)
 HEAP_MMAP_BYTES = 32 << 20  # blocks below this come from the heap (glibc's largest threshold on 64-bit)
-HEAP_TRIM_BYTES = 512 << 20  # freed memory kept at the heap's top before any is given back
+HEAP_TRIM_BYTES = 64 << 20  # freed memory kept at the heap's top before any is given back (the extra resident memory)
 HEAP_TOP_PAD_BYTES = 16 << 20  # the heap grows by this much more than asked
 _M_TRIM_THRESHOLD, _M_TOP_PAD, _M_MMAP_THRESHOLD = -1, -2, -3  # mallopt's parameter numbers (malloc.h)
 KEEP_FREED_ENV = "MASSOL_KEEP_FREED_MEMORY"  # "0": leave the allocator as it is
@@ -74,9 +74,10 @@ def keep_freed_pages() -> bool:
     chapter-5 sweep, each 3-4 us on this virtual machine (a quarter of the
     chunk's CPU).  Here blocks up to :data:`HEAP_MMAP_BYTES` come from the
     heap, and up to :data:`HEAP_TRIM_BYTES` of freed memory stays with the
-    process, so the same chunk faults 4,400 times.  The price: memory a
-    sweep has freed stays resident in its processes (up to their peak)
-    until they exit.  Nothing changes numerically.
+    process, so the same chunk faults 4,400 times.  The price: up to that
+    much freed memory stays resident in each process (the heap is trimmed
+    beyond it), and the thresholds stay set for whatever the process does
+    next.  Nothing changes numerically.
 
     Done once per process; a no-op (False) where the C library is not glibc
     or ``MASSOL_KEEP_FREED_MEMORY=0``.  Returns whether the tuning is in place.
