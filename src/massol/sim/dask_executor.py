@@ -19,11 +19,9 @@ from typing import Any, Callable, Iterator, Sequence
 from massol.sim.memory import keep_freed_pages
 from massol.sim.scenario import ConfigError
 
-# A call's estimated work is run-steps x (states x agents + PER_RUN_STEP); 1e6 units take about 100 ms on one core
-# of a 2020s machine (big-map bench: 4 agents x 320,000 states in about 0.15 s), a small grid pays mostly the
-# per-run-step Python work, which PER_RUN_STEP stands for.
-MIN_TASK_COST = 1e6
-PER_RUN_STEP = 2000
+# A call's estimated work is massol.sim.harness.chunk_cost's (state-updates, about 11.5 ns each on one core
+# of this machine): 1e7 units are about 115 ms.
+MIN_TASK_COST = 1e7
 TASKS_PER_WORKER = 4
 CONNECT_TIMEOUT_S = 10
 LOCAL_WORKERS = 2

@@ -62,6 +62,23 @@ def default_chunk(sc: Scenario) -> int:
     return int(max(1, min(sc.runs, 2.5e5 // (states * sc.agents))))
 
 
+AGENT_STEP_COST = 100  # an agent-step's work beside its states, in states (streams, sensing, metrics)
+
+
+def chunk_cost(sc: Scenario, runs: int) -> float:
+    """Estimated work of a chunk of ``runs`` runs of ``sc``, in state-updates:
+    run-steps x (``K (N D + AGENT_STEP_COST)`` for every agent's filter step
+    plus ``K (K - 1) N`` for the rings of the messages it hears), ``N`` tiles,
+    ``D`` headings, ``K`` agents.  Fitted on this machine's 4-agent and
+    1-agent chunks of figure 3-3 (10x10) and chapter 5 (10x10x8): about
+    11.5 ns a unit on one core, so a 625-run 4-agent figure 3-3 chunk is six
+    times a 1000-run 1-agent one, as measured (an estimate without the rings
+    had them nearly equal, and the executor started the cheap chunks first).
+    The executors start the costliest first and Dask groups chunks by it."""
+    N, D, K = sc.rows * sc.cols, sc.headings, sc.agents
+    return float(runs) * sc.steps * (K * (N * D + AGENT_STEP_COST) + K * (K - 1) * N)
+
+
 def simulate(sc: Scenario, chunk: int | None = None, progress: Callable[[int], None] | None = None,
              ring_method: str = "auto", workers: int = 1, engine: str = "batched") -> SimulationResult:
     """Run ``sc.runs`` Monte Carlo runs of one scenario point (see :func:`simulate_many`)."""
@@ -100,8 +117,7 @@ def simulate_many(scenarios: list[Scenario], chunk: int | None = None,
             chunks.append((i, np.arange(start, min(sc.runs, start + size))))
     calls = [(tasks[i].run_chunk, (scenarios[i], ids, contexts[i], engine, ring_method)) for i, ids in chunks]
     collected: list[list] = [[] for _ in scenarios]
-    costs = [len(ids) * scenarios[i].steps * (scenarios[i].rows * scenarios[i].cols * scenarios[i].headings
-                                             * scenarios[i].agents + 2000) for i, ids in chunks]
+    costs = [chunk_cost(scenarios[i], len(ids)) for i, ids in chunks]
     for (i, ids), out in zip(chunks, executors.execute(calls, workers, dask=dask, costs=costs)):
         collected[i].append((len(ids), out))
         if progress is not None:
