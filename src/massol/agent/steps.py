@@ -328,10 +328,7 @@ def _ring_plan(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geometry: 
     empty = _empty_rings(distance, ranging, geometry, method)
     if ranging.noise == "bounded":
         offsets = by_offsets(geometry, empty.lo, empty.hi, method)
-        if empty.offsets is not None:  # every row's offsets (the kernel reads none of a ring given its weights)
-            start, dr, dc = empty.offsets
-        else:
-            start, dr, dc = ring_offset_table(geometry, np.where(offsets, empty.lo, 0), np.where(offsets, empty.hi, 0))
+        start, dr, dc = ring_offset_table(geometry, np.where(offsets, empty.lo, 0), np.where(offsets, empty.hi, 0))
         other = ~offsets[empty.ring]
     else:
         start, dr, dc = np.zeros(len(empty.scale) + 1, dtype=np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64)
@@ -345,16 +342,12 @@ def _ring_plan(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geometry: 
 
 
 class _EmptyRings(NamedTuple):
-    """Rings of a batch's ranges and what an empty message's ring ``w_u``
-    gives a message on each: ``ring`` ``(B,)`` the row of each range's ring
-    in the per-ring tables ``(U, N)``: ``scale`` ``(1 - o) / w_u`` (zero off
-    the ring), ``range_factor`` and its peak ``(U,)``
-    (:func:`massol.cooperation._kernels.ring_tables`).  Under bounded noise
-    also the rows' class intervals ``lo``, ``hi`` ``(U,)`` (else None) and,
-    where the rows come from the process's :class:`_BoundedRingTable`, their
-    tile offsets as :func:`massol.cooperation.rings.ring_offset_table` lays
-    them out (``offsets``, else None).  The rows may include rings no range
-    of the batch is on."""
+    """The distinct rings of a batch's ranges (their class intervals ``lo``,
+    ``hi`` ``(U,)`` under bounded noise, else None), which one each range's is
+    (``ring`` ``(B,)``) and per ring ``(U, N)`` what an empty message's ring
+    ``w_u`` gives a message on it: ``scale`` ``(1 - o) / w_u`` (zero off the
+    ring), ``range_factor`` and its peak ``(U,)``
+    (:func:`massol.cooperation._kernels.ring_tables`)."""
 
     lo: np.ndarray | None
     hi: np.ndarray | None
@@ -362,121 +355,24 @@ class _EmptyRings(NamedTuple):
     scale: np.ndarray
     range_factor: np.ndarray
     range_peak: np.ndarray
-    offsets: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
-
-
-RING_TABLE_BYTES = 64 << 20  # the bounded rings' tables a process keeps per map size and outlier floor
-
-
-class _BoundedRingTable:
-    """Every bounded ring (class interval ``[lo, hi)``) this process has met on
-    one map size with one outlier floor, with its :func:`_empty_ring_tables` row
-    and its tile offsets, each computed once.
-
-    The ranges of a step fall on a few hundred distinct rings, the same ones
-    step after step; computing their tables afresh every step (the ring
-    counts, a division and a mean per tile per ring) was an eighth of a 30x30
-    chunk.  A row is what the batch computation gives that ring alone (the
-    counts, the mean over the row and the table kernel all work row by row),
-    so the numbers are the same bitwise.  Rows are appended, never changed:
-    a caller holding the arrays of an earlier call still reads its rows;
-    growing copies into new arrays.  Beyond :data:`RING_TABLE_BYTES` nothing
-    is added (:meth:`rows` returns None and the caller computes the batch's
-    rings itself).  Thread-safe (a threaded Dask worker shares it)."""
-
-    def __init__(self, geometry: RingGeometry, outlier: float):
-        import threading
-
-        N = geometry.n_tiles
-        self.geometry, self.outlier = geometry, float(outlier)
-        self.capacity = int(RING_TABLE_BYTES // (16 * N + 8))  # rows: scale and range factor, N each, and a peak
-        self.span = len(geometry.class_distance) + 1  # key of [lo, hi): lo * span + hi
-        self.keys, self.key_rows = np.zeros(0, np.int64), np.zeros(0, np.int64)  # sorted keys, their rows
-        self.lo, self.hi = np.zeros(0, np.int64), np.zeros(0, np.int64)
-        self.scale, self.range_factor, self.range_peak = np.empty((0, N)), np.empty((0, N)), np.empty(0)
-        self.offsets = (np.zeros(1, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64))
-        self.lock = threading.Lock()
-
-    def rows(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, _EmptyRings] | None:
-        """The rows of the distinct rings ``[lo, hi)`` ``(U,)`` (appended where
-        new), with the tables as one :class:`_EmptyRings` (its ``ring`` empty);
-        None where the new rings would not fit in :data:`RING_TABLE_BYTES`."""
-        key = lo.astype(np.int64) * self.span + hi
-        with self.lock:
-            at = np.searchsorted(self.keys, key)
-            known = at < len(self.keys)
-            known[known] = self.keys[at[known]] == key[known]
-            if not known.all():
-                new = ~known
-                n_new = int(new.sum())
-                if len(self.lo) + n_new > self.capacity:
-                    return None
-                self._append(lo[new], hi[new])
-                at = np.searchsorted(self.keys, key)
-            snapshot = _EmptyRings(self.lo, self.hi, np.zeros(0, np.int64), self.scale, self.range_factor,
-                                   self.range_peak, self.offsets)
-            return self.key_rows[at], snapshot
-
-    def _append(self, lo: np.ndarray, hi: np.ndarray) -> None:
-        geometry, first = self.geometry, len(self.lo)
-        N = geometry.n_tiles
-        scale, range_factor, range_peak = _empty_ring_tables(geometry.ring_counts(lo, hi) / N, self.outlier, N)
-        start, dr, dc = ring_offset_table(geometry, lo, hi)
-        old_start, old_dr, old_dc = self.offsets
-        self.offsets = (np.concatenate([old_start, old_start[-1] + start[1:]]),
-                        _kernels.kernel_array(np.concatenate([old_dr, dr]), np.int64),
-                        _kernels.kernel_array(np.concatenate([old_dc, dc]), np.int64))
-        self.scale = np.concatenate([self.scale, scale])
-        self.range_factor = np.concatenate([self.range_factor, range_factor])
-        self.range_peak = np.concatenate([self.range_peak, range_peak])
-        self.lo, self.hi = np.concatenate([self.lo, lo]), np.concatenate([self.hi, hi])
-        keys = np.concatenate([self.keys, lo * self.span + hi])
-        rows = np.concatenate([self.key_rows, np.arange(first, first + len(lo))])
-        order = np.argsort(keys, kind="stable")
-        self.keys, self.key_rows = keys[order], rows[order]
-
-
-_ring_tables: dict = {}  # (rows, cols, outlier) -> _BoundedRingTable, per process
-
-
-def _bounded_ring_table(geometry: RingGeometry, outlier: float) -> _BoundedRingTable:
-    key = (geometry.rows, geometry.cols, float(outlier))
-    table = _ring_tables.get(key)
-    if table is None:
-        table = _ring_tables.setdefault(key, _BoundedRingTable(geometry, outlier))
-    return table
-
-
-def _empty_ring_tables(w_empty: np.ndarray, outlier: float, N: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``scale``, ``range_factor`` ``(U, N)`` and ``range_peak`` ``(U,)`` of the
-    empty messages' rings ``w_empty`` ``(U, ...)``, ``N`` tiles each (row by row:
-    :func:`massol.cooperation._kernels.ring_tables`)."""
-    w_empty = _kernels.kernel_array(w_empty.reshape(len(w_empty), N))
-    scale, range_factor, range_peak = np.empty_like(w_empty), np.empty_like(w_empty), np.empty(len(w_empty))
-    _kernels.ring_tables(w_empty, w_empty.mean(axis=1), float(outlier), scale, range_factor, range_peak)
-    return scale, range_factor, range_peak
 
 
 def _empty_rings(distance: np.ndarray, ranging: Ranging, geometry: RingGeometry, method: str) -> _EmptyRings:
-    """:class:`_EmptyRings` of the measured ranges ``(B,)``: once per distinct
-    ring, not per message (under bounded noise, once per process:
-    :class:`_BoundedRingTable`)."""
+    """:class:`_EmptyRings` of the measured ranges ``(B,)``: once per distinct ring, not per message."""
     N = geometry.n_tiles
     distance = np.asarray(distance, dtype=float)
     lo = hi = None
     if ranging.noise == "bounded":
-        lo, hi, ring = ring_groups(*geometry.ring_bounds(distance, ranging.epsilon))
-        kept = _bounded_ring_table(geometry, ranging.outlier).rows(lo, hi)
-        if kept is not None:
-            rows, tables = kept
-            return tables._replace(ring=_kernels.kernel_array(rows[np.reshape(ring, -1)], np.int64))
         # an empty message's hard ring is the share of the map's tiles on it (exact counts, any map size)
+        lo, hi, ring = ring_groups(*geometry.ring_bounds(distance, ranging.epsilon))
         w_empty = geometry.ring_counts(lo, hi) / N
     else:
         ranges, ring = np.unique(distance, return_inverse=True)
         w_empty = ranging.ring_weights(np.full((1,) + geometry.shape, 1.0 / N), ranges, geometry, method=method,
                                        source=np.zeros(len(ranges), dtype=np.int64))
-    scale, range_factor, range_peak = _empty_ring_tables(w_empty, ranging.outlier, N)
+    w_empty = _kernels.kernel_array(w_empty.reshape(len(w_empty), N))
+    scale, range_factor, range_peak = np.empty_like(w_empty), np.empty_like(w_empty), np.empty(len(w_empty))
+    _kernels.ring_tables(w_empty, w_empty.mean(axis=1), float(ranging.outlier), scale, range_factor, range_peak)
     return _EmptyRings(lo, hi, _kernels.kernel_array(np.reshape(ring, -1), np.int64), scale, range_factor,
                        range_peak)
 
