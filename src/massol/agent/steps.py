@@ -97,8 +97,8 @@ def sense(belief: np.ndarray, sensor, observation, on_conflict: str = "reset") -
     """Measurement update with the sensor's log-likelihood (eq. 3.6).
 
     A sensor that forms its likelihood of this observation without
-    logarithms hands it on the linear scale (``linear_likelihood`` or
-    ``tile_likelihood``, maximum one, or None): the numbers :func:`update`
+    logarithms hands it on the linear scale (``linear_likelihood``, maximum
+    one, or None): the numbers :func:`update`
     would form from the log-likelihood (to round-off: the set sensor's own
     tile exactly, its adjacent tiles' product to 1e-12), so it goes straight
     to :func:`update_linear`, the same posterior without a logarithm and an
@@ -112,14 +112,10 @@ def sense(belief: np.ndarray, sensor, observation, on_conflict: str = "reset") -
 
 def _linear_likelihood(sensor, observation, headings: int) -> np.ndarray | None:
     """The sensor's likelihood of ``observation`` on the linear scale where it
-    forms one without logarithms (``linear_likelihood``: ``(..., H, W, 1)`` or
-    ``(..., H, W, headings)``; ``tile_likelihood``: ``(..., H, W, 1)``; maximum
-    one), else None."""
+    forms one without logarithms (its ``linear_likelihood``: ``(..., H, W, 1)``
+    or ``(..., H, W, headings)``, maximum one), else None."""
     linear_likelihood = getattr(sensor, "linear_likelihood", None)
-    if linear_likelihood is not None:
-        return linear_likelihood(observation, headings)
-    tile_likelihood = getattr(sensor, "tile_likelihood", None)
-    return None if tile_likelihood is None else tile_likelihood(observation)
+    return None if linear_likelihood is None else linear_likelihood(observation, headings)
 
 
 def _sense_linear(belief: np.ndarray, likelihood: np.ndarray, on_conflict: str) -> SenseResult:

@@ -111,26 +111,14 @@ class SetSensor:
         sensor's table (the observed set picks the map, so no gathered copy of
         ``n`` maps per batch entry); at depth 0 the own tile's table map, one gather.
         """
-        labels = np.asarray(observation.labels)
-        depth = int(observation.depth)
-        n = labels.shape[-1]
-        if n != 1 + 3 * depth:
-            raise ValueError(f"a depth-{depth} set observation has {1 + 3 * depth} slots, got {n}")
-        if depth > 0 and headings != N_HEADINGS:
-            raise ValueError("adjacent-tile sensing needs the 8-heading (nonholonomic) state")
-        offsets = adjacent_offsets(depth)  # validates the depth
-        worlds, table_of, labels_b, lead = _per_batch_entry(self.log_table, labels)
-        B, (H, W) = len(table_of), worlds.shape[-2:]
+        labels, depth = self._checked(observation, headings)
         if depth == 0:  # the own tile's table map alone (one gather), the same for every heading
+            worlds, table_of, labels_b, lead = _per_batch_entry(self.log_table, labels)
             own = worlds[table_of, np.maximum(labels_b[:, 0], 0)]  # (B, H, W)
-            return np.ascontiguousarray(np.broadcast_to(own[..., None], (B, H, W, headings))).reshape(
-                lead + (H, W, headings))
+            return np.ascontiguousarray(np.broadcast_to(own[..., None], own.shape + (headings,))).reshape(
+                lead + own.shape[1:] + (headings,))
         # A hypothesis predicting an off-map tile: the chance 1/M of any particular label.
-        M = worlds.shape[1]
-        index = table_of[:, None] * M + np.maximum(labels_b, 0)  # the table map of each slot (unseen: skipped)
-        out = combine_indexed(worlds.reshape((-1, H, W, 1)), index, labels_b >= 0,
-                              np.full((B, n), -np.log(self.sets)), depth, headings)
-        return out.reshape(lead + (H, W, headings))
+        return self._combined(self.log_table, labels, depth, headings, -np.log(self.sets), product=False)
 
     def linear_likelihood(self, observation: SetObservation, headings: int) -> np.ndarray | None:
         """``P(z | x)`` of an own-tile plus adjacent-tile observation on the linear scale, maximum one
@@ -142,32 +130,43 @@ class SetSensor:
         (:func:`massol.sensors.adjacent.combine_indexed` with ``product``) and
         divided by their maximum: ``exp(log L - max log L)``, what
         :func:`massol.core.filter.update` forms from :meth:`log_likelihood`,
-        to round-off (``tests/test_set_kernels.py`` holds it to 1e-12), without
+        to round-off (``tests/test_ch5_kernels.py`` holds it to 1e-12), without
         the logarithm, the shift and the exponential per state.
         """
-        depth = int(observation.depth)
+        labels, depth = self._checked(observation, headings)
         if depth == 0:
             return self.tile_likelihood(observation)
+        if labels.shape[-1] * np.log(self.smallest_factor) < np.log(PRODUCT_FLOOR):  # a product could underflow
+            return None
+        return self._combined(self.probability_table, labels, depth, headings, 1.0 / self.sets, product=True)
+
+    def _checked(self, observation: SetObservation, headings: int) -> tuple[np.ndarray, int]:
+        """The observation's labels ``(..., n)`` and depth, refused where they do not fit."""
         labels = np.asarray(observation.labels)
+        depth = int(observation.depth)
         n = labels.shape[-1]
         if n != 1 + 3 * depth:
             raise ValueError(f"a depth-{depth} set observation has {1 + 3 * depth} slots, got {n}")
-        if headings != N_HEADINGS:
+        if depth > 0 and headings != N_HEADINGS:
             raise ValueError("adjacent-tile sensing needs the 8-heading (nonholonomic) state")
         adjacent_offsets(depth)  # validates the depth
-        if n * np.log(self.smallest_factor) < np.log(PRODUCT_FLOOR):  # so many small factors that a product could underflow
-            return None
-        worlds, table_of, labels_b, lead = _per_batch_entry(self.probability_table, labels)
+        return labels, depth
+
+    def _combined(self, table: np.ndarray, labels: np.ndarray, depth: int, headings: int, neutral: float,
+                  product: bool) -> np.ndarray:
+        """Figure 5-6 over ``table`` (``log_table`` summed, or ``probability_table`` multiplied),
+        each slot's map picked by its observed set (unseen slots skipped), ``neutral`` off the map."""
+        worlds, table_of, labels_b, lead = _per_batch_entry(table, labels)
         B, (M, H, W) = len(table_of), worlds.shape[-3:]
         index = table_of[:, None] * M + np.maximum(labels_b, 0)
         out = combine_indexed(worlds.reshape((-1, H, W, 1)), index, labels_b >= 0,
-                              np.full((B, n), 1.0 / self.sets), depth, headings, product=True)
+                              np.full((B, labels_b.shape[1]), neutral), depth, headings, product=product)
         return out.reshape(lead + (H, W, headings))
 
     def tile_likelihood(self, observation: SetObservation) -> np.ndarray | None:
         """``P(z | x)`` of an own-tile observation (depth 0) on the linear scale, ``(..., H, W, 1)``
         (the same for every heading), maximum one; None at depth > 0 (the adjacent tiles' product
-        is formed in the log domain, :meth:`log_likelihood`).
+        is :meth:`linear_likelihood`).
 
         The own tile's map of :attr:`table`, one gather: the likelihood
         :func:`massol.core.filter.update` would form from :meth:`log_likelihood`,
