@@ -390,10 +390,19 @@ def test_swarm_refuses_a_sweep(capsys):
     assert "one scenario point" in capsys.readouterr().err
 
 
+def _sigint_as_at_a_terminal():
+    # A test run started in the background by a shell without job control
+    # inherits SIGINT ignored, and Python keeps an inherited SIG_IGN: the
+    # swarm would never see this test's Ctrl-C.  A terminal's foreground
+    # program has the default disposition; give the swarm that.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_ctrl_c_stops_the_swarm_and_every_agent(tmp_path):
     config = _scenario(tmp_path, 3, 100000, "\n[radio]\nwindow = 0.05\n")
     proc = subprocess.Popen([sys.executable, "-m", "massol", "swarm", "--config", str(config), "--agents", "3",
-                             "--json", str(tmp_path / "never.json")], stderr=subprocess.DEVNULL, env=dict(os.environ))
+                             "--json", str(tmp_path / "never.json")], stderr=subprocess.DEVNULL, env=dict(os.environ),
+                            preexec_fn=_sigint_as_at_a_terminal)
     try:
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline and len(_agent_processes(str(config))) < 3:
