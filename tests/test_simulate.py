@@ -216,3 +216,52 @@ def test_a_chunk_process_reuses_the_memory_it_frees():
     pages = sum(kb << 10 for kb in range(256, 4096, 128)) // 4096
     assert default > pages // 2  # glibc's defaults: most blocks are fresh pages
     assert 4 * kept < default  # reused: only the heap's growth faults
+
+
+FORKED_WORKERS = """
+import os, signal, sys, threading, time
+from massol.sim import executors
+
+executors._marker = "set in the parent after its imports"
+
+def where(i):  # which process computed call i, and whether it has the parent's memory
+    time.sleep(0.02)
+    return i * i, os.getpid(), getattr(sys.modules["massol.sim.executors"], "_marker", None)
+
+def fails(i):
+    if i == 3:
+        raise ValueError("call 3 fails")
+    return where(i)
+
+def run(f):
+    out = list(executors.execute([(f, (i,)) for i in range(8)], workers=2))
+    assert [o[0] for o in out] == [i * i for i in range(8)], out
+    return {pid: marker for _, pid, marker in out if pid != os.getpid()}
+
+first, second = run(where), run(where)
+print("forked", set(first.values()) == {executors._marker}, "reused", first == second)
+try:
+    run(fails)
+except ValueError:
+    pass
+third = run(where)
+print("refork", set(third) != set(first) and set(third.values()) == {executors._marker})
+executors._forget(executors._forked.get("pool"), stop=True)
+stop = threading.Event()
+threading.Thread(target=stop.wait).start()  # another thread: forking would be unsafe, loky spawns
+print("spawned", set(run(where).values()) == {None})
+stop.set()
+"""
+
+
+@pytest.mark.skipif(not __import__("sys").platform.startswith("linux"), reason="workers are forked on Linux only")
+def test_workers_are_forked_kept_and_replaced():
+    """On Linux, from a process with one thread, the sweep's workers are forked (they have this
+    process's memory: no second import of numba and the kernels), kept for the next sweep, forked
+    afresh after a failed sweep (whose workers are stopped); with another thread alive, loky spawns them."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", FORKED_WORKERS], check=True, capture_output=True, text=True,
+                         timeout=180).stdout.split()
+    assert out == ["forked", "True", "reused", "True", "refork", "True", "spawned", "True"], out

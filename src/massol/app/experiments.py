@@ -79,10 +79,16 @@ def builtin_sweep(scenario: str, /, **top_level: Any) -> Sweep:
 
 @contextmanager
 def progress_bar(total: int, title: str, quiet: bool) -> Iterator[Callable[[int], None]]:
-    """A tqdm bar on stderr (off when ``quiet`` or stderr is not a terminal); yields its update."""
+    """A tqdm bar on stderr (off when ``quiet`` or stderr is not a terminal); yields its update.
+
+    Without tqdm's monitor thread (it only caps the redraw interval), so that the sweep's
+    workers can be forked from a process with one thread (:mod:`massol.sim.executors`)."""
     from tqdm import tqdm
 
-    with tqdm(total=total, unit="run-step", unit_scale=True, disable=quiet or None, desc=title,
+    class Bar(tqdm):
+        monitor_interval = 0
+
+    with Bar(total=total, unit="run-step", unit_scale=True, disable=quiet or None, desc=title,
               file=sys.stderr, leave=False) as bar:
         yield bar.update
 

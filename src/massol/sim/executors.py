@@ -7,7 +7,11 @@ and of the worker count.
 
 from __future__ import annotations
 
+import multiprocessing
 import os
+import sys
+import threading
+from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Callable, Iterable, Iterator
 
 from massol.sim.memory import keep_freed_pages
@@ -23,17 +27,23 @@ def serial(calls: Iterable[tuple[Callable, tuple]]) -> Iterator[Any]:
 PARENT_POLL_S = 0.5
 
 
-def _die_with_parent(parent: int) -> None:
+def _die_with_parent(parent: int, forked: bool = False) -> None:
     """Worker initializer: exit as soon as the parent process is gone (SIGKILL
     of the parent leaves no orphan computing for minutes).  A daemon thread
     polls the parent id every :data:`PARENT_POLL_S` s; Ctrl-C is left to the
-    parent (the workers ignore SIGINT and are shut down by it)."""
+    parent (the workers ignore SIGINT and are shut down by it).  A ``forked``
+    worker also sets its BLAS to one thread (a spawned one reads it from its
+    environment)."""
     import signal
     import threading
     import time
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     keep_freed_pages()
+    if forked:
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(1)
 
     def watch() -> None:
         while True:
@@ -46,25 +56,78 @@ def _die_with_parent(parent: int) -> None:
 
 WORKER_IDLE_S = 300  # a worker process lives on this long without work (the next sweep reuses it)
 
+_forked: dict = {}  # "pool": this process's forked workers, "size": how many
+_forked_lock = threading.Lock()
+
+
+def _fork_is_safe() -> bool:
+    """Whether worker processes may be forked from here: Linux, the main thread, no other Python
+    thread (a lock another thread holds at the fork would stay locked in the child)."""
+    return (sys.platform.startswith("linux") and "fork" in multiprocessing.get_all_start_methods()
+            and threading.current_thread() is threading.main_thread() and threading.active_count() == 1)
+
+
+def _workers(n: int):
+    """An executor of ``n`` worker processes, kept for the next sweep.
+
+    Forked from this process where :func:`_fork_is_safe`: a forked worker has
+    this process's imports and compiled kernels, where a spawned one spends
+    about 1.4 s importing and loading them (this machine), which a sweep's
+    wall time pays in full at its start.  The workers are forked at once,
+    from this thread, before the feeder threads exist.  Elsewhere, and when
+    a forked pool of another size is running, loky's reusable executor
+    (spawned workers, which exit after :data:`WORKER_IDLE_S` s idle)."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    with _forked_lock:
+        pool = _forked.get("pool")
+        if pool is not None and _forked["size"] == n:
+            return pool
+        if _fork_is_safe():
+            if pool is not None:
+                pool.shutdown(wait=False, cancel_futures=True)
+            pool = ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("fork"),
+                                       initializer=_die_with_parent, initargs=(os.getpid(), True))
+            pool.submit(int).result()  # forks all n workers now, in this thread
+            _forked.update(pool=pool, size=n)
+            return pool
+    from joblib.externals.loky import get_reusable_executor
+
+    one_thread = {name: "1" for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
+    return get_reusable_executor(max_workers=n, timeout=WORKER_IDLE_S, initializer=_die_with_parent,
+                                 initargs=(os.getpid(),), env=one_thread)
+
+
+def _forget(executor, stop: bool = False) -> bool:
+    """Drop a forked pool (a worker died; or, with ``stop``, its calls are no longer wanted: its
+    workers are terminated and its manager thread joined), so that the next call forks new
+    workers.  False (nothing done) for loky's executor, which replaces its own workers."""
+    with _forked_lock:
+        if _forked.get("pool") is not executor:
+            return False
+        _forked.clear()
+    if stop:
+        for worker in list((getattr(executor, "_processes", None) or {}).values()):
+            worker.terminate()
+        executor.shutdown(wait=True, cancel_futures=True)
+    return True
+
 
 def processes(calls: list[tuple[Callable, tuple]], workers: int, order: list[int] | None = None) -> Iterator[Any]:
     """Spread the calls over ``workers`` processes, outputs in the order of ``calls``: this
-    process and ``workers - 1`` worker processes (loky) all take the next call from one queue
-    (in ``order``, default the calls' own), so this process computes instead of waiting, and
-    one process start (imports, about a second) is saved.  A feeder thread per worker hands it
-    one call at a time.  After a call fails no new call starts; the calls under way finish,
-    the outputs before the failed one (in call order) are yielded, then its error is raised.
-    The workers die with this process (:func:`_die_with_parent`); every process runs one
-    BLAS thread."""
-    import threading
+    process and ``workers - 1`` worker processes (forked, else loky's: :func:`_workers`) all
+    take the next call from one queue (in ``order``, default the calls' own), so this process
+    computes instead of waiting.  A feeder thread per worker hands it one call at a time.
+    After a call fails no new call starts and the outputs before the failed one (in call
+    order) are yielded, then its error is raised; the calls under way finish in loky's
+    workers, while forked workers are stopped at once (as on Ctrl-C) and forked afresh by the
+    next sweep.  The workers die with this process (:func:`_die_with_parent`); every process
+    runs one BLAS thread."""
     from collections import deque
 
-    from joblib.externals.loky import get_reusable_executor
     from threadpoolctl import threadpool_limits
 
-    one_thread = {name: "1" for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
-    executor = get_reusable_executor(max_workers=max(1, workers - 1), timeout=WORKER_IDLE_S,
-                                     initializer=_die_with_parent, initargs=(os.getpid(),), env=one_thread)
+    executor = _workers(workers - 1)
     queue = deque(range(len(calls)) if order is None else order)
     lock = threading.Condition()
     done: dict[int, tuple[bool, Any]] = {}  # call index -> (ok, output or exception)
@@ -92,6 +155,8 @@ def processes(calls: list[tuple[Callable, tuple]], workers: int, order: list[int
             try:
                 put(i, True, executor.submit(f, *args).result())
             except BaseException as exc:  # handed to the caller with the call's output
+                if isinstance(exc, BrokenProcessPool):
+                    _forget(executor)  # a worker died: the next sweep starts fresh ones
                 put(i, False, exc)
 
     feeders = [threading.Thread(target=feed, name=f"massol-feed-{w}", daemon=True) for w in range(workers - 1)]
@@ -127,6 +192,11 @@ def processes(calls: list[tuple[Callable, tuple]], workers: int, order: list[int
         limits.restore_original_limits()
         with lock:
             queue.clear()  # the feeders stop after their current call
+        if nxt < len(calls) and _forget(executor, stop=True):
+            # interrupted, or a call failed: the forked workers were stopped, not left to finish their
+            # calls; the feeders (their calls failed with the workers) end, so the next sweep may fork
+            for thread in feeders:
+                thread.join(timeout=5)
 
 
 def execute(calls: list[tuple[Callable, tuple]], workers: int | None = 1, dask: str | None = None,
