@@ -238,6 +238,9 @@ def run(f):
     assert [o[0] for o in out] == [i * i for i in range(8)], out
     return {pid: marker for _, pid, marker in out if pid != os.getpid()}
 
+if os.environ.get("MASSOL_FORK_WORKERS") == "0":
+    print("off", set(run(where).values()) == {None})
+    sys.exit()
 first, second = run(where), run(where)
 print("forked", set(first.values()) == {executors._marker}, "reused", first == second)
 try:
@@ -258,10 +261,15 @@ stop.set()
 def test_workers_are_forked_kept_and_replaced():
     """On Linux, from a process with one thread, the sweep's workers are forked (they have this
     process's memory: no second import of numba and the kernels), kept for the next sweep, forked
-    afresh after a failed sweep (whose workers are stopped); with another thread alive, loky spawns them."""
+    afresh after a failed sweep (whose workers are stopped); with another thread alive, or with
+    MASSOL_FORK_WORKERS=0, loky spawns them."""
+    import os
     import subprocess
     import sys
 
-    out = subprocess.run([sys.executable, "-c", FORKED_WORKERS], check=True, capture_output=True, text=True,
-                         timeout=180).stdout.split()
-    assert out == ["forked", "True", "reused", "True", "refork", "True", "spawned", "True"], out
+    def run(**env):
+        return subprocess.run([sys.executable, "-c", FORKED_WORKERS], check=True, capture_output=True, text=True,
+                              env={**os.environ, **env}, timeout=180).stdout.split()
+
+    assert run() == ["forked", "True", "reused", "True", "refork", "True", "spawned", "True"]
+    assert run(MASSOL_FORK_WORKERS="0") == ["off", "True"]

@@ -62,8 +62,10 @@ _forked_lock = threading.Lock()
 
 def _fork_is_safe() -> bool:
     """Whether worker processes may be forked from here: Linux, the main thread, no other Python
-    thread (a lock another thread holds at the fork would stay locked in the child)."""
-    return (sys.platform.startswith("linux") and "fork" in multiprocessing.get_all_start_methods()
+    thread (a lock another thread holds at the fork would stay locked in the child), and not
+    turned off (``MASSOL_FORK_WORKERS=0``: loky spawns them)."""
+    return (os.environ.get("MASSOL_FORK_WORKERS", "1") != "0"
+            and sys.platform.startswith("linux") and "fork" in multiprocessing.get_all_start_methods()
             and threading.current_thread() is threading.main_thread() and threading.active_count() == 1)
 
 
