@@ -181,19 +181,26 @@ def test_no_message_leaves_every_listener_at_one():
         assert steps.ring_factors(np.zeros((0, 4, 5)), np.zeros(0), ranging, g).message.shape == (0, 4, 5)
 
 
-def test_one_listener_multiplies_in_arrival_order_as_the_online_agent():
+@pytest.mark.parametrize("n", [2, 3, 4, 5, 9])
+@pytest.mark.parametrize("held", ["every tile", "some tiles"])
+def test_one_listener_multiplies_in_arrival_order_as_the_online_agent(n, held):
     """The product of one listener's rings is the running product over its messages in order
-    (what the online agent multiplied one by one), bitwise."""
-    rng = np.random.default_rng(8)
+    (what the online agent multiplied one by one), bitwise; so are the trust posteriors, whose
+    agreements the kernel sums for up to four messages side by side (blocks of 2, 3, 4 and a
+    remainder), over every tile or over the tiles the belief holds."""
+    rng = np.random.default_rng(8 + n)
     g = RingGeometry(6, 9)
-    q = _messages(rng, 4, 6, 9)
-    d = rng.uniform(0, 8, 4)
+    q = _messages(rng, n, 6, 9)
+    d = rng.uniform(0, 8, n)
     tile = _messages(rng, 1, 6, 9)
-    trust = rng.uniform(0.2, 0.9, 4)
+    if held == "some tiles":
+        tile[0, ::2] = 0.0
+        tile /= tile.sum()
+    trust = rng.uniform(0.2, 0.9, n)
     ranging = BoundedRanging(0.05)
-    together = steps.received_rings(q, d, ranging, g, tile, np.zeros(4, int), trust, keep_ranges=True)
+    together = steps.received_rings(q, d, ranging, g, tile, np.zeros(n, int), trust, keep_ranges=True)
     product, ranges = np.ones((6, 9)), np.ones((6, 9))
-    for b in range(4):
+    for b in range(n):
         alone = steps.received_rings(q[b:b + 1], d[b:b + 1], ranging, g, tile, np.zeros(1, int), trust[b:b + 1],
                                      keep_ranges=True)
         assert alone.trust[0] == together.trust[b]

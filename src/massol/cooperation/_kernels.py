@@ -7,7 +7,11 @@ the empty message's ring with the outlier floor, the range-alone factor,
 the sender-trust mixture scaled by its peak and the product over the
 senders of each listener (eq. 3.14's product).  The numpy path it replaces
 made some ten passes over every message's map; here each message's map is
-read once into a scratch row of ``N`` values and finished there.
+read once into a scratch row of ``N`` values and finished there.  The
+agreements of up to :data:`LANES` consecutive messages of one listener are
+summed in one loop, side by side (each a running sum in index order, so
+bitwise one message at a time): a dense belief's agreement is a chain of
+``N`` dependent additions, which set the pace of the kernel at p < 1.
 
 :func:`set_probabilities` and :func:`spread_sets` build and read set
 messages (eqs. 3.12, 3.13) in one pass per message each, in place of
@@ -38,6 +42,8 @@ def kernel_array(a, dtype=np.float64) -> np.ndarray:
     a = np.ascontiguousarray(a, dtype=dtype)
     return a if a.flags.writeable else a.copy()
 
+
+LANES = 4  # the messages of one listener whose agreements message_rings sums side by side
 
 # how the kernel finishes each message
 FACTORS = 0  # write the message and range factors per message (ring_factors)
@@ -91,91 +97,154 @@ def message_rings(q, source, ring, rows, cols, off_start, off_dr, off_dc, w_give
     """
     B = source.shape[0]
     N = rows * cols
-    acc = np.empty(N)
+    acc_rows = np.empty((LANES, N))  # the factors of a block's messages
     held = np.empty(N, dtype=np.int64)  # the tiles where the current listener's belief is not zero
     n_held = 0
     held_by = -1  # whose they are
     keep_range = range_out.shape[0] == B
     L = ring_product.shape[0] if mode == TRUSTED else 0
     started = np.zeros(L, dtype=np.bool_)  # listeners whose products hold a factor already
-    for b in range(B):
-        u = ring[b]
-        g_row = given_row[b]
-        if g_row >= 0:
-            acc[:] = w_given[g_row]
-        else:
-            # eq. 3.13: w(i) = sum_j [j on the ring around i] q(j), as q shifted by each ring offset
-            _ring_sum(q[source[b]], rows, cols, off_dr[off_start[u]:off_start[u + 1]],
-                      off_dc[off_start[u]:off_start[u + 1]], acc)
-        scale_u, range_u = scale[u], range_factor[u]
-        if mode == FACTORS:
-            for i in range(N):  # l = (1 - o) w / w_u + o, one off the ring (steps.ring_evidence)
+    peaks = np.empty(LANES)
+    agreements = np.empty(LANES)
+    dense = np.empty(LANES, dtype=np.bool_)
+    b0 = 0
+    while b0 < B:
+        # a block: one message (FACTORS), or up to LANES consecutive messages of one listener (TRUSTED),
+        # whose agreements are summed side by side (each still a running sum in index order)
+        b1 = b0 + 1
+        if mode == TRUSTED:
+            while b1 < B and b1 - b0 < LANES and listener[b1] == listener[b0]:
+                b1 += 1
+        G = b1 - b0
+        for g in range(G):
+            b = b0 + g
+            u = ring[b]
+            acc = acc_rows[g]
+            g_row = given_row[b]
+            if g_row >= 0:
+                acc[:] = w_given[g_row]
+            else:
+                # eq. 3.13: w(i) = sum_j [j on the ring around i] q(j), as q shifted by each ring offset
+                _ring_sum(q[source[b]], rows, cols, off_dr[off_start[u]:off_start[u + 1]],
+                          off_dc[off_start[u]:off_start[u + 1]], acc)
+            scale_u = scale[u]
+            # l = (1 - o) w / w_u + o, one off the ring (steps.ring_evidence), in a loop that carries
+            # nothing (vectorised)
+            for i in range(N):
                 s_i = scale_u[i]
                 acc[i] = acc[i] * s_i + (outlier if s_i > 0.0 else 1.0)
-            message_out[b] = acc
-            range_out[b] = range_u
+            if mode == FACTORS:
+                message_out[b] = acc
+                range_out[b] = range_factor[u]
+            else:
+                peaks[g] = _peak4(acc)
+        if mode == FACTORS:
+            b0 = b1
             continue
-        k = listener[b]
-        # the message factor in a loop that carries nothing (vectorised), its peak, then the agreement:
-        # a running sum in index order (four interleaved partial sums were faster, but their round-off,
-        # carried through the trust posterior, moved a Gaussian-ranging sweep's JSON by 1.1e-9, past the
-        # engines' 1e-9) over the tiles the listener's belief holds: a tile of zero belief adds +-0.0,
-        # which changes no sum, while the factors are finite (a sharp sensor leaves most tiles at zero)
+        k = listener[b0]
         belief_k = tile_belief[k]
-        for i in range(N):
-            s_i = scale_u[i]
-            acc[i] = acc[i] * s_i + (outlier if s_i > 0.0 else 1.0)
-        peak_l = _peak4(acc)
-        agreement = 0.0
-        if np.isfinite(peak_l) and np.isfinite(range_peak[u]):
-            if held_by != k:  # once per listener (its messages come together), branch-free
+        # the agreement e = sum_i b(i) l(i) g(i): a running sum in index order (four interleaved partial
+        # sums were faster, but their round-off, carried through the trust posterior, moved a
+        # Gaussian-ranging sweep's JSON by 1.1e-9, past the engines' 1e-9), over the tiles the
+        # listener's belief holds where the factors are finite (a tile of zero belief adds +-0.0,
+        # which changes no sum; a sharp sensor leaves most tiles at zero), else over every tile
+        all_dense = True
+        for g in range(G):
+            finite = np.isfinite(peaks[g]) and np.isfinite(range_peak[ring[b0 + g]])
+            if finite and held_by != k:  # once per listener (its messages come together), branch-free
                 n_held = 0
                 for i in range(N):
                     held[n_held] = i
                     n_held += belief_k[i] != 0.0
                 held_by = k
-            if n_held < N:
-                for j in range(n_held):
-                    i = held[j]
-                    agreement += belief_k[i] * acc[i] * range_u[i]
-            else:
+            dense[g] = not finite or n_held == N
+            all_dense &= dense[g]
+        if all_dense and G > 1:  # the chains side by side: the add latency of one, not of G
+            _agreements(belief_k, acc_rows, range_factor, ring[b0:b1], agreements)
+        else:
+            for g in range(G):
+                acc, range_u = acc_rows[g], range_factor[ring[b0 + g]]
+                agreement = 0.0
+                if dense[g]:
+                    for i in range(N):
+                        agreement += belief_k[i] * acc[i] * range_u[i]
+                else:
+                    for j in range(n_held):
+                        i = held[j]
+                        agreement += belief_k[i] * acc[i] * range_u[i]
+                agreements[g] = agreement
+        for g in range(G):
+            b = b0 + g
+            u = ring[b]
+            acc, range_u = acc_rows[g], range_factor[u]
+            agreement = agreements[g]
+            peak_l = peaks[g]
+            t = trust[b]
+            rest = 1.0 - t
+            posterior[b] = t * agreement / (t * agreement + rest)
+            p_l = t * peak_l + rest
+            if not p_l > 0:
+                p_l = 1.0
+            p_g = t * range_peak[u] + rest
+            if not p_g > 0:
+                p_g = 1.0
+            w_l, r_l = t / p_l, rest / p_l
+            w_g, r_g = t / p_g, rest / p_g
+            ring_k, range_k = ring_product[k], range_product[k]
+            # eq. 3.14: each listener's product of its scaled mixtures, in message order
+            if started[k]:
                 for i in range(N):
-                    agreement += belief_k[i] * acc[i] * range_u[i]
-        else:
-            for i in range(N):
-                agreement += belief_k[i] * acc[i] * range_u[i]
-        t = trust[b]
-        rest = 1.0 - t
-        posterior[b] = t * agreement / (t * agreement + rest)
-        p_l = t * peak_l + rest
-        if not p_l > 0:
-            p_l = 1.0
-        p_g = t * range_peak[u] + rest
-        if not p_g > 0:
-            p_g = 1.0
-        w_l, r_l = t / p_l, rest / p_l
-        w_g, r_g = t / p_g, rest / p_g
-        ring_k, range_k = ring_product[k], range_product[k]
-        # eq. 3.14: each listener's product of its scaled mixtures, in message order
-        if started[k]:
-            for i in range(N):
-                ring_k[i] *= acc[i] * w_l + r_l
-            for i in range(N):
-                range_k[i] *= range_u[i] * w_g + r_g
-        else:
-            started[k] = True
-            for i in range(N):
-                ring_k[i] = acc[i] * w_l + r_l
-            for i in range(N):
-                range_k[i] = range_u[i] * w_g + r_g
-        if keep_range:
-            out_b = range_out[b]
-            for i in range(N):
-                out_b[i] = range_u[i] * w_g + r_g
+                    ring_k[i] *= acc[i] * w_l + r_l
+                for i in range(N):
+                    range_k[i] *= range_u[i] * w_g + r_g
+            else:
+                started[k] = True
+                for i in range(N):
+                    ring_k[i] = acc[i] * w_l + r_l
+                for i in range(N):
+                    range_k[i] = range_u[i] * w_g + r_g
+            if keep_range:
+                out_b = range_out[b]
+                for i in range(N):
+                    out_b[i] = range_u[i] * w_g + r_g
+        b0 = b1
     for k in range(L):  # a listener that heard nothing: the product of no factor
         if not started[k]:
             ring_product[k] = 1.0
             range_product[k] = 1.0
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _agreements(belief, factors, range_factor, rings, out):
+    """``out[g] = sum_i belief[i] * factors[g, i] * range_factor[rings[g], i]`` for the ``G =
+    len(rings)`` (2 to :data:`LANES`) messages of one listener, each a running sum in index order
+    (bitwise one message at a time), their chains side by side in one loop: an addition waits
+    for the one before it in its own sum only.  A lane past ``G`` repeats the last message."""
+    G = rings.shape[0]
+    N = belief.shape[0]
+    x0, x1 = factors[0], factors[1]
+    y0, y1 = range_factor[rings[0]], range_factor[rings[1]]
+    e0 = e1 = 0.0
+    if G == 2:
+        for i in range(N):
+            bi = belief[i]
+            e0 += bi * x0[i] * y0[i]
+            e1 += bi * x1[i] * y1[i]
+    else:
+        x2, x3 = factors[2], factors[min(3, G - 1)]
+        y2, y3 = range_factor[rings[2]], range_factor[rings[min(3, G - 1)]]
+        e2 = e3 = 0.0
+        for i in range(N):
+            bi = belief[i]
+            e0 += bi * x0[i] * y0[i]
+            e1 += bi * x1[i] * y1[i]
+            e2 += bi * x2[i] * y2[i]
+            e3 += bi * x3[i] * y3[i]
+        out[2] = e2
+        if G > 3:
+            out[3] = e3
+    out[0] = e0
+    out[1] = e1
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
