@@ -10,9 +10,13 @@ big_map_1000_step_s <= 1.5, classify_ms_per_image <= 15.  ``--only KEY ...`` run
 BLAS thread each); the other keys run in this process.
 
 * filterpy_ratio: time per run-step of single-agent, heading-free 10x10 filtering done run by run
-  with filterpy.discrete_bayes.predict/update, over the same work through massol's batched engine
-  (same transition kernel, same random observations; outputs checked equal to 1e-9 here), over the
-  1000 runs x 100 steps of one figure 3-3 point.
+  with filterpy.discrete_bayes.predict/update, over the same work through the step massol's batched
+  engine runs for a set sensor (massol.core.filter.predict_update_linear, which
+  steps.predict_and_sense calls: the box prediction and the product fused; the median of three
+  timings), handed the same linear likelihoods (same transition kernel, same random observations;
+  outputs checked equal to 1e-9 here), over the 1000 runs x 100 steps of one figure 3-3 point.
+  filterpy_ratio_two_calls is the same against the prediction and then the log-domain update (an exp
+  per state), the step this key timed until session 12.
 * fig3_3_sweep_s: the full figure 3-3 sweep, configs/fig3_3.toml (3 p x 4 agent counts x 1000 runs x 100 steps).
 * ch5_sweep_s: configs/ch5_synthetic.toml (1000 runs x 400 steps x 1-4 agents, 10x10 x 8 headings).
 * fig3_6_sweep_s: configs/fig3_6.toml (30x30 with the agents inside the central 10x10, 3 p x 4 agent
@@ -56,7 +60,7 @@ def bench_filterpy(runs: int = 1000, steps: int = 100) -> dict:
 
     from massol.agent import steps as agent_steps
     from massol.core import grid
-    from massol.core.filter import uniform_belief, update
+    from massol.core.filter import predict_update_linear, uniform_belief, update
     from massol.core.motion import MotionModel
     from massol.sensors import sets as sensing
 
@@ -80,17 +84,35 @@ def bench_filterpy(runs: int = 1000, steps: int = 100) -> dict:
         ref[r] = b
     t_fp = time.perf_counter() - t0
 
+    # massol as its batched engine runs this step (steps.predict_and_sense -> the fused
+    # predict_update_linear of a set sensor's linear likelihood), handed the same likelihoods as
+    # filterpy, laid out step-major as the engine holds one step's (runs, H, W) at a time
+    by_step = np.ascontiguousarray(liks.transpose(1, 0, 2, 3))[..., None]  # (steps, runs, 10, 10, 1)
+    fused_times, beliefs = [], []
+    for _ in range(3):  # the median of three: a 40 ms loop is at the mercy of one slow moment
+        t0 = time.perf_counter()
+        b = uniform_belief((runs, 10, 10, 1))
+        for t in range(steps):
+            b = predict_update_linear(b, model, None, by_step[t]).posterior
+        fused_times.append(time.perf_counter() - t0)
+        beliefs.append(b)
+    t_fused = float(np.median(fused_times))
+
+    # the two calls of 0.1's step, kept for comparison with earlier sessions: the prediction, then
+    # the log-domain update (an exp per state)
     t0 = time.perf_counter()
     b = uniform_belief((runs, 10, 10, 1))
     for t in range(steps):
-        b = agent_steps.predict(b, model)  # the agent's own step functions
+        b = agent_steps.predict(b, model)
         b = update(b, log_liks[:, t, :, :, None]).posterior
-    t_massol = time.perf_counter() - t0
-    err = float(np.abs(b[..., 0] - ref).max())
+    t_two = time.perf_counter() - t0
+    beliefs.append(b)
+    err = max(float(np.abs(x[..., 0] - ref).max()) for x in beliefs)
     if err > 1e-9:
         raise SystemExit(f"filterpy and massol disagree by {err:.3g} (> 1e-9)")
-    return {"filterpy_ratio": t_fp / t_massol, "filterpy_us_per_run_step": 1e6 * t_fp / (runs * steps),
-            "massol_us_per_run_step": 1e6 * t_massol / (runs * steps), "filterpy_max_abs_diff": err}
+    return {"filterpy_ratio": t_fp / t_fused, "filterpy_us_per_run_step": 1e6 * t_fp / (runs * steps),
+            "massol_us_per_run_step": 1e6 * t_fused / (runs * steps), "filterpy_max_abs_diff": err,
+            "filterpy_ratio_two_calls": t_fp / t_two, "massol_two_calls_us_per_run_step": 1e6 * t_two / (runs * steps)}
 
 
 def machine_probe(repeats: int = 5) -> float:
@@ -361,7 +383,9 @@ def main(argv=None) -> int:
         probe = probed("filterpy_ratio")
         out.update(bench_filterpy())
         print(f"filterpy_ratio   {out['filterpy_ratio']:8.1f}x   (target >= 50; filterpy {out['filterpy_us_per_run_step']:.1f} us "
-              f"vs massol {out['massol_us_per_run_step']:.2f} us per run-step, max |diff| {out['filterpy_max_abs_diff']:.1e}{probe})",
+              f"vs massol {out['massol_us_per_run_step']:.2f} us per run-step, max |diff| {out['filterpy_max_abs_diff']:.1e}; "
+              f"against predict then update: {out['filterpy_ratio_two_calls']:.1f}x, "
+              f"{out['massol_two_calls_us_per_run_step']:.2f} us{probe})",
               flush=True)
     if "big_map_step_s" in wanted:
         out["big_map_step_s"] = bench_big_map()
