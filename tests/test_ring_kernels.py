@@ -17,6 +17,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.sparse
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from massol.agent import steps
 from massol.cooperation import BoundedRanging, GaussianRanging, RingGeometry, rings
@@ -169,6 +171,56 @@ def test_received_rings_equal_the_numpy_pipeline(H, W, ranging, method):
     _close(steps.ring_factors(q, d, ranging, g, method, source), ref_ring_factors(q, d, ranging, g, method, source))
     np.testing.assert_array_equal(steps.range_evidence(d, ranging, g, method),
                                   ref_ring_factors(q, d, ranging, g, method, source).range)
+
+
+@settings(max_examples=25, deadline=None)
+@given(shape=st.sampled_from([(10, 10), (7, 13), (30, 30), (1, 6), (2, 1)]), seed=st.integers(0, 2**16),
+       epsilon=st.sampled_from([0.0, 0.005, 0.02]), outlier=st.sampled_from([0.0, 1e-3, 0.05]),
+       method=st.sampled_from(["auto", "sparse", "shift"]), miss=st.booleans())
+def test_the_maps_class_tables_give_the_steps_own_tables_bitwise(shape, seed, epsilon, outlier, method, miss):
+    """Ranges that each lie on one distance class (unambiguous rings) read the map's per-class tables
+    (steps._class_plan); the result is bitwise what the step's own tables of its distinct rings give,
+    for received_rings and ring_factors, and within 1e-12 of the numpy pipeline.  ``miss``: one range
+    between two classes (no class within epsilon) sends the whole step to its own tables."""
+    H, W = shape
+    rng = np.random.default_rng(seed)
+    g = RingGeometry(H, W)
+    ranging = BoundedRanging(epsilon, outlier=outlier)
+    B, L = 14, 4
+    d = rng.choice(g.class_distance, B) + rng.uniform(-1, 1, B) * epsilon * 0.9
+    if miss and len(g.class_distance) > 1:
+        d[3] = 0.5 * (g.class_distance[0] + g.class_distance[1])  # no class within epsilon <= 0.02
+    q, tile = _messages(rng, 5, H, W), _messages(rng, L, H, W)
+    source, listener = rng.integers(0, 5, B), np.sort(rng.integers(0, L, B))
+    trust = rng.uniform(0, 1, B)
+    taken = steps._class_plan(d, ranging, g, method) is not None
+    lo, hi = g.ring_bounds(d, epsilon)
+    assert taken == bool((hi - lo == 1).all())  # epsilon 0.02 spans two classes on 30x30 (smallest gap 0.0144)
+    assert taken or miss or epsilon > 0.005
+    fast = steps.received_rings(q, d, ranging, g, tile, listener, trust, method, source, keep_ranges=True)
+    factors = steps.ring_factors(q, d, ranging, g, method, source)
+    plain = steps._class_plan
+    try:
+        steps._class_plan = lambda *args: None
+        own = steps.received_rings(q, d, ranging, g, tile, listener, trust, method, source, keep_ranges=True)
+        own_factors = steps.ring_factors(q, d, ranging, g, method, source)
+    finally:
+        steps._class_plan = plain
+    for x, y in zip((*fast, *factors), (*own, *own_factors)):
+        assert np.array_equal(x, y)
+    _close(fast, ref_received_rings(q, d, ranging, g, tile, listener, trust, method, source, keep_ranges=True))
+
+
+def test_the_class_tables_are_kept_per_map_and_outlier_only():
+    """The per-class tables are built once per (map, outlier) and shared, never per step."""
+    g = RingGeometry(9, 11)
+    a = steps._class_tables(g, 1e-3)
+    assert steps._class_tables(RingGeometry(9, 11), 1e-3) is a
+    assert steps._class_tables(g, 0.05) is not a
+    assert a[0].shape == (len(g.class_distance), 99) and a[2].shape == (len(g.class_distance),)
+    assert steps._class_plan(np.ones(3), GaussianRanging(0.5), g, "auto") is None
+    assert steps._class_plan(np.ones(3), BoundedRanging(0.02), g, "fft") is None
+    assert steps._class_plan(np.ones(3), BoundedRanging(0.02), RingGeometry(60, 60), "auto") is None  # too big
 
 
 def test_no_message_leaves_every_listener_at_one():

@@ -23,13 +23,15 @@ A step is
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import NamedTuple
 
 import numpy as np
 
 from massol.cooperation.ranging import Ranging
 from massol.cooperation import _kernels
-from massol.cooperation.rings import RING_METHODS, RingGeometry, by_offsets, ring_groups, ring_offset_table
+from massol.cooperation.rings import (COUNT_TABLE_MAX_ENTRIES, RING_METHODS, RingGeometry, by_offsets, ring_groups,
+                                      ring_offset_table)
 from massol.core import motion as motion_model
 from massol.core.filter import predict_update, predict_update_linear, update, update_linear
 
@@ -321,6 +323,11 @@ def _ring_plan(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geometry: 
         raise ValueError(f"message sources must index the {len(q)} tile distributions")
     given_row = np.full(B, -1, dtype=np.int64)
     w_given = np.zeros((0, N))
+    by_class = _class_plan(distance, ranging, geometry, method)
+    if by_class is not None:  # every range on one distance class: the map's tables, indexed by class
+        ring, (scale, range_factor, range_peak), (start, dr, dc) = by_class
+        return _RingPlan(q, source, ring, start, dr, dc, _kernels.kernel_array(w_given), given_row, scale,
+                         range_factor, range_peak)
     empty = _empty_rings(distance, ranging, geometry, method)
     if ranging.noise == "bounded":
         offsets = by_offsets(geometry, empty.lo, empty.hi, method)
@@ -355,22 +362,68 @@ class _EmptyRings(NamedTuple):
 
 def _empty_rings(distance: np.ndarray, ranging: Ranging, geometry: RingGeometry, method: str) -> _EmptyRings:
     """:class:`_EmptyRings` of the measured ranges ``(B,)``: once per distinct ring, not per message."""
-    N = geometry.n_tiles
     distance = np.asarray(distance, dtype=float)
     lo = hi = None
     if ranging.noise == "bounded":
-        # an empty message's hard ring is the share of the map's tiles on it (exact counts, any map size)
         lo, hi, ring = ring_groups(*geometry.ring_bounds(distance, ranging.epsilon))
-        w_empty = geometry.ring_counts(lo, hi) / N
+        scale, range_factor, range_peak = _bounded_tables(geometry, lo, hi, float(ranging.outlier))
     else:
+        N = geometry.n_tiles
         ranges, ring = np.unique(distance, return_inverse=True)
         w_empty = ranging.ring_weights(np.full((1,) + geometry.shape, 1.0 / N), ranges, geometry, method=method,
                                        source=np.zeros(len(ranges), dtype=np.int64))
-    w_empty = _kernels.kernel_array(w_empty.reshape(len(w_empty), N))
-    scale, range_factor, range_peak = np.empty_like(w_empty), np.empty_like(w_empty), np.empty(len(w_empty))
-    _kernels.ring_tables(w_empty, w_empty.mean(axis=1), float(ranging.outlier), scale, range_factor, range_peak)
+        scale, range_factor, range_peak = _tables(w_empty.reshape(len(w_empty), N), float(ranging.outlier))
     return _EmptyRings(lo, hi, _kernels.kernel_array(np.reshape(ring, -1), np.int64), scale, range_factor,
                        range_peak)
+
+
+def _bounded_tables(geometry: RingGeometry, lo: np.ndarray, hi: np.ndarray, outlier: float) -> tuple:
+    """:func:`_tables` of the hard rings on the class intervals ``[lo, hi)`` ``(U,)``: an empty
+    message's ring is the share of the map's tiles on it (exact counts, any map size)."""
+    return _tables(geometry.ring_counts(lo, hi).reshape(len(lo), geometry.n_tiles) / geometry.n_tiles, outlier)
+
+
+def _tables(w_empty: np.ndarray, outlier: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """From empty-message rings ``w_empty`` ``(U, N)``: ``scale``, ``range_factor`` ``(U, N)`` and
+    ``range_peak`` ``(U,)`` (:func:`massol.cooperation._kernels.ring_tables`).  Row by row: a row's
+    values do not depend on the other rows (its mean is numpy's pairwise sum of that row)."""
+    w_empty = _kernels.kernel_array(w_empty)
+    scale, range_factor, range_peak = np.empty_like(w_empty), np.empty_like(w_empty), np.empty(len(w_empty))
+    _kernels.ring_tables(w_empty, w_empty.mean(axis=1), outlier, scale, range_factor, range_peak)
+    return scale, range_factor, range_peak
+
+
+def _class_plan(distance: np.ndarray, ranging: Ranging, geometry: RingGeometry, method: str):
+    """Where every bounded range lies on exactly one distance class (unambiguous rings, section
+    3.6.1: the chapter-3 setups) and the map is small: ``(ring, tables, offsets)`` with ``ring``
+    ``(B,)`` each message's class and the map's per-class tables of :func:`_class_tables`, so a
+    step builds no table of its own; else None.  The same values, bitwise, as the tables of the
+    step's distinct rings (:func:`_empty_rings`, :func:`ring_offset_table`): each row is computed
+    from its class alone."""
+    if ranging.noise != "bounded" or not (method in ("sparse", "shift") or method == "auto"):
+        return None
+    n_classes = len(geometry.class_distance)
+    if geometry.n_tiles * (n_classes + 1) > COUNT_TABLE_MAX_ENTRIES or not by_offsets(geometry, [0], [1], method)[0]:
+        return None
+    lo, hi = geometry.ring_bounds(distance, ranging.epsilon)
+    if len(lo) and not (hi - lo == 1).all():
+        return None
+    return (_kernels.kernel_array(lo, np.int64), _class_tables(geometry, float(ranging.outlier)),
+            _class_offsets(geometry))
+
+
+@lru_cache(maxsize=4)  # one entry per map size and outlier weight in use (a 40x40 map's: 2 x 8 MB)
+def _class_tables(geometry: RingGeometry, outlier: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_bounded_tables` of every distance class ``[c, c + 1)`` of the map, ``(n_classes, N)``."""
+    lo = np.arange(len(geometry.class_distance), dtype=np.int64)
+    return _bounded_tables(geometry, lo, lo + 1, outlier)
+
+
+@lru_cache(maxsize=4)
+def _class_offsets(geometry: RingGeometry) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`ring_offset_table` of every distance class of the map."""
+    lo = np.arange(len(geometry.class_distance), dtype=np.int64)
+    return ring_offset_table(geometry, lo, lo + 1)
 
 
 def range_evidence(distance: np.ndarray, ranging: Ranging, geometry: RingGeometry,
