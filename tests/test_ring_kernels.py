@@ -221,6 +221,12 @@ def test_the_class_tables_are_kept_per_map_and_outlier_only():
     assert steps._class_plan(np.ones(3), GaussianRanging(0.5), g, "auto") is None
     assert steps._class_plan(np.ones(3), BoundedRanging(0.02), g, "fft") is None
     assert steps._class_plan(np.ones(3), BoundedRanging(0.02), RingGeometry(60, 60), "auto") is None  # too big
+    before = [t.copy() for t in a]  # a step reads the shared tables and never writes them
+    rng = np.random.default_rng(3)
+    d = g.class_distance[rng.integers(0, len(g.class_distance), 6)]
+    steps.received_rings(_messages(rng, 6, 9, 11), d, BoundedRanging(0.0, outlier=1e-3), g, _messages(rng, 2, 9, 11),
+                         np.array([0, 0, 0, 1, 1, 1]), rng.uniform(0, 1, 6), keep_ranges=True)
+    assert all(np.array_equal(x, y) for x, y in zip(before, a))
 
 
 def test_no_message_leaves_every_listener_at_one():

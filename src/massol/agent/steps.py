@@ -400,7 +400,7 @@ def _class_plan(distance: np.ndarray, ranging: Ranging, geometry: RingGeometry, 
     step builds no table of its own; else None.  The same values, bitwise, as the tables of the
     step's distinct rings (:func:`_empty_rings`, :func:`ring_offset_table`): each row is computed
     from its class alone."""
-    if ranging.noise != "bounded" or not (method in ("sparse", "shift") or method == "auto"):
+    if ranging.noise != "bounded" or method not in ("auto", "sparse", "shift"):
         return None
     n_classes = len(geometry.class_distance)
     if geometry.n_tiles * (n_classes + 1) > COUNT_TABLE_MAX_ENTRIES or not by_offsets(geometry, [0], [1], method)[0]:
@@ -412,7 +412,9 @@ def _class_plan(distance: np.ndarray, ranging: Ranging, geometry: RingGeometry, 
             _class_offsets(geometry))
 
 
-@lru_cache(maxsize=4)  # one entry per map size and outlier weight in use (a 40x40 map's: 2 x 8 MB)
+# one entry per map size and outlier weight in use (a 40x40 map's: 2 x 8 MB); shared by every step and
+# never written (left writeable: a read-only array would compile the kernel again)
+@lru_cache(maxsize=4)
 def _class_tables(geometry: RingGeometry, outlier: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`_bounded_tables` of every distance class ``[c, c + 1)`` of the map, ``(n_classes, N)``."""
     lo = np.arange(len(geometry.class_distance), dtype=np.int64)
