@@ -323,12 +323,13 @@ def _ring_plan(q: np.ndarray, distance: np.ndarray, ranging: Ranging, geometry: 
         raise ValueError(f"message sources must index the {len(q)} tile distributions")
     given_row = np.full(B, -1, dtype=np.int64)
     w_given = np.zeros((0, N))
-    by_class = _class_plan(distance, ranging, geometry, method)
+    bounds = geometry.ring_bounds(distance, ranging.epsilon) if ranging.noise == "bounded" else None
+    by_class = _class_plan(distance, ranging, geometry, method, bounds)
     if by_class is not None:  # every range on one distance class: the map's tables, indexed by class
         ring, (scale, range_factor, range_peak), (start, dr, dc) = by_class
         return _RingPlan(q, source, ring, start, dr, dc, _kernels.kernel_array(w_given), given_row, scale,
                          range_factor, range_peak)
-    empty = _empty_rings(distance, ranging, geometry, method)
+    empty = _empty_rings(distance, ranging, geometry, method, bounds)
     if ranging.noise == "bounded":
         offsets = by_offsets(geometry, empty.lo, empty.hi, method)
         start, dr, dc = ring_offset_table(geometry, np.where(offsets, empty.lo, 0), np.where(offsets, empty.hi, 0))
@@ -360,12 +361,14 @@ class _EmptyRings(NamedTuple):
     range_peak: np.ndarray
 
 
-def _empty_rings(distance: np.ndarray, ranging: Ranging, geometry: RingGeometry, method: str) -> _EmptyRings:
-    """:class:`_EmptyRings` of the measured ranges ``(B,)``: once per distinct ring, not per message."""
+def _empty_rings(distance: np.ndarray, ranging: Ranging, geometry: RingGeometry, method: str,
+                 bounds: tuple[np.ndarray, np.ndarray] | None = None) -> _EmptyRings:
+    """:class:`_EmptyRings` of the measured ranges ``(B,)``: once per distinct ring, not per message.
+    ``bounds``: their class intervals under bounded noise (``geometry.ring_bounds``), when known."""
     distance = np.asarray(distance, dtype=float)
     lo = hi = None
     if ranging.noise == "bounded":
-        lo, hi, ring = ring_groups(*geometry.ring_bounds(distance, ranging.epsilon))
+        lo, hi, ring = ring_groups(*(geometry.ring_bounds(distance, ranging.epsilon) if bounds is None else bounds))
         scale, range_factor, range_peak = _bounded_tables(geometry, lo, hi, float(ranging.outlier))
     else:
         N = geometry.n_tiles
@@ -393,19 +396,20 @@ def _tables(w_empty: np.ndarray, outlier: float) -> tuple[np.ndarray, np.ndarray
     return scale, range_factor, range_peak
 
 
-def _class_plan(distance: np.ndarray, ranging: Ranging, geometry: RingGeometry, method: str):
+def _class_plan(distance: np.ndarray, ranging: Ranging, geometry: RingGeometry, method: str,
+                bounds: tuple[np.ndarray, np.ndarray] | None = None):
     """Where every bounded range lies on exactly one distance class (unambiguous rings, section
     3.6.1: the chapter-3 setups) and the map is small: ``(ring, tables, offsets)`` with ``ring``
     ``(B,)`` each message's class and the map's per-class tables of :func:`_class_tables`, so a
     step builds no table of its own; else None.  The same values, bitwise, as the tables of the
     step's distinct rings (:func:`_empty_rings`, :func:`ring_offset_table`): each row is computed
-    from its class alone."""
+    from its class alone.  ``bounds`` as :func:`_empty_rings` takes them."""
     if ranging.noise != "bounded" or method not in ("auto", "sparse", "shift"):
         return None
     n_classes = len(geometry.class_distance)
     if geometry.n_tiles * (n_classes + 1) > COUNT_TABLE_MAX_ENTRIES or not by_offsets(geometry, [0], [1], method)[0]:
         return None
-    lo, hi = geometry.ring_bounds(distance, ranging.epsilon)
+    lo, hi = geometry.ring_bounds(distance, ranging.epsilon) if bounds is None else bounds
     if len(lo) and not (hi - lo == 1).all():
         return None
     return (_kernels.kernel_array(lo, np.int64), _class_tables(geometry, float(ranging.outlier)),
