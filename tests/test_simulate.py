@@ -103,6 +103,39 @@ def test_in_the_one_set_control_cooperation_is_never_falsely_confident():
     assert rows[4]["log_score"] <= rows[1]["log_score"] + 0.05
 
 
+def test_a_lone_agent_with_nothing_to_see_holds_exactly_its_motion_models_prior():
+    """With one set and no partner, the whole pipeline (sense, predict, tie-free estimate) must
+    leave the belief at ``u T^t``: the uniform start moved t times by the free walk (section
+    3.6.1), with ``T`` built here cell by cell as a dense matrix.  That law is not flat (a tile
+    on the edge has fewer legal moves, and mass that leaves the edge lands next to it first), so
+    the lone agent's MAP sits one tile off the map's edge: the 1-set control's 0.47 distance
+    error of one agent, worse than a blind guess (tools/control_1set_audit.py)."""
+    from massol.sim.harness import trace
+
+    H = W = 9
+    sc = Scenario(p=1.0, agents=1, runs=3, steps=25, world_kind="homogeneous", sets=1, rows=H, cols=W,
+                  inner=(3, 3), seed=4)
+    T = np.zeros((H * W, H * W))
+    for r in range(H):
+        for c in range(W):
+            dest = [(r + dr, c + dc) for dr in (-1, 0, 1) for dc in (-1, 0, 1)
+                    if 0 <= r + dr < H and 0 <= c + dc < W]
+            for r2, c2 in dest:
+                T[r2 * W + c2, r * W + c] = 1.0 / len(dest)
+    prior = np.full(H * W, 1.0 / (H * W))
+    expected = []
+    for _ in range(sc.steps):
+        prior = T @ prior
+        expected.append(prior.reshape(H, W))
+    for run in range(sc.runs):
+        belief = trace(sc, run)["belief"][:, 0]
+        np.testing.assert_allclose(belief, np.stack(expected), rtol=1e-12, atol=1e-15)
+    edge = np.minimum(np.minimum(np.arange(H)[:, None], H - 1 - np.arange(H)[:, None]),
+                      np.minimum(np.arange(W), W - 1 - np.arange(W)))
+    late = expected[-1]
+    assert edge.flat[np.flatnonzero(late >= late.max() * (1 - 1e-9))].tolist() == [1] * 4
+
+
 def test_gaussian_ranging_with_underestimated_noise_never_collapses():
     """Unbounded ranging noise much larger than the hard ring would accept:
     the Gaussian model with its outlier floor keeps every belief finite and
