@@ -175,3 +175,29 @@ def test_the_running_sums_are_named_in_the_kernels_row_order():
     assert len(SCORE_SUMS) == _metric_kernels.N_SUMS
     for name in SCORE_SUMS:
         assert SCORE_SUMS.index(name) == getattr(_metric_kernels, name.upper())
+
+
+@settings(max_examples=200, deadline=None)
+@given(n=st.integers(1, 2000), data=st.data())
+def test_an_exact_ratio_keeps_its_bin_and_its_confidence_whatever_its_last_bit(n, data):
+    """P(MAP) of a set-sensing belief is often an exact ratio k / n (uniform over n consistent tiles,
+    k of them merged); rounding leaves it an ulp either side of a bin edge or of 0.9.  Numpy's
+    confidence_bin and the kernel both put it in the bin of the exact ratio, floor(10 k / n), and
+    call it confident exactly when 10 k >= 9 n."""
+    from massol.core.metrics import confidence_bin, is_confident
+
+    k = data.draw(st.integers(1, n))
+    exact_bin, exact_confident = min(10 * k // n, CALIBRATION_BINS - 1), 10 * k >= 9 * n
+    p = k / n
+    for v in (np.nextafter(p, 0.0), p, min(np.nextafter(p, 2.0), 1.0)):
+        assert confidence_bin(np.array([v]))[0] == exact_bin, v
+        assert bool(is_confident(np.array([v]))[0]) == exact_confident, v
+        # the kernel: one agent whose belief puts v on state 0 and the rest on state 1 (or all on 0)
+        flat = np.array([[v, 1.0 - v]]) if v < 1.0 else np.array([[1.0, 0.0]])
+        if flat[0, 1] > flat[0, 0]:
+            continue  # then state 1 is the MAP; its probability is another ratio, tested on its own draw
+        sums, bins, first = np.zeros((8, 1, 1)), np.zeros((1, 3, CALIBRATION_BINS)), np.full((1, 1), np.nan)
+        score_step(sums, bins, first, 0, flat.reshape(1, 1, 1, 2, 1), np.zeros((1, 1), int),
+                   np.ones((1, 1), int), np.zeros((1, 1), int), None, 1.0)  # truth: state 1, so the MAP is wrong
+        assert np.flatnonzero(bins[0, 0]).tolist() == [exact_bin], v
+        assert sums[_metric_kernels.CONFIDENT_WRONG, 0, 0] == float(exact_confident), v

@@ -28,7 +28,7 @@ from massol.cooperation import rings
 from massol.core import filter as belief_filter
 from massol.core import motion
 from massol.core.grid import HEADING_STEPS, add_shifted, heading_error
-from massol.core.metrics import CONFIDENT, calibration_bins, log_score_bits
+from massol.core.metrics import calibration_bins, is_confident, log_score_bits
 from massol.sensors import adjacent, sets
 from massol.cooperation import messages
 from massol.sim import localization, metrics
@@ -164,7 +164,7 @@ def ref_metrics_add(m, t, belief, row, col, heading, u_tie=None,
     p_true = np.take_along_axis(flat, true_state[..., None], axis=-1)[..., 0]
     p_map = np.take_along_axis(flat, est[..., None], axis=-1)[..., 0]
     acc["log_score"] += log_score_bits(p_true)
-    acc["confident_wrong"] += (p_map >= CONFIDENT) & ~ok
+    acc["confident_wrong"] += is_confident(p_map) & ~ok  # 0.9 within EDGE_RTOL counts as confident
     m.bins += np.stack(calibration_bins(p_map, ok), axis=1)  # agents pooled within a run
     m._first[...] = np.where(np.isnan(m._first) & ok, t + 1, m._first)
     m.series["fraction_correct"][t] = ok.mean()

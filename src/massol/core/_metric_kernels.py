@@ -28,6 +28,11 @@ N_SUMS = 8
 # entries of the step's ``series`` ``(3,)``: the batch means of correctness, distance error, margin
 FRACTION_CORRECT, DISTANCE_ERROR, MAP_CONFIDENCE = range(3)
 _N_HEADINGS = 8  # the heading error is circular over eight headings (massol.core.grid.heading_error)
+# A MAP probability within this relative distance below a calibration bin's lower edge or the
+# confident threshold counts as on it.  Set-sensing beliefs are uniform over their consistent tiles,
+# so P(MAP) is often an exact ratio (1/2, 3/10, 9/10) that rounding leaves one ulp either side of
+# the edge; without it such a step's bin, and the calibration error, follow the last bit.
+EDGE_RTOL = 1e-9
 _PW_BLOCK = 128  # numpy's pairwise-summation block
 
 
@@ -276,8 +281,8 @@ def score_step(flat, row, col, heading, u, use_u, agents, cols, headings, rtol, 
             acc[MARGIN, b] += margin
             if ok:
                 acc[MARGIN_CORRECT, b] += margin
-            acc[CONFIDENT_WRONG, b] += 1.0 if p_map >= confident and not ok else 0.0
-            x = p_map * n_bins  # the bin as numpy's calibration_bins finds it, for any p_map
+            acc[CONFIDENT_WRONG, b] += 1.0 if p_map * (1.0 + EDGE_RTOL) >= confident and not ok else 0.0
+            x = p_map * n_bins * (1.0 + EDGE_RTOL)  # the bin as numpy's calibration_bins finds it, for any p_map
             if not np.isfinite(x):  # no bin; 0 * p_map is NaN in every bin's summed confidence
                 for j in range(n_bins):
                     pooled[1, j] += np.nan

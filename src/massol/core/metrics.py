@@ -26,6 +26,10 @@ Calibration (is the belief's confidence earned?), over agent-steps:
   against correctness, 10 equal-width bins (:func:`expected_calibration_error`),
   pooled over every agent-step of a sweep point.
 
+A MAP probability within a relative :data:`EDGE_RTOL` below a bin edge or
+the 0.9 threshold counts as on it (:func:`confidence_bin`, :func:`is_confident`):
+exact ratios such as 1/2 must not change bin with their last bit.
+
 Each is averaged over agents within a run; summaries report the mean over
 runs and its standard error (the calibration error's by the jackknife over runs).
 """
@@ -35,6 +39,7 @@ from __future__ import annotations
 import numpy as np
 
 from massol.core import _metric_kernels
+from massol.core._metric_kernels import EDGE_RTOL
 from massol.core.filter import MAP_TIE_RTOL
 
 METRIC_NAMES = (
@@ -85,10 +90,23 @@ def log_score_bits(p_true: np.ndarray) -> np.ndarray:
         return np.minimum(-np.log2(p), LOG_SCORE_CAP)
 
 
+def confidence_bin(confidence: np.ndarray, bins: int = CALIBRATION_BINS) -> np.ndarray:
+    """Index ``(...)`` int64 of the equal-width bin ``[j / bins, (j + 1) / bins)`` of each
+    MAP probability ``confidence`` ``(...)`` in [0, 1] (1 in the last bin); a value within
+    :data:`EDGE_RTOL` below an edge is on it."""
+    return np.minimum((np.asarray(confidence) * bins * (1.0 + EDGE_RTOL)).astype(np.int64), bins - 1)
+
+
+def is_confident(confidence: np.ndarray) -> np.ndarray:
+    """``(...)`` bool: MAP probability ``confidence`` at least :data:`CONFIDENT` (within :data:`EDGE_RTOL`)."""
+    return np.asarray(confidence) * (1.0 + EDGE_RTOL) >= CONFIDENT
+
+
 def calibration_bins(confidence: np.ndarray, correct: np.ndarray, bins: int = CALIBRATION_BINS):
     """Per-bin counts, summed confidence and summed correctness ``(..., bins)``
-    of MAP probabilities ``confidence`` ``(..., n)`` in [0, 1] and ``correct`` ``(..., n)`` bool."""
-    b = np.minimum((np.asarray(confidence) * bins).astype(np.int64), bins - 1)
+    of MAP probabilities ``confidence`` ``(..., n)`` in [0, 1] and ``correct`` ``(..., n)`` bool
+    (bins by :func:`confidence_bin`)."""
+    b = confidence_bin(confidence, bins)
     onehot = b[..., None] == np.arange(bins)
     return (onehot.sum(axis=-2).astype(float), (onehot * np.asarray(confidence)[..., None]).sum(axis=-2),
             (onehot * np.asarray(correct)[..., None]).sum(axis=-2).astype(float))

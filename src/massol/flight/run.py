@@ -51,7 +51,7 @@ import numpy as np
 from massol.agent.agent import Agent
 from massol.cooperation.messages import RawBroadcast
 from massol.cooperation.ranging import GaussianRanging
-from massol.core.metrics import CONFIDENT, calibration_bins, expected_calibration_error, log_score_bits
+from massol.core.metrics import calibration_bins, expected_calibration_error, is_confident, log_score_bits
 from massol.core.motion import MOVE_SETS, MotionModel
 from massol.flight.config import FlyConfig
 from massol.flight.guide import STREAM_GUIDANCE, TURN_STEP_DEG, Autopilot, choose_command, fly_policy, guided
@@ -162,7 +162,7 @@ def calibration_keys(p_true: np.ndarray, p_map: np.ndarray, map_correct: np.ndar
     ok = np.asarray(map_correct, bool).ravel()
     bins = np.stack(calibration_bins(pm, ok))
     return {"log_score": float(np.mean(log_score_bits(np.asarray(p_true, float).ravel()))),
-            "confident_wrong": float(np.mean((pm >= CONFIDENT) & ~ok)),
+            "confident_wrong": float(np.mean(is_confident(pm) & ~ok)),
             "calibration_error": float(expected_calibration_error(*bins)),
             "calibration_bins": bins}
 

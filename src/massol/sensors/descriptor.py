@@ -36,7 +36,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.special import logsumexp
 
-from massol.core.metrics import calibration_bins, expected_calibration_error, log_score_bits
+from massol.core.metrics import calibration_bins, expected_calibration_error, is_confident, log_score_bits
 
 DISTANCES = ("euclidean", "hellinger", "cosine")
 LIKELIHOODS = ("inverse", "exponential")
@@ -187,7 +187,7 @@ def calibration(log_post: np.ndarray, true_index: np.ndarray) -> dict[str, float
     return {"log_score": float(np.mean(log_score_bits(np.exp(lp[np.arange(len(t)), t])))),
             "uniform_bits": float(np.log2(lp.shape[-1])),
             "calibration_error": float(expected_calibration_error(count, conf, hits)),
-            "confident_wrong": float(np.mean((p_map >= 0.9) & ~correct)),
+            "confident_wrong": float(np.mean(is_confident(p_map) & ~correct)),
             "map_correct": float(np.mean(correct))}
 
 
